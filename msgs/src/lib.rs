@@ -1,0 +1,1 @@
+//! Placeholder: `gmah_msgs` is being written.

@@ -1,0 +1,1 @@
+//! Placeholder: `gmah_nodes` is being written.

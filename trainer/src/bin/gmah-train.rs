@@ -1,0 +1,2 @@
+//! `gmah-train`: placeholder while the trainer is being written.
+fn main() {}

@@ -1,0 +1,1 @@
+//! Placeholder: `gmah_trainer` is being written.
