@@ -1,1 +1,240 @@
-//! Placeholder: being written.
+//! `gmah-env trash layout|replay|render`: print a seed's layout, replay an action file as JSON
+//! Lines, and draw an episode's state as ASCII and PNG. All use the default configuration.
+//!
+//! Action files are JSON `[[a0,a1,a2], ...]`, one joint action per step. A replay stops after
+//! the step that terminates or truncates the episode (later actions are ignored) or after the
+//! last given step; an action outside 0..=5 or a step with the wrong number of actions is
+//! refused with a message before anything is printed. `render` applies the actions the same way
+//! and draws the state reached.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand};
+use gmah_env::trash_grid::{render, TrashGrid, TrashGridConfig, TrashLayout, N_ACTIONS};
+use gmah_env::{Action, ParallelEnv, StepInfo};
+use serde::Serialize;
+
+#[derive(Subcommand)]
+pub enum TrashCommand {
+    /// Print the layout JSON that a seed generates.
+    Layout {
+        /// Layout seed.
+        #[arg(long)]
+        seed: u64,
+    },
+    /// Replay an action file; prints JSON Lines (t = 0 first, then one line per step).
+    Replay {
+        #[command(flatten)]
+        start: Start,
+        /// JSON file `[[a0,a1,a2], ...]`.
+        #[arg(long)]
+        actions: PathBuf,
+    },
+    /// Draw the grid (after the actions, if given) as ASCII on stdout and optionally as PNG.
+    Render {
+        #[command(flatten)]
+        start: Start,
+        /// JSON file `[[a0,a1,a2], ...]` to apply before drawing.
+        #[arg(long)]
+        actions: Option<PathBuf>,
+        /// Also write a PNG picture here.
+        #[arg(long)]
+        png: Option<PathBuf>,
+    },
+}
+
+/// Where the episode starts: a seed's layout or a layout file.
+#[derive(Args)]
+#[group(required = true, multiple = false)]
+pub struct Start {
+    /// Generate the layout from this seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Read the layout JSON from this file.
+    #[arg(long)]
+    layout: Option<PathBuf>,
+}
+
+pub fn run(command: TrashCommand) -> Result<()> {
+    let config = TrashGridConfig::default();
+    match command {
+        TrashCommand::Layout { seed } => {
+            println!("{}", TrashLayout::generate(seed, &config).to_json());
+        }
+        TrashCommand::Replay { start, actions } => {
+            let mut env = start_env(&config, &start)?;
+            let actions = read_actions(&actions, env.n_agents())?;
+            let mut out = String::new();
+            push_line(&mut out, &first_line(&env))?;
+            replay(&mut env, &actions, |env, result| {
+                push_line(&mut out, &step_line(env, result))
+            })?;
+            print!("{out}");
+        }
+        TrashCommand::Render {
+            start,
+            actions,
+            png,
+        } => {
+            let mut env = start_env(&config, &start)?;
+            if let Some(path) = actions {
+                let actions = read_actions(&path, env.n_agents())?;
+                replay(&mut env, &actions, |_, _| Ok(()))?;
+            }
+            print!("{}", render::ascii(&env));
+            if let Some(path) = png {
+                write_png(&env, &path)?;
+                eprintln!("wrote {}", path.display());
+            }
+        }
+    }
+    Ok(())
+}
+
+fn start_env(config: &TrashGridConfig, start: &Start) -> Result<TrashGrid> {
+    let mut env = TrashGrid::new(config.clone()).context("building the Trash-Grid")?;
+    match (&start.seed, &start.layout) {
+        (Some(seed), _) => env.reset_in_place(*seed),
+        (None, Some(path)) => {
+            let text = fs::read_to_string(path)
+                .with_context(|| format!("reading the layout file {}", path.display()))?;
+            let layout = TrashLayout::from_json(&text, config)
+                .with_context(|| format!("layout file {}", path.display()))?;
+            env.reset_with_layout(&layout)
+                .with_context(|| format!("layout file {}", path.display()))?;
+        }
+        (None, None) => bail!("give --seed S or --layout FILE"),
+    }
+    Ok(env)
+}
+
+/// Reads and checks an action file: every step has one action per agent, each in 0..=5.
+fn read_actions(path: &Path, n_agents: usize) -> Result<Vec<Vec<Action>>> {
+    let text = fs::read_to_string(path)
+        .with_context(|| format!("reading the actions file {}", path.display()))?;
+    let raw: Vec<Vec<i64>> = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "actions file {}: expected JSON [[a0,a1,...], ...] with integer actions",
+            path.display()
+        )
+    })?;
+    raw.iter()
+        .enumerate()
+        .map(|(k, step)| {
+            if step.len() != n_agents {
+                bail!(
+                    "actions file {}: step {} (entry {k}) has {} actions, expected {n_agents} (one per agent)",
+                    path.display(),
+                    k + 1,
+                    step.len()
+                );
+            }
+            step.iter()
+                .enumerate()
+                .map(|(agent, &a)| match Action::try_from(a) {
+                    Ok(a) if usize::from(a) < N_ACTIONS => Ok(a),
+                    _ => bail!(
+                        "actions file {}: step {} (entry {k}), agent {agent}: action {a} is outside 0..={}",
+                        path.display(),
+                        k + 1,
+                        N_ACTIONS - 1
+                    ),
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// The outcome of one replayed step.
+struct Stepped {
+    rewards: Vec<f32>,
+    terminated: bool,
+    truncated: bool,
+    achieved: Vec<u8>,
+}
+
+/// Steps through `actions` until they run out or the episode ends, calling `each` per step.
+fn replay(
+    env: &mut TrashGrid,
+    actions: &[Vec<Action>],
+    mut each: impl FnMut(&TrashGrid, &Stepped) -> Result<()>,
+) -> Result<()> {
+    for (k, joint) in actions.iter().enumerate() {
+        let result = env
+            .step(joint)
+            .with_context(|| format!("step {} (actions entry {k})", k + 1))?;
+        let stepped = Stepped {
+            rewards: result.rewards,
+            terminated: result.terminated[0],
+            truncated: result.truncated[0],
+            achieved: result.infos.iter().map(StepInfo::achieved).collect(),
+        };
+        each(env, &stepped)?;
+        if stepped.terminated || stepped.truncated {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// Observations and states are integers (SPEC §2.1 rule 7) and are printed as such.
+fn ints(v: &[f32]) -> Vec<i32> {
+    v.iter().map(|&x| x as i32).collect()
+}
+
+#[derive(Serialize)]
+struct FirstLine {
+    t: u32,
+    obs: Vec<Vec<i32>>,
+    state: Vec<i32>,
+}
+
+#[derive(Serialize)]
+struct StepLine<'a> {
+    t: u32,
+    obs: Vec<Vec<i32>>,
+    rewards: &'a [f32],
+    terminated: bool,
+    truncated: bool,
+    achieved: &'a [u8],
+    state: Vec<i32>,
+}
+
+fn first_line(env: &TrashGrid) -> FirstLine {
+    FirstLine {
+        t: env.step_count(),
+        obs: env.observations().iter().map(|o| ints(o)).collect(),
+        state: ints(&env.state()),
+    }
+}
+
+fn step_line<'a>(env: &TrashGrid, s: &'a Stepped) -> StepLine<'a> {
+    StepLine {
+        t: env.step_count(),
+        obs: env.observations().iter().map(|o| ints(o)).collect(),
+        rewards: &s.rewards,
+        terminated: s.terminated,
+        truncated: s.truncated,
+        achieved: &s.achieved,
+        state: ints(&env.state()),
+    }
+}
+
+fn push_line(out: &mut String, line: &impl Serialize) -> Result<()> {
+    out.push_str(&serde_json::to_string(line).context("encoding a JSON line")?);
+    out.push('\n');
+    Ok(())
+}
+
+/// Writes the PNG next to its destination first, then renames, so a failure leaves no half file.
+fn write_png(env: &TrashGrid, path: &Path) -> Result<()> {
+    let tmp = path.with_extension("png.tmp");
+    let mut bytes = Vec::new();
+    render::write_png(env, &mut bytes).context("encoding the PNG")?;
+    fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    fs::rename(&tmp, path)
+        .with_context(|| format!("moving {} to {}", tmp.display(), path.display()))?;
+    Ok(())
+}
