@@ -1,0 +1,4 @@
+//! Flat (non-hierarchical) baselines, one algorithm per file.
+
+pub mod a2c;
+pub mod ppo;

@@ -1,0 +1,577 @@
+//! PPO (Schulman et al. 2017) in the style of CleanRL's `ppo.py`, read top to bottom:
+//! config, networks, rollout, loss, update, training loop.
+//!
+//! Single agent, discrete actions, separate actor and critic MLPs. Differences from CleanRL's
+//! defaults, each deliberate: ReLU instead of tanh (candle's tanh is scalar, SPEC §4.5), running
+//! observation normalisation (MiniGrid's integer codes span 0..10), truncation bootstraps from
+//! the final observation's value instead of being treated as termination.
+//!
+//! [`ppo_update`] (the minibatch epochs over a batch of rows) is reused by GMAH's two levels.
+
+use std::path::Path;
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use candle_nn::VarMap;
+use gmah_env::ParallelEnv;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{load_into_varmap, varmap_tensors, Meta, MODEL_FILE, OPTIM_FILE};
+use crate::core::dist::log_prob_and_entropy;
+use crate::core::nn::{ActorCritic, PolicySpec};
+use crate::core::normalize::RunningMeanStd;
+use crate::core::optim::{linear_lr, Adam, AdamParams};
+use crate::core::rng::{derive, rng_for, RngState};
+use crate::error::{Result, TrainerError};
+use crate::harness::{open_run, RunOpts, RunSummary};
+use crate::logger::{EpisodeWindow, Row};
+use crate::pool::EnvPool;
+use crate::rollout::{collect, Rollout, Timing};
+
+// ------------------------------------------------------------------------------------------
+// Config
+// ------------------------------------------------------------------------------------------
+
+/// PPO hyper-parameters. Defaults are CleanRL `ppo.py`'s (the reference measured on DoorKey in
+/// the issue: 16 envs x 128 steps, 4 epochs, 4 minibatches, 2 x 64 MLP) unless noted.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PpoConfig {
+    /// Environment frames to train for (CleanRL `total_timesteps`; the issue's budget: 1M).
+    pub total_frames: u64,
+    /// Parallel environments (CleanRL `num_envs`: 4; the DoorKey reference run used 16).
+    pub n_envs: usize,
+    /// Steps per env per rollout (CleanRL `num_steps`: 128).
+    pub n_steps: usize,
+    /// Learning rate (CleanRL: 2.5e-4).
+    pub lr: f64,
+    /// Decay the learning rate linearly to 0 (CleanRL `anneal_lr`: true).
+    pub anneal_lr: bool,
+    /// Discount (CleanRL: 0.99).
+    pub gamma: f32,
+    /// GAE lambda (CleanRL: 0.95).
+    pub gae_lambda: f32,
+    /// Minibatches per epoch (CleanRL `num_minibatches`: 4).
+    pub n_minibatches: usize,
+    /// Epochs per update (CleanRL `update_epochs`: 4).
+    pub epochs: usize,
+    /// Normalise advantages per minibatch (CleanRL `norm_adv`: true).
+    pub norm_adv: bool,
+    /// Surrogate clipping coefficient (CleanRL `clip_coef`: 0.2).
+    pub clip_coef: f32,
+    /// Clip the value loss around the old values (CleanRL `clip_vloss`: true).
+    pub clip_vloss: bool,
+    /// Entropy bonus (CleanRL `ent_coef`: 0.01).
+    pub ent_coef: f32,
+    /// Value-loss weight (CleanRL `vf_coef`: 0.5).
+    pub vf_coef: f32,
+    /// Global grad-norm clip (CleanRL `max_grad_norm`: 0.5).
+    pub max_grad_norm: f64,
+    /// Stop the epochs early when the approximate KL exceeds this (CleanRL `target_kl`: None).
+    pub target_kl: Option<f32>,
+    /// Hidden layer sizes (CleanRL: [64, 64]).
+    pub hidden: Vec<usize>,
+    /// Running observation normalisation (ours: true; CleanRL's DoorKey run used raw codes).
+    pub norm_obs: bool,
+    /// Checkpoint every this many updates (and at the end).
+    pub checkpoint_every: u64,
+    /// Episodes averaged in each log row.
+    pub log_window: usize,
+    pub seed: u64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            total_frames: 1_000_000,
+            n_envs: 16,
+            n_steps: 128,
+            lr: 2.5e-4,
+            anneal_lr: true,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            n_minibatches: 4,
+            epochs: 4,
+            norm_adv: true,
+            clip_coef: 0.2,
+            clip_vloss: true,
+            ent_coef: 0.01,
+            vf_coef: 0.5,
+            max_grad_norm: 0.5,
+            target_kl: None,
+            hidden: vec![64, 64],
+            norm_obs: true,
+            checkpoint_every: 25,
+            log_window: 100,
+            seed: 1,
+        }
+    }
+}
+
+impl PpoConfig {
+    /// Frames per update (`n_envs * n_steps`).
+    pub fn batch(&self) -> usize {
+        self.n_envs * self.n_steps
+    }
+
+    /// Number of updates the budget allows (CleanRL `num_iterations`).
+    pub fn n_updates(&self) -> u64 {
+        (self.total_frames / self.batch().max(1) as u64).max(1)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: &str| Err(TrainerError::Config(format!("ppo: {m}")));
+        if self.n_envs == 0 || self.n_steps == 0 {
+            return bad("n_envs and n_steps must be at least 1");
+        }
+        if self.n_minibatches == 0 || self.n_minibatches > self.batch() {
+            return bad("n_minibatches must be in 1..=n_envs*n_steps");
+        }
+        if self.lr.is_nan()
+            || self.lr <= 0.0
+            || self.clip_coef.is_nan()
+            || self.clip_coef <= 0.0
+            || self.epochs == 0
+        {
+            return bad("lr, clip_coef and epochs must be positive");
+        }
+        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
+            return bad("gamma and gae_lambda must be in [0, 1]");
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad("hidden must list at least one non-zero layer size");
+        }
+        Ok(())
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// Loss
+// ------------------------------------------------------------------------------------------
+
+/// The loss terms of one minibatch (host floats, for logging).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LossStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clip_frac: f64,
+}
+
+/// One minibatch, as tensors: `actions [mb] u32`, the rest `[mb] f32`.
+pub struct MiniBatch {
+    pub actions: Tensor,
+    pub old_log_probs: Tensor,
+    pub advantages: Tensor,
+    pub returns: Tensor,
+    pub old_values: Tensor,
+}
+
+/// CleanRL's PPO loss from the network outputs (`logits [mb, n_actions]`, `values [mb]`):
+/// `pg - ent_coef * entropy + vf_coef * v_loss` with the clipped surrogate
+/// `pg = mean(max(-A r, -A clip(r, 1-c, 1+c)))`, `r = exp(logp - old_logp)`, and
+/// `v_loss = 0.5 mean(max((v - R)^2, (old_v + clip(v - old_v, -c, c) - R)^2))` (or the
+/// unclipped square). Advantages are used as given (normalise before).
+pub fn ppo_loss(
+    logits: &Tensor,
+    values: &Tensor,
+    mb: &MiniBatch,
+    cfg: &PpoConfig,
+) -> Result<(Tensor, LossStats)> {
+    let (log_p, entropy) = log_prob_and_entropy(logits, &mb.actions)?;
+    let log_ratio = (log_p - &mb.old_log_probs)?;
+    let ratio = log_ratio.exp()?;
+    let c = cfg.clip_coef as f64;
+    let pg1 = (mb.advantages.neg()? * &ratio)?;
+    let pg2 = (mb.advantages.neg()? * ratio.clamp(1.0 - c, 1.0 + c)?)?;
+    let pg_loss = pg1.maximum(&pg2)?.mean_all()?;
+    let v_unclipped = (values - &mb.returns)?.sqr()?;
+    let v_loss = if cfg.clip_vloss {
+        let delta = (values - &mb.old_values)?.clamp(-c, c)?;
+        let v_clipped = ((&mb.old_values + delta)? - &mb.returns)?.sqr()?;
+        (v_unclipped.maximum(&v_clipped)?.mean_all()? * 0.5)?
+    } else {
+        (v_unclipped.mean_all()? * 0.5)?
+    };
+    let ent = entropy.mean_all()?;
+    let loss = ((&pg_loss - (&ent * cfg.ent_coef as f64)?)? + (&v_loss * cfg.vf_coef as f64)?)?;
+    // Diagnostics, CleanRL's "k3" estimator of KL(old || new) and the clipped fraction.
+    let ratio_h = ratio.to_vec1::<f32>()?;
+    let logr_h = log_ratio.to_vec1::<f32>()?;
+    let n = ratio_h.len().max(1) as f64;
+    let approx_kl = ratio_h
+        .iter()
+        .zip(&logr_h)
+        .map(|(&r, &l)| ((r - 1.0) - l) as f64)
+        .sum::<f64>()
+        / n;
+    let clip_frac = ratio_h
+        .iter()
+        .filter(|&&r| ((r - 1.0).abs() as f64) > c)
+        .count() as f64
+        / n;
+    let stats = LossStats {
+        policy_loss: pg_loss.to_scalar::<f32>()? as f64,
+        value_loss: v_loss.to_scalar::<f32>()? as f64,
+        entropy: ent.to_scalar::<f32>()? as f64,
+        approx_kl,
+        clip_frac,
+    };
+    Ok((loss, stats))
+}
+
+// ------------------------------------------------------------------------------------------
+// Update
+// ------------------------------------------------------------------------------------------
+
+/// Normalises `adv` in place (`(a - mean) / (std + 1e-8)`, unbiased std as `torch.std`).
+pub fn normalize_advantages(adv: &mut [f32]) {
+    let n = adv.len();
+    if n < 2 {
+        return;
+    }
+    let mean = adv.iter().map(|&a| a as f64).sum::<f64>() / n as f64;
+    let var = adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+    let std = var.sqrt();
+    adv.iter_mut()
+        .for_each(|a| *a = ((*a as f64 - mean) / (std + 1e-8)) as f32);
+}
+
+/// `epochs` passes of shuffled minibatches over the rollout's rows (CleanRL's update loop).
+/// Returns the mean loss statistics of the last epoch.
+pub fn ppo_update(
+    net: &ActorCritic,
+    opt: &mut Adam,
+    ro: &Rollout,
+    cfg: &PpoConfig,
+    lr: f64,
+    rng: &mut ChaCha8Rng,
+) -> Result<LossStats> {
+    let n = ro.len();
+    let w = ro.input_dim;
+    let mb_size = (n / cfg.n_minibatches.max(1)).max(1);
+    let mut idx: Vec<usize> = (0..n).collect();
+    let mut last = LossStats::default();
+    let dev = Device::Cpu;
+    let mut rows = Vec::with_capacity(mb_size * w);
+    for _epoch in 0..cfg.epochs {
+        idx.shuffle(rng);
+        let mut sum = LossStats::default();
+        let mut count = 0.0;
+        for chunk in idx.chunks(mb_size) {
+            let m = chunk.len();
+            rows.clear();
+            for &i in chunk {
+                rows.extend_from_slice(&ro.inputs[i * w..(i + 1) * w]);
+            }
+            let pick = |v: &[f32]| chunk.iter().map(|&i| v[i]).collect::<Vec<f32>>();
+            let mut adv = pick(&ro.advantages);
+            if cfg.norm_adv {
+                normalize_advantages(&mut adv);
+            }
+            let mb = MiniBatch {
+                actions: Tensor::from_vec(
+                    chunk.iter().map(|&i| ro.actions[i]).collect::<Vec<u32>>(),
+                    m,
+                    &dev,
+                )?,
+                old_log_probs: Tensor::from_vec(pick(&ro.log_probs), m, &dev)?,
+                advantages: Tensor::from_vec(adv, m, &dev)?,
+                returns: Tensor::from_vec(pick(&ro.returns), m, &dev)?,
+                old_values: Tensor::from_vec(pick(&ro.values), m, &dev)?,
+            };
+            let x = Tensor::from_slice(&rows, (m, w), &dev)?; // [mb, input_dim]
+            let (loss, stats) = ppo_loss(&net.logits(&x)?, &net.value(&x)?, &mb, cfg)?;
+            opt.step(&loss.backward()?, lr)?;
+            sum.policy_loss += stats.policy_loss;
+            sum.value_loss += stats.value_loss;
+            sum.entropy += stats.entropy;
+            sum.approx_kl += stats.approx_kl;
+            sum.clip_frac += stats.clip_frac;
+            count += 1.0;
+        }
+        last = LossStats {
+            policy_loss: sum.policy_loss / count,
+            value_loss: sum.value_loss / count,
+            entropy: sum.entropy / count,
+            approx_kl: sum.approx_kl / count,
+            clip_frac: sum.clip_frac / count,
+        };
+        if let Some(kl) = cfg.target_kl {
+            if last.approx_kl > kl as f64 {
+                break;
+            }
+        }
+    }
+    Ok(last)
+}
+
+// ------------------------------------------------------------------------------------------
+// Training loop
+// ------------------------------------------------------------------------------------------
+
+/// A trained (or loaded) flat policy: the network and the observation normaliser.
+pub struct FlatPolicy {
+    pub varmap: VarMap,
+    pub net: ActorCritic,
+    pub norm: Option<RunningMeanStd>,
+}
+
+/// Builds the network for `obs_dim`/`n_actions` and `hidden`, initialised from `seed`.
+pub fn build_policy(
+    obs_dim: usize,
+    n_actions: usize,
+    hidden: &[usize],
+    seed: u64,
+) -> Result<FlatPolicy> {
+    let varmap = VarMap::new();
+    let spec = PolicySpec {
+        obs_dim,
+        n_goals: 0,
+        n_agent_ids: 0,
+        n_actions,
+        hidden: hidden.to_vec(),
+    };
+    let net = ActorCritic::new(&spec, &varmap, &mut rng_for(seed, 0))?;
+    Ok(FlatPolicy {
+        varmap,
+        net,
+        norm: None,
+    })
+}
+
+/// Trains PPO on envs from `make_env` into the run folder `out` (resuming it if it holds a
+/// checkpoint). `env_name` goes into `meta.json`.
+pub fn train<E: ParallelEnv>(
+    cfg: &PpoConfig,
+    env_name: &str,
+    make_env: &dyn Fn() -> Result<E>,
+    out: &Path,
+    opts: &RunOpts,
+) -> Result<RunSummary> {
+    cfg.validate()?;
+    let label = if opts.label.is_empty() {
+        "ppo"
+    } else {
+        &opts.label
+    };
+    let (run, meta, mut log, progress) =
+        open_run(out, cfg, "ppo", opts.quiet, cfg.total_frames, label)?;
+    let envs = (0..cfg.n_envs)
+        .map(|_| make_env())
+        .collect::<Result<Vec<E>>>()?;
+    let spec = envs[0].spec();
+    if spec.n_agents != 1 {
+        return Err(TrainerError::Config(format!(
+            "ppo here is single-agent; the env has {} agents",
+            spec.n_agents
+        )));
+    }
+    let mut pool = EnvPool::new(envs, derive(cfg.seed, &[1]))?;
+    let mut policy = build_policy(spec.observation_dim, spec.n_actions, &cfg.hidden, cfg.seed)?;
+    policy.norm = cfg
+        .norm_obs
+        .then(|| RunningMeanStd::new(spec.observation_dim));
+    let mut opt = Adam::new(
+        &policy.varmap,
+        AdamParams {
+            max_grad_norm: Some(cfg.max_grad_norm),
+            ..Default::default()
+        },
+    )?;
+    let mut rng = rng_for(cfg.seed, 2);
+    let mut window = EpisodeWindow::new(cfg.log_window);
+    let (mut global_step, mut update, mut wall_before) = (0u64, 0u64, 0.0f64);
+    let mut timing = Timing::default();
+
+    if let Some(meta) = &meta {
+        // Resume: weights, optimiser, normaliser, RNG, env positions, counters.
+        let model = run.load_checked(MODEL_FILE, meta)?;
+        load_into_varmap(&policy.varmap, &model, &run.file(MODEL_FILE), false)?;
+        let optim = run.load_checked(OPTIM_FILE, meta)?;
+        opt.load_state(&optim, &run.file(OPTIM_FILE))?;
+        opt.step_t = meta.optimizer_step;
+        policy.norm = meta.obs_norm.clone();
+        rng = meta.rng.restore().ok_or_else(|| TrainerError::BadRun {
+            path: run.file(crate::checkpoint::META_FILE),
+            msg: "unreadable rng.word_pos".into(),
+        })?;
+        if let Some(ps) = &meta.pool {
+            pool.restore(ps)?;
+        }
+        window.extend(&meta.recent);
+        global_step = meta.global_step;
+        update = meta.update;
+        wall_before = meta.wall_time_s;
+        if let Ok(t) = serde_json::from_value::<Timing>(meta.extra["timing"].clone()) {
+            timing = t;
+        }
+    }
+
+    let n_updates = cfg.n_updates();
+    let start = Instant::now();
+    let save = |update: u64,
+                global_step: u64,
+                finished: bool,
+                rng: &ChaCha8Rng,
+                opt: &Adam,
+                policy: &FlatPolicy,
+                pool: &EnvPool<E>,
+                window: &EpisodeWindow,
+                timing: &Timing|
+     -> Result<()> {
+        let meta = Meta {
+            algorithm: "ppo".into(),
+            env: env_name.into(),
+            global_step,
+            update,
+            seed: cfg.seed,
+            obs_norm: policy.norm.clone(),
+            optimizer_step: opt.step_t,
+            rng: RngState::of(rng),
+            pool: Some(pool.state()),
+            wall_time_s: wall_before + start.elapsed().as_secs_f64(),
+            finished,
+            recent: window.episodes(),
+            extra: serde_json::json!({ "timing": timing, "obs_dim": policy.net.spec.obs_dim,
+                                        "n_actions": policy.net.spec.n_actions,
+                                        "hidden": cfg.hidden }),
+        };
+        run.save(
+            &varmap_tensors(&[&policy.varmap]),
+            Some(&opt.state_tensors()?),
+            &meta,
+        )
+    };
+
+    let mut last_row = Row::default();
+    while update < n_updates {
+        if opts.stop_after_updates.is_some_and(|s| update >= s) {
+            break;
+        }
+        let t_update = Instant::now();
+        let lr = linear_lr(cfg.lr, update, n_updates, cfg.anneal_lr);
+        let ro = collect(
+            &mut pool,
+            &policy.net,
+            &mut policy.norm,
+            &mut rng,
+            cfg.n_steps,
+            cfg.gamma,
+            cfg.gae_lambda,
+            &mut window,
+            &mut timing,
+        )?;
+        let t0 = Instant::now();
+        let stats = ppo_update(&policy.net, &mut opt, &ro, cfg, lr, &mut rng)?;
+        timing.update += t0.elapsed().as_secs_f64();
+        update += 1;
+        global_step += ro.len() as u64;
+        let (ret, len, succ) = window.stats();
+        last_row = Row {
+            global_step,
+            episodic_return: ret,
+            episodic_length: len,
+            success_rate: succ,
+            value_loss: stats.value_loss,
+            policy_loss: stats.policy_loss,
+            entropy: stats.entropy,
+            approx_kl: stats.approx_kl,
+            learning_rate: lr,
+            steps_per_s: ro.len() as f64 / t_update.elapsed().as_secs_f64(),
+        };
+        log.write(&last_row)?;
+        progress.update(&last_row);
+        let done = update >= n_updates;
+        if update % cfg.checkpoint_every.max(1) == 0 || done {
+            let t0 = Instant::now();
+            save(
+                update,
+                global_step,
+                done,
+                &rng,
+                &opt,
+                &policy,
+                &pool,
+                &window,
+                &timing,
+            )?;
+            timing.other += t0.elapsed().as_secs_f64();
+        }
+    }
+    if opts.stop_after_updates.is_some() && update < n_updates {
+        save(
+            update,
+            global_step,
+            false,
+            &rng,
+            &opt,
+            &policy,
+            &pool,
+            &window,
+            &timing,
+        )?;
+    }
+    progress.finish();
+    let wall = wall_before + start.elapsed().as_secs_f64();
+    let (ret, _, succ) = window.stats();
+    let _ = last_row;
+    Ok(RunSummary {
+        global_step,
+        updates: update,
+        final_return: ret,
+        final_success_rate: succ,
+        wall_time_s: wall,
+        frames_per_s: global_step as f64 / wall.max(1e-9),
+        timing,
+        finished: update >= n_updates,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // Two samples, two actions, clip 0.2, ent 0.01, vf 0.5, no advantage normalisation:
+    // row 0: logits [0, 0], a = 0: logp = ln 0.5, old = ln 0.25 -> ratio 2, A = 1:
+    //        max(-2, -1.2) = -1.2
+    // row 1: logits [ln 3, 0], a = 1: logp = ln 0.25, old = ln 0.5 -> ratio 0.5, A = -1:
+    //        max(0.5, 0.8) = 0.8                               => pg = (-1.2 + 0.8)/2 = -0.2
+    // v = [0.5, 2], R = [1, 1], old v = [0.4, 1]: row 0 max(0.25, (0.5-1)^2 = 0.25) = 0.25;
+    //        row 1 max(1, (1.2-1)^2 = 0.04) = 1               => v_loss = 0.5 * 0.625 = 0.3125
+    // entropy: ln 2 = 0.693147 and -(0.75 ln 0.75 + 0.25 ln 0.25) = 0.562335 => mean 0.627741
+    // loss = -0.2 - 0.01 * 0.627741 + 0.5 * 0.3125 = -0.05002741
+    // approx_kl = mean((2-1) - ln 2, (0.5-1) - ln 0.5) = mean(0.306853, 0.193147) = 0.25
+    #[test]
+    fn loss_matches_hand_computation() {
+        let dev = Device::Cpu;
+        let logits = Tensor::new(&[[0.0f32, 0.0], [3f32.ln(), 0.0]], &dev).unwrap();
+        let values = Tensor::new(&[0.5f32, 2.0], &dev).unwrap();
+        let mb = MiniBatch {
+            actions: Tensor::new(&[0u32, 1], &dev).unwrap(),
+            old_log_probs: Tensor::new(&[0.25f32.ln(), 0.5f32.ln()], &dev).unwrap(),
+            advantages: Tensor::new(&[1.0f32, -1.0], &dev).unwrap(),
+            returns: Tensor::new(&[1.0f32, 1.0], &dev).unwrap(),
+            old_values: Tensor::new(&[0.4f32, 1.0], &dev).unwrap(),
+        };
+        let (loss, s) = ppo_loss(&logits, &values, &mb, &PpoConfig::default()).unwrap();
+        let loss = loss.to_scalar::<f32>().unwrap() as f64;
+        assert!((loss + 0.050_027_41).abs() < 1e-5, "{loss}");
+        assert!((s.policy_loss + 0.2).abs() < 1e-6);
+        assert!((s.value_loss - 0.3125).abs() < 1e-6);
+        assert!((s.entropy - 0.627_741).abs() < 1e-5);
+        assert!((s.approx_kl - 0.25).abs() < 1e-5);
+        assert_eq!(s.clip_frac, 1.0);
+    }
+
+    #[test]
+    fn advantage_normalisation_uses_unbiased_std() {
+        // [1, 2, 3]: mean 2, unbiased std 1 -> [-1, 0, 1].
+        let mut a = [1.0, 2.0, 3.0];
+        normalize_advantages(&mut a);
+        assert!((a[0] + 1.0).abs() < 1e-6 && a[1].abs() < 1e-6 && (a[2] - 1.0).abs() < 1e-6);
+    }
+}

@@ -1,0 +1,332 @@
+//! Run folders and checkpoints. A run folder holds:
+//!
+//! | file | content |
+//! |---|---|
+//! | `config.json` | the resolved configuration of the run |
+//! | `model.safetensors` | every network parameter, by its stable name (`actor.0.weight`, ...) |
+//! | `optimizer.safetensors` | Adam moments (`<param>.m`, `<param>.v`) |
+//! | `meta.json` | [`Meta`]: algorithm, env, step counts, seed, observation normaliser, optimiser step, RNG and env-pool positions |
+//! | `metrics.csv` | one row per update (see `logger`) |
+//!
+//! Every file is written atomically (temp file, fsync, rename). `meta.json` is written last and
+//! the safetensors files carry the checkpoint's `global_step` in their metadata, so a run killed
+//! between two writes is detected instead of resumed from mixed states.
+
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use candle_nn::VarMap;
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+
+use crate::core::normalize::RunningMeanStd;
+use crate::core::rng::RngState;
+use crate::error::{Result, TrainerError};
+use crate::pool::PoolState;
+
+pub const MODEL_FILE: &str = "model.safetensors";
+pub const OPTIM_FILE: &str = "optimizer.safetensors";
+pub const META_FILE: &str = "meta.json";
+pub const CONFIG_FILE: &str = "config.json";
+pub const METRICS_FILE: &str = "metrics.csv";
+
+/// Everything besides tensors that a resumed run needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Meta {
+    /// `ppo`, `a2c`, `gmah-low`, `gmah-high`.
+    pub algorithm: String,
+    /// `doorkey`, `trash-grid`.
+    pub env: String,
+    /// Environment frames consumed so far (agent steps of the trained level).
+    pub global_step: u64,
+    /// Updates done so far.
+    pub update: u64,
+    pub seed: u64,
+    pub obs_norm: Option<RunningMeanStd>,
+    /// Adam's step counter.
+    pub optimizer_step: u64,
+    /// The training RNG (action sampling, minibatch shuffles).
+    pub rng: RngState,
+    /// Where every training env is mid-episode.
+    pub pool: Option<PoolState>,
+    /// Wall-clock seconds of training so far (summed over resumes).
+    pub wall_time_s: f64,
+    /// Whether training reached its frame budget.
+    pub finished: bool,
+    /// The episodes in the logging window (so logged averages continue identically too).
+    #[serde(default)]
+    pub recent: Vec<crate::pool::Episode>,
+    /// Algorithm-specific state (e.g. GMAH's per-env subgoal bookkeeping).
+    #[serde(default)]
+    pub extra: serde_json::Value,
+}
+
+/// Writes `bytes` to `path` atomically.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension(format!(
+        "{}.tmp",
+        path.extension().and_then(|e| e.to_str()).unwrap_or("")
+    ));
+    let mut f = std::fs::File::create(&tmp).map_err(|e| TrainerError::io(&tmp, e))?;
+    f.write_all(bytes).map_err(|e| TrainerError::io(&tmp, e))?;
+    f.sync_all().map_err(|e| TrainerError::io(&tmp, e))?;
+    drop(f);
+    std::fs::rename(&tmp, path).map_err(|e| TrainerError::io(path, e))
+}
+
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let s = serde_json::to_vec_pretty(value).map_err(|e| TrainerError::Json {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    write_atomic(path, &s)
+}
+
+pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
+    let s = std::fs::read(path).map_err(|e| TrainerError::io(path, e))?;
+    serde_json::from_slice(&s).map_err(|e| TrainerError::Json {
+        path: path.to_path_buf(),
+        source: e,
+    })
+}
+
+/// Saves named tensors with string metadata, atomically.
+pub fn save_tensors(
+    path: &Path,
+    tensors: &HashMap<String, Tensor>,
+    metadata: HashMap<String, String>,
+) -> Result<()> {
+    let mut sorted: Vec<(&String, &Tensor)> = tensors.iter().collect();
+    sorted.sort_by(|a, b| a.0.cmp(b.0));
+    let bytes = safetensors::serialize(sorted, Some(metadata)).map_err(|e| {
+        TrainerError::CorruptCheckpoint {
+            path: path.to_path_buf(),
+            msg: format!("cannot serialise: {e}"),
+        }
+    })?;
+    write_atomic(path, &bytes)
+}
+
+/// Loads every tensor of a safetensors file and its metadata; a truncated or garbled file is a
+/// [`TrainerError::CorruptCheckpoint`] naming it.
+pub fn load_tensors(path: &Path) -> Result<(HashMap<String, Tensor>, HashMap<String, String>)> {
+    let bytes = std::fs::read(path).map_err(|e| TrainerError::io(path, e))?;
+    let corrupt = |msg: String| TrainerError::CorruptCheckpoint {
+        path: path.to_path_buf(),
+        msg,
+    };
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| corrupt(e.to_string()))?;
+    let (_, header) =
+        safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| corrupt(e.to_string()))?;
+    let metadata = header.metadata().clone().unwrap_or_default();
+    let mut out = HashMap::new();
+    for (name, view) in st.tensors() {
+        if view.dtype() != safetensors::Dtype::F32 {
+            return Err(corrupt(format!(
+                "tensor `{name}` is {:?}, expected F32",
+                view.dtype()
+            )));
+        }
+        let t = candle_core::safetensors::Load::load(&view, &Device::Cpu)
+            .map_err(|e| corrupt(format!("tensor `{name}`: {e}")))?;
+        out.insert(name, t);
+    }
+    Ok((out, metadata))
+}
+
+/// Every parameter of `varmaps` (names must not collide) as one map, for [`save_tensors`].
+pub fn varmap_tensors(varmaps: &[&VarMap]) -> HashMap<String, Tensor> {
+    let mut out = HashMap::new();
+    for vm in varmaps {
+        let data = vm.data().lock().expect("var map lock poisoned");
+        for (k, v) in data.iter() {
+            out.insert(k.clone(), v.as_tensor().clone());
+        }
+    }
+    out
+}
+
+/// Copies `tensors` (loaded from `path`) into `varmap`: every parameter must be present with
+/// the right shape. Tensors outside `varmap` are ignored only if `allow_extra`.
+pub fn load_into_varmap(
+    varmap: &VarMap,
+    tensors: &HashMap<String, Tensor>,
+    path: &Path,
+    allow_extra: bool,
+) -> Result<()> {
+    let data = varmap.data().lock().expect("var map lock poisoned");
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for name in names {
+        let var = &data[name];
+        let t = tensors
+            .get(name.as_str())
+            .ok_or_else(|| TrainerError::MissingTensor {
+                path: path.to_path_buf(),
+                tensor: name.clone(),
+            })?;
+        if t.dims() != var.dims() {
+            return Err(TrainerError::WrongShape {
+                path: path.to_path_buf(),
+                tensor: name.clone(),
+                expected: var.dims().to_vec(),
+                found: t.dims().to_vec(),
+            });
+        }
+        var.set(t)?;
+    }
+    if !allow_extra {
+        let mut extra: Vec<&String> = tensors.keys().filter(|k| !data.contains_key(*k)).collect();
+        extra.sort();
+        if let Some(name) = extra.first() {
+            return Err(TrainerError::UnexpectedTensor {
+                path: path.to_path_buf(),
+                tensor: (*name).clone(),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// A run folder.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    pub path: PathBuf,
+}
+
+impl RunDir {
+    /// Creates the folder if needed.
+    pub fn create(path: &Path) -> Result<Self> {
+        std::fs::create_dir_all(path).map_err(|e| TrainerError::io(path, e))?;
+        Ok(RunDir {
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// An existing run folder.
+    pub fn open(path: &Path) -> Result<Self> {
+        if !path.join(META_FILE).is_file() {
+            return Err(TrainerError::BadRun {
+                path: path.to_path_buf(),
+                msg: format!("not a run folder with a checkpoint (no {META_FILE})"),
+            });
+        }
+        Ok(RunDir {
+            path: path.to_path_buf(),
+        })
+    }
+
+    pub fn file(&self, name: &str) -> PathBuf {
+        self.path.join(name)
+    }
+
+    /// Whether the folder holds a checkpoint to resume from.
+    pub fn has_checkpoint(&self) -> bool {
+        self.file(META_FILE).is_file()
+    }
+
+    /// Writes a whole checkpoint: tensors first, `meta.json` last.
+    pub fn save(
+        &self,
+        model: &HashMap<String, Tensor>,
+        optimizer: Option<&HashMap<String, Tensor>>,
+        meta: &Meta,
+    ) -> Result<()> {
+        let md = || {
+            HashMap::from([
+                ("global_step".to_string(), meta.global_step.to_string()),
+                ("algorithm".to_string(), meta.algorithm.clone()),
+            ])
+        };
+        save_tensors(&self.file(MODEL_FILE), model, md())?;
+        if let Some(opt) = optimizer {
+            save_tensors(&self.file(OPTIM_FILE), opt, md())?;
+        }
+        write_json(&self.file(META_FILE), meta)
+    }
+
+    pub fn meta(&self) -> Result<Meta> {
+        read_json(&self.file(META_FILE))
+    }
+
+    /// Loads a tensor file of this checkpoint and checks it belongs to `meta`'s step.
+    pub fn load_checked(&self, name: &str, meta: &Meta) -> Result<HashMap<String, Tensor>> {
+        let path = self.file(name);
+        let (tensors, md) = load_tensors(&path)?;
+        let step = md.get("global_step").cloned().unwrap_or_default();
+        if step != meta.global_step.to_string() {
+            return Err(TrainerError::BadRun {
+                path,
+                msg: format!(
+                    "written at step {step:?} but {META_FILE} is at step {} (the run was killed \
+                     while saving; delete the folder or restore a backup)",
+                    meta.global_step
+                ),
+            });
+        }
+        Ok(tensors)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_nn::VarBuilder;
+
+    fn tmpdir(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("gmah-ckpt-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn varmap(out: usize) -> VarMap {
+        let vm = VarMap::new();
+        let vb = VarBuilder::from_varmap(&vm, candle_core::DType::F32, &Device::Cpu);
+        vb.pp("actor")
+            .get_with_hints((out, 3), "weight", candle_nn::Init::Const(0.5))
+            .unwrap();
+        vm
+    }
+
+    #[test]
+    fn tensors_round_trip_and_errors_name_file_and_tensor() {
+        let d = tmpdir("rt");
+        let p = d.join("m.safetensors");
+        let vm = varmap(2);
+        save_tensors(&p, &varmap_tensors(&[&vm]), HashMap::new()).unwrap();
+        let (t, _) = load_tensors(&p).unwrap();
+        let vm2 = varmap(2);
+        vm2.data().lock().unwrap()["actor.weight"]
+            .set(&Tensor::zeros((2, 3), candle_core::DType::F32, &Device::Cpu).unwrap())
+            .unwrap();
+        load_into_varmap(&vm2, &t, &p, false).unwrap();
+        let w = vm2.data().lock().unwrap()["actor.weight"]
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        assert_eq!(w, vec![0.5; 6]);
+
+        let wrong = varmap(4);
+        let e = load_into_varmap(&wrong, &t, &p, false)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("m.safetensors") && e.contains("actor.weight"),
+            "{e}"
+        );
+        assert!(e.contains("[4, 3]") && e.contains("[2, 3]"), "{e}");
+
+        let bytes = std::fs::read(&p).unwrap();
+        std::fs::write(&p, &bytes[..bytes.len() - 5]).unwrap();
+        let e = load_tensors(&p).unwrap_err().to_string();
+        assert!(e.contains("m.safetensors") && e.contains("corrupt"), "{e}");
+        std::fs::write(&p, b"garbage").unwrap();
+        assert!(matches!(
+            load_tensors(&p),
+            Err(TrainerError::CorruptCheckpoint { .. })
+        ));
+    }
+}
