@@ -14,6 +14,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
+use gmah_env::doorkey::{DoorKey, DoorKeyConfig};
 use gmah_env::trash_grid::{TrashGrid, TrashGridConfig};
 use gmah_env::vec_env::{splitmix64, VecEnv};
 use gmah_env::{Action, ParallelEnv};
@@ -64,10 +65,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
         BenchEnv::Trash => bench(&args, "trash", || {
             TrashGrid::new(TrashGridConfig::default()).context("building Trash-Grid")
         })?,
-        // DoorKey hook: replace with `bench(&args, "doorkey", || DoorKey::new(..).context(..))?`.
-        BenchEnv::Doorkey => {
-            bail!("--env doorkey: the DoorKey environment (gmah_env::doorkey) is not available yet")
-        }
+        BenchEnv::Doorkey => bench(&args, "doorkey", || {
+            DoorKey::new(DoorKeyConfig::default()).context("building DoorKey")
+        })?,
     };
     println!("{}", serde_json::to_string(&report)?);
     Ok(())
