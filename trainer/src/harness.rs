@@ -20,6 +20,8 @@ pub struct RunOpts {
     pub stop_after_updates: Option<u64>,
     /// Progress-bar label.
     pub label: String,
+    /// The environment's configuration, stored in `meta.json` (`extra.env_config`) for eval.
+    pub env_config: serde_json::Value,
 }
 
 /// What a finished (or stopped) run reports.

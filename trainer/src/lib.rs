@@ -9,8 +9,10 @@
 
 pub mod algos;
 pub mod checkpoint;
+pub mod cli;
 pub mod core;
 pub mod error;
+pub mod eval;
 pub mod harness;
 pub mod logger;
 pub mod pool;

@@ -224,7 +224,8 @@ pub fn train<E: ParallelEnv>(
             recent: window.episodes(),
             extra: serde_json::json!({ "timing": timing, "obs_dim": policy.net.spec.obs_dim,
                                         "n_actions": policy.net.spec.n_actions,
-                                        "hidden": cfg.hidden }),
+                                        "hidden": cfg.hidden,
+                                        "env_config": opts.env_config }),
         };
         run.save(
             &varmap_tensors(&[&policy.varmap]),

@@ -343,6 +343,28 @@ pub fn build_policy(
     })
 }
 
+/// Loads the flat policy (PPO or A2C) of a run folder's last checkpoint.
+pub fn load_flat_policy(run: &crate::checkpoint::RunDir) -> Result<(FlatPolicy, Meta)> {
+    let meta = run.meta()?;
+    let bad = |msg: &str| TrainerError::BadRun {
+        path: run.file(crate::checkpoint::META_FILE),
+        msg: msg.to_string(),
+    };
+    let obs_dim = meta.extra["obs_dim"]
+        .as_u64()
+        .ok_or_else(|| bad("extra.obs_dim missing"))?;
+    let n_actions = meta.extra["n_actions"]
+        .as_u64()
+        .ok_or_else(|| bad("extra.n_actions missing"))?;
+    let hidden: Vec<usize> = serde_json::from_value(meta.extra["hidden"].clone())
+        .map_err(|_| bad("extra.hidden missing"))?;
+    let mut policy = build_policy(obs_dim as usize, n_actions as usize, &hidden, 0)?;
+    let model = run.load_checked(MODEL_FILE, &meta)?;
+    load_into_varmap(&policy.varmap, &model, &run.file(MODEL_FILE), false)?;
+    policy.norm = meta.obs_norm.clone();
+    Ok((policy, meta))
+}
+
 /// Trains PPO on envs from `make_env` into the run folder `out` (resuming it if it holds a
 /// checkpoint). `env_name` goes into `meta.json`.
 pub fn train<E: ParallelEnv>(
@@ -438,7 +460,8 @@ pub fn train<E: ParallelEnv>(
             recent: window.episodes(),
             extra: serde_json::json!({ "timing": timing, "obs_dim": policy.net.spec.obs_dim,
                                         "n_actions": policy.net.spec.n_actions,
-                                        "hidden": cfg.hidden }),
+                                        "hidden": cfg.hidden,
+                                        "env_config": opts.env_config }),
         };
         run.save(
             &varmap_tensors(&[&policy.varmap]),

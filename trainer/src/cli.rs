@@ -1,0 +1,214 @@
+//! The `gmah-train` command line: argument types (clap) and [`run`], which the thin binary calls.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use clap::{Parser, Subcommand, ValueEnum};
+use gmah_env::doorkey::{DoorKey, DoorKeyConfig};
+use serde::de::DeserializeOwned;
+
+use crate::algos::{a2c, ppo};
+use crate::checkpoint::RunDir;
+use crate::core::rng::rng_for;
+use crate::eval::{evaluate, report, FlatController};
+use crate::harness::RunOpts;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "gmah-train",
+    about = "Train and evaluate GMAH and its baselines"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum DoorKeyAlgo {
+    /// GMAH's goal-conditioned low level.
+    Low,
+    /// GMAH's high level over the subgoal set (needs --low).
+    High,
+    Ppo,
+    A2c,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Train on DoorKey (resumes automatically when --out holds a checkpoint).
+    Doorkey {
+        algo: DoorKeyAlgo,
+        /// JSON file with (some of) the algorithm's config fields.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Frame budget (overrides the config's `total_frames`).
+        #[arg(long)]
+        frames: Option<u64>,
+        #[arg(long)]
+        seed: Option<u64>,
+        /// DoorKey horizon T (default 256).
+        #[arg(long, default_value_t = 256)]
+        max_steps: u32,
+        /// For `high`: the low-level run folder.
+        #[arg(long)]
+        low: Option<PathBuf>,
+        /// For `high`: GMAH-no (no adaptive trigger).
+        #[arg(long)]
+        no_adapt: bool,
+        #[arg(long)]
+        quiet: bool,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Evaluate a run folder's policy on fresh episodes.
+    Eval {
+        #[arg(long)]
+        run: PathBuf,
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        /// Argmax actions instead of sampling.
+        #[arg(long)]
+        greedy: bool,
+        #[arg(long, default_value_t = 12345)]
+        seed: u64,
+        /// Print the report as JSON (keys: see `gmah_trainer::eval`).
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn load_config<C: DeserializeOwned + Default>(path: &Option<PathBuf>) -> anyhow::Result<C> {
+    match path {
+        None => Ok(C::default()),
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            serde_json::from_str(&text).with_context(|| format!("parsing config {}", p.display()))
+        }
+    }
+}
+
+/// DoorKey factory for a horizon.
+pub fn doorkey_factory(max_steps: u32) -> impl Fn() -> crate::Result<DoorKey> {
+    move || {
+        Ok(DoorKey::new(DoorKeyConfig {
+            max_steps,
+            ..DoorKeyConfig::default()
+        })?)
+    }
+}
+
+fn opts(quiet: bool, label: &str, env: &DoorKeyConfig) -> RunOpts {
+    RunOpts {
+        quiet,
+        stop_after_updates: None,
+        label: label.into(),
+        env_config: serde_json::to_value(env).unwrap_or_default(),
+    }
+}
+
+/// Runs one command.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Doorkey {
+            algo,
+            config,
+            frames,
+            seed,
+            max_steps,
+            low,
+            no_adapt,
+            quiet,
+            out,
+        } => {
+            let env_cfg = DoorKeyConfig {
+                max_steps,
+                ..DoorKeyConfig::default()
+            };
+            env_cfg.validate().context("--max-steps")?;
+            let make = doorkey_factory(max_steps);
+            let summary = match algo {
+                DoorKeyAlgo::Ppo => {
+                    let mut c: ppo::PpoConfig = load_config(&config)?;
+                    frames.inspect(|&f| c.total_frames = f);
+                    seed.inspect(|&s| c.seed = s);
+                    ppo::train(&c, "doorkey", &make, &out, &opts(quiet, "ppo", &env_cfg))
+                }
+                DoorKeyAlgo::A2c => {
+                    let mut c: a2c::A2cConfig = load_config(&config)?;
+                    frames.inspect(|&f| c.total_frames = f);
+                    seed.inspect(|&s| c.seed = s);
+                    a2c::train(&c, "doorkey", &make, &out, &opts(quiet, "a2c", &env_cfg))
+                }
+                DoorKeyAlgo::Low | DoorKeyAlgo::High => {
+                    let _ = (low, no_adapt);
+                    bail!("GMAH levels are not wired into the CLI yet")
+                }
+            }
+            .with_context(|| format!("training into {}", out.display()))?;
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+            Ok(())
+        }
+        Command::Eval {
+            run,
+            episodes,
+            greedy,
+            seed,
+            json,
+        } => {
+            let rep = eval_run(&run, episodes, greedy, seed)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&rep)?);
+            } else {
+                println!(
+                    "{}: {} over {} episodes: mean return {:.4}, median {:.4}, min {:.4}, success {:.1}%, mean length {:.1}",
+                    rep.run, rep.algorithm, rep.episodes, rep.mean_return, rep.median_return,
+                    rep.min_return, 100.0 * rep.success_rate, rep.mean_length
+                );
+            }
+            Ok(())
+        }
+    }
+}
+
+/// Evaluates the policy of a run folder.
+pub fn eval_run(
+    run: &Path,
+    episodes: usize,
+    greedy: bool,
+    seed: u64,
+) -> anyhow::Result<crate::eval::EvalReport> {
+    let dir = RunDir::open(run)?;
+    let meta = dir.meta()?;
+    let env_cfg: DoorKeyConfig = serde_json::from_value(meta.extra["env_config"].clone())
+        .with_context(|| {
+            format!(
+                "{}: extra.env_config",
+                dir.file(crate::checkpoint::META_FILE).display()
+            )
+        })?;
+    if meta.env != "doorkey" {
+        bail!(
+            "{}: env `{}` is not supported by eval yet",
+            run.display(),
+            meta.env
+        );
+    }
+    let mut env = DoorKey::new(env_cfg)?;
+    let (rets, lens, succ) = match meta.algorithm.as_str() {
+        "ppo" | "a2c" => {
+            let (policy, _) = ppo::load_flat_policy(&dir)?;
+            let mut ctrl = FlatController::new(&policy, rng_for(seed, 99), greedy);
+            evaluate(&mut env, &mut ctrl, episodes, seed)?
+        }
+        other => bail!("{}: cannot evaluate algorithm `{other}`", run.display()),
+    };
+    Ok(report(
+        &run.display().to_string(),
+        &meta.algorithm,
+        greedy,
+        &rets,
+        &lens,
+        &succ,
+    ))
+}
