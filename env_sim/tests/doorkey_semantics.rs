@@ -628,5 +628,16 @@ fn same_seed_same_trajectory() {
         (out, env.state())
     };
     assert_eq!(run(5), run(5));
+    // reset_in_place(seed) starts from exactly the layout `DoorKeyLayout::generate(seed)` prints.
+    let mut env = DoorKey::new(DoorKeyConfig::default()).expect("default config");
+    for seed in [0, 5, 123_456_789] {
+        env.reset_in_place(seed);
+        let l = DoorKeyLayout::generate(seed, &DoorKeyConfig::default()).expect("valid config");
+        assert_eq!(*env.layout(), l);
+        assert_eq!(
+            (env.agent_pos(), i32::from(env.direction())),
+            (l.agent, l.agent_dir)
+        );
+    }
     assert!((0..50).any(|s| run(s).0[0] != run(5).0[0]));
 }

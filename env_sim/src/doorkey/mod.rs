@@ -27,7 +27,7 @@ mod render;
 mod view;
 
 pub use config::DoorKeyConfig;
-pub use env::{DoorKey, DoorKeyInfo};
+pub use env::{DoorKey, DoorKeyInfo, OBSERVATION_DIM};
 pub use layout::DoorKeyLayout;
 pub use render::{render_ascii, render_png};
 pub use view::{Image, VIEW_SIZE};

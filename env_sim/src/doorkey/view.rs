@@ -40,6 +40,11 @@ pub fn process_vis(cells: &Image) -> VisMask {
     let mut mask = [[false; VIEW_SIZE]; VIEW_SIZE];
     mask[VIEW_SIZE / 2][LAST] = true;
     for j in (0..VIEW_SIZE).rev() {
+        // Rows above `j` are only ever marked from row `j`: once a row has nothing visible, the
+        // rest of the view is hidden (a shortcut that cannot change the result).
+        if !mask.iter().any(|column| column[j]) {
+            break;
+        }
         for i in 0..LAST {
             if !mask[i][j] || !see_behind(cells[i][j]) {
                 continue;
