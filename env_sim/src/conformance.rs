@@ -138,9 +138,12 @@ fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
 
+/// Observations and state as bits, and the action masks, of every agent.
+type Views = (Vec<u32>, Vec<u32>, Vec<bool>);
+
 /// Observation, state and masks of every agent, checking that the writers fill every entry
 /// and ignore the buffer's previous contents.
-fn views<E: ParallelEnv>(env: &E, ctx: &str) -> Result<(Vec<u32>, Vec<u32>, Vec<bool>), String> {
+fn views<E: ParallelEnv>(env: &E, ctx: &str) -> Result<Views, String> {
     let spec = env.spec();
     let mut obs = Vec::with_capacity(spec.n_agents * spec.observation_dim);
     let mut masks = Vec::with_capacity(spec.n_agents * spec.n_actions);

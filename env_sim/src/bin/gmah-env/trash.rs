@@ -3,8 +3,8 @@
 //!
 //! Action files are JSON `[[a0,a1,a2], ...]`, one joint action per step. A replay stops after
 //! the step that terminates or truncates the episode (later actions are ignored) or after the
-//! last given step; an action outside 0..=5 or a step with the wrong number of actions is
-//! refused with a message before anything is printed. `render` applies the actions the same way
+//! last given step; an action outside 0..=5 or a step with the wrong number of actions (before
+//! the end) is refused with a message, and then nothing is printed. `render` applies the actions the same way
 //! and draws the state reached.
 
 use std::fs;
@@ -65,7 +65,7 @@ pub fn run(command: TrashCommand) -> Result<()> {
         }
         TrashCommand::Replay { start, actions } => {
             let mut env = start_env(&config, &start)?;
-            let actions = read_actions(&actions, env.n_agents())?;
+            let actions = read_actions(&actions)?;
             let mut out = String::new();
             push_line(&mut out, &first_line(&env))?;
             replay(&mut env, &actions, |env, result| {
@@ -80,7 +80,7 @@ pub fn run(command: TrashCommand) -> Result<()> {
         } => {
             let mut env = start_env(&config, &start)?;
             if let Some(path) = actions {
-                let actions = read_actions(&path, env.n_agents())?;
+                let actions = read_actions(&path)?;
                 replay(&mut env, &actions, |_, _| Ok(()))?;
             }
             print!("{}", render::ascii(&env));
@@ -110,41 +110,53 @@ fn start_env(config: &TrashGridConfig, start: &Start) -> Result<TrashGrid> {
     Ok(env)
 }
 
-/// Reads and checks an action file: every step has one action per agent, each in 0..=5.
-fn read_actions(path: &Path, n_agents: usize) -> Result<Vec<Vec<Action>>> {
+/// An action file: its path (for messages) and its joint actions, not yet range-checked
+/// (actions after the episode's end are ignored, so they are checked only when used).
+struct ActionFile {
+    path: PathBuf,
+    steps: Vec<Vec<i64>>,
+}
+
+fn read_actions(path: &Path) -> Result<ActionFile> {
     let text = fs::read_to_string(path)
         .with_context(|| format!("reading the actions file {}", path.display()))?;
-    let raw: Vec<Vec<i64>> = serde_json::from_str(&text).with_context(|| {
+    let steps: Vec<Vec<i64>> = serde_json::from_str(&text).with_context(|| {
         format!(
             "actions file {}: expected JSON [[a0,a1,...], ...] with integer actions",
             path.display()
         )
     })?;
-    raw.iter()
-        .enumerate()
-        .map(|(k, step)| {
-            if step.len() != n_agents {
-                bail!(
-                    "actions file {}: step {} (entry {k}) has {} actions, expected {n_agents} (one per agent)",
-                    path.display(),
+    Ok(ActionFile {
+        path: path.to_owned(),
+        steps,
+    })
+}
+
+impl ActionFile {
+    /// Step `k`'s joint action: one action per agent, each in 0..=5.
+    fn joint(&self, k: usize, n_agents: usize) -> Result<Vec<Action>> {
+        let step = &self.steps[k];
+        if step.len() != n_agents {
+            bail!(
+                "actions file {}: step {} (entry {k}) has {} actions, expected {n_agents} (one per agent)",
+                self.path.display(),
+                k + 1,
+                step.len()
+            );
+        }
+        step.iter()
+            .enumerate()
+            .map(|(agent, &a)| match Action::try_from(a) {
+                Ok(a) if usize::from(a) < N_ACTIONS => Ok(a),
+                _ => bail!(
+                    "actions file {}: step {} (entry {k}), agent {agent}: action {a} is outside 0..={}",
+                    self.path.display(),
                     k + 1,
-                    step.len()
-                );
-            }
-            step.iter()
-                .enumerate()
-                .map(|(agent, &a)| match Action::try_from(a) {
-                    Ok(a) if usize::from(a) < N_ACTIONS => Ok(a),
-                    _ => bail!(
-                        "actions file {}: step {} (entry {k}), agent {agent}: action {a} is outside 0..={}",
-                        path.display(),
-                        k + 1,
-                        N_ACTIONS - 1
-                    ),
-                })
-                .collect()
-        })
-        .collect()
+                    N_ACTIONS - 1
+                ),
+            })
+            .collect()
+    }
 }
 
 /// The outcome of one replayed step.
@@ -158,12 +170,13 @@ struct Stepped {
 /// Steps through `actions` until they run out or the episode ends, calling `each` per step.
 fn replay(
     env: &mut TrashGrid,
-    actions: &[Vec<Action>],
+    actions: &ActionFile,
     mut each: impl FnMut(&TrashGrid, &Stepped) -> Result<()>,
 ) -> Result<()> {
-    for (k, joint) in actions.iter().enumerate() {
+    for k in 0..actions.steps.len() {
+        let joint = actions.joint(k, env.n_agents())?;
         let result = env
-            .step(joint)
+            .step(&joint)
             .with_context(|| format!("step {} (actions entry {k})", k + 1))?;
         let stepped = Stepped {
             rewards: result.rewards,
