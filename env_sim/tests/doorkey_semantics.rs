@@ -205,6 +205,12 @@ fn open_doors_close_and_reopen_without_the_key() {
     assert!(info.opened_door && !info.unlocked_door);
     assert_eq!(info.achieved, 0b010);
     assert_eq!(env.cell(4, 3), DO);
+    // Standing in the open doorway with empty hands, the agent's cell reads [1, 0, 0] (MiniGrid
+    // sets it to None, not to the door).
+    step(&mut env, action::FORWARD);
+    assert_eq!(env.agent_pos(), [4, 3]);
+    assert_eq!(env.image()[3][6], E);
+    assert_eq!(env.cell(4, 3), DO, "the door is still there under the agent");
 }
 
 #[test]
