@@ -1,1 +1,19 @@
-//! Placeholder: `gmah_nodes` is being written.
+//! `gmah_nodes`: the ROS 2 node graph of GMAH-ROS on ros2-client and tokio (SPEC 4).
+//!
+//! - [`ros_args`], [`params`]: ROS 2 command lines and params files.
+//! - [`transport`]: domain, loopback-only participant, topic names and per-topic QoS.
+//! - [`node`]: what every node process shares (logger, spinner, inbox, rosout, shutdown).
+//! - [`policy`]: the policies behind traits (`random` now), and the subgoal schedule.
+//! - [`lockstep`]: the per-step protocol state of the sim, robot and coordinator nodes.
+//! - [`launch`]: launch files and the process supervisor of `gmah-launch`.
+//!
+//! Binaries: `sim_node`, `robot_node`, `coordinator_node`, `gmah-launch`.
+
+pub mod graph;
+pub mod launch;
+pub mod lockstep;
+pub mod node;
+pub mod params;
+pub mod policy;
+pub mod ros_args;
+pub mod transport;

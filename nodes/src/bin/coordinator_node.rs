@@ -1,0 +1,163 @@
+//! `coordinator_node`: the high level and the goal mixer (SPEC 4.2). Runs one high-level policy
+//! per robot, each fed only its robot's `/robot_<i>/observation`; answers each
+//! `/robot_<i>/subgoal_status` with a `/robot_<i>/subgoal` command (initial / achieved /
+//! interval / adaptive / continue); mixes the chosen subgoals' values with the global state of
+//! `/sim/state` into `/coordinator/q_tot`.
+//!
+//! Parameters: `policy` (`random`), `seed`, `subgoal_interval` (C, 16), `adaptive` (false),
+//! `env_config`, `robot_prefix`, `network_interfaces`.
+
+use std::process::ExitCode;
+
+use anyhow::bail;
+use gmah_msgs::{
+    GridState, JointGoalValue, Observation, Rejection, SubgoalCommand, SubgoalReason, SubgoalStatus,
+};
+use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
+use gmah_nodes::lockstep::CoordinatorCore;
+use gmah_nodes::node::{node_main, publish, NodeSetup, Received, RosNode, Shutdown};
+use gmah_nodes::policy::{
+    GoalMixer, PolicyKind, RandomSubgoals, Schedule, SubgoalPolicy, SumMixer,
+};
+use gmah_nodes::transport::{lockstep_qos, tools_qos, topics};
+use ros2_client::Publisher;
+use tokio::sync::mpsc;
+
+const KNOWN: &[&str] = &["policy", "subgoal_interval", "adaptive"];
+
+fn main() -> ExitCode {
+    node_main("/", "coordinator", run)
+}
+
+enum Inbound {
+    Observation(u8, Received<Observation>),
+    Status(u8, Received<SubgoalStatus>),
+    State(Received<GridState>),
+}
+
+#[derive(Default)]
+struct Counters {
+    commands: [u64; 5],
+    rejected: u64,
+}
+
+async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
+    let graph = GraphConfig::from_params(&setup.params)?;
+    let known: Vec<&str> = KNOWN.iter().chain(GRAPH_PARAMS).copied().collect();
+    setup.warn_unknown_params(&known);
+    let n = graph.n_robots();
+    let seed: u64 = setup.params.get_or("seed", 0)?;
+    let kind: PolicyKind = setup
+        .params
+        .get_or("policy", "random".to_string())?
+        .parse()
+        .map_err(anyhow::Error::msg)?;
+    let schedule = Schedule {
+        interval: setup.params.get_or("subgoal_interval", 16u32)?,
+        adaptive: setup.params.get_or("adaptive", false)?,
+    };
+    anyhow::ensure!(schedule.interval >= 1, "subgoal_interval must be >= 1");
+    let (mut policy, mut mixer): (Box<dyn SubgoalPolicy>, Box<dyn GoalMixer>) = match kind {
+        PolicyKind::Random => (Box::new(RandomSubgoals::new(seed, n)), Box::new(SumMixer)),
+    };
+
+    let mut node = RosNode::start(setup)?;
+    let (tx, mut inbox) = mpsc::unbounded_channel();
+    let mut commands: Vec<(String, Publisher<SubgoalCommand>)> = Vec::with_capacity(n);
+    let mut obs_topics = Vec::with_capacity(n);
+    let mut status_topics = Vec::with_capacity(n);
+    for i in 0..n {
+        let agent = i as u8;
+        let prefix = &graph.robot_prefix;
+        obs_topics.push(node.subscribe(
+            &topics::robot_topic(prefix, i, topics::OBSERVATION),
+            lockstep_qos(),
+            tx.clone(),
+            move |r| Inbound::Observation(agent, r),
+        )?);
+        status_topics.push(node.subscribe(
+            &topics::robot_topic(prefix, i, topics::SUBGOAL_STATUS),
+            lockstep_qos(),
+            tx.clone(),
+            move |r| Inbound::Status(agent, r),
+        )?);
+        let cmd_topic = topics::robot_topic(prefix, i, topics::SUBGOAL);
+        commands.push((
+            cmd_topic.clone(),
+            node.publisher(&cmd_topic, lockstep_qos())?,
+        ));
+    }
+    node.subscribe(topics::STATE, lockstep_qos(), tx, Inbound::State)?;
+    let q_pub: Publisher<JointGoalValue> = node.publisher(topics::Q_TOT, tools_qos())?;
+    node.log.info(&format!(
+        "coordinator for {n} robots ({kind:?} policy, seed {seed}, C = {}, adaptive {})",
+        schedule.interval, schedule.adaptive
+    ));
+
+    let mut core = CoordinatorCore::new(graph.limits, schedule);
+    let mut counters = Counters::default();
+    let signal = loop {
+        let msg = tokio::select! {
+            signal = shutdown.recv() => break signal,
+            msg = inbox.recv() => msg,
+        };
+        let (topic, result) = match msg {
+            None => bail!("the subscription readers stopped"),
+            Some(Inbound::Observation(i, r)) => (
+                &obs_topics[usize::from(i)],
+                r.map_err(Rejection::Malformed)
+                    .and_then(|(m, _)| core.on_observation(i, &m, policy.as_mut())),
+            ),
+            Some(Inbound::Status(i, r)) => (
+                &status_topics[usize::from(i)],
+                r.map_err(Rejection::Malformed)
+                    .and_then(|(m, _)| core.on_status(i, &m, policy.as_mut())),
+            ),
+            Some(Inbound::State(r)) => (
+                &topics::STATE.to_string(),
+                r.map_err(Rejection::Malformed)
+                    .and_then(|(m, _)| core.on_state(&m).map(|()| None)),
+            ),
+        };
+        match result {
+            Err(r) => {
+                counters.rejected += 1;
+                node.log.warn(&format!(
+                    "rejected a sample on {topic} ({}): {r} [rejected total: {}]",
+                    r.kind(),
+                    counters.rejected
+                ));
+            }
+            Ok(Some(cmd)) => {
+                if let Some(reason) = SubgoalReason::from_code(cmd.reason) {
+                    counters.commands[usize::from(reason.code())] += 1;
+                }
+                let (topic, publisher) = &commands[usize::from(cmd.agent_id)];
+                publish(publisher, topic, cmd);
+            }
+            Ok(None) => {}
+        }
+        if let Some(joint) = core.joint_value(mixer.as_mut()) {
+            publish(&q_pub, topics::Q_TOT, joint);
+        }
+    };
+    let summary: Vec<String> = SubgoalReason::ALL
+        .iter()
+        .map(|r| {
+            format!(
+                "{} {}",
+                r.as_str(),
+                counters.commands[usize::from(r.code())]
+            )
+        })
+        .collect();
+    node.log.info(&format!(
+        "{signal}: shutting down; commands: {}; rejected {}",
+        summary.join(", "),
+        counters.rejected
+    ));
+    drop(commands);
+    drop(q_pub);
+    node.shutdown().await;
+    Ok(())
+}

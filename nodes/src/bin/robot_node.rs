@@ -1,0 +1,227 @@
+//! `robot_node`: one robot of the team (SPEC 4.2). Subscribes only to its own
+//! `/robot_<i>/observation` and `/robot_<i>/subgoal`; publishes `/robot_<i>/subgoal_status` and
+//! `/robot_<i>/action`. At each step it reports its subgoal, waits for the coordinator's command
+//! up to `subgoal_timeout_ms` (keeping its current subgoal when the coordinator is silent), and
+//! acts with its low-level policy.
+//!
+//! Parameters: `agent_id` (default: the number at the end of the namespace, `/robot_2` -> 2),
+//! `policy` (`random`), `seed`, `subgoal_timeout_ms`, `env_config`, `robot_prefix`,
+//! `network_interfaces`. Start it under its namespace: `robot_node --ros-args -r __ns:=/robot_0`.
+
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context as _};
+use gmah_msgs::{Action, Observation, Rejection, SubgoalCommand, SubgoalStatus};
+use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
+use gmah_nodes::lockstep::{RobotCore, RobotStep};
+use gmah_nodes::node::{median_p99, node_main, publish, NodeSetup, Received, RosNode, Shutdown};
+use gmah_nodes::policy::{PolicyKind, RandomRobot, RobotPolicy};
+use gmah_nodes::transport::{lockstep_qos, topics};
+use tokio::sync::mpsc;
+
+const KNOWN: &[&str] = &["agent_id", "policy", "subgoal_timeout_ms"];
+
+fn main() -> ExitCode {
+    node_main("/robot_0", "robot", run)
+}
+
+enum Inbound {
+    Observation(Received<Observation>),
+    Command(Received<SubgoalCommand>),
+}
+
+/// The agent id: the `agent_id` parameter, or the number ending the namespace.
+fn agent_id(setup: &NodeSetup, graph: &GraphConfig) -> anyhow::Result<u8> {
+    let id = match setup.params.get::<u8>("agent_id")? {
+        Some(id) => id,
+        None => {
+            let digits: String = setup
+                .namespace
+                .chars()
+                .rev()
+                .take_while(char::is_ascii_digit)
+                .collect::<Vec<_>>()
+                .into_iter()
+                .rev()
+                .collect();
+            digits.parse().with_context(|| {
+                format!(
+                    "no `agent_id` parameter and the namespace `{}` does not end in a number",
+                    setup.namespace
+                )
+            })?
+        }
+    };
+    if id >= graph.limits.n_agents {
+        bail!(
+            "agent_id {id} is outside 0..{} (the env_config's agents)",
+            graph.limits.n_agents
+        );
+    }
+    let expected = topics::robot_namespace(&graph.robot_prefix, usize::from(id));
+    if setup.namespace != expected {
+        log::warn!(
+            "robot {id} runs in namespace {} but the sim talks to it on {expected}",
+            setup.namespace
+        );
+    }
+    Ok(id)
+}
+
+/// Per-episode counters, logged at the end of each episode.
+#[derive(Default)]
+struct Counters {
+    actions: u32,
+    commands: u32,
+    subgoal_timeouts: u32,
+    abandoned: u32,
+    rejected: u32,
+    inference_us: Vec<f32>,
+}
+
+async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
+    let graph = GraphConfig::from_params(&setup.params)?;
+    let known: Vec<&str> = KNOWN.iter().chain(GRAPH_PARAMS).copied().collect();
+    setup.warn_unknown_params(&known);
+    let agent = agent_id(&setup, &graph)?;
+    let seed: u64 = setup.params.get_or("seed", 0)?;
+    let kind: PolicyKind = setup
+        .params
+        .get_or("policy", "random".to_string())?
+        .parse()
+        .map_err(anyhow::Error::msg)?;
+    let timeout_ms: f64 = setup.params.get_or("subgoal_timeout_ms", 50.0)?;
+    anyhow::ensure!(
+        timeout_ms.is_finite() && timeout_ms >= 0.0,
+        "subgoal_timeout_ms = {timeout_ms} must be >= 0"
+    );
+    let subgoal_timeout = Duration::from_secs_f64(timeout_ms / 1000.0);
+    let mut policy: Box<dyn RobotPolicy> = match kind {
+        PolicyKind::Random => Box::new(RandomRobot::new(
+            seed,
+            usize::from(agent),
+            graph.limits.n_actions,
+        )),
+    };
+
+    let mut node = RosNode::start(setup)?;
+    // Relative names: this robot's own topics under its namespace, nothing else.
+    let (tx, mut inbox) = mpsc::unbounded_channel();
+    let obs_topic = node.subscribe(
+        topics::OBSERVATION,
+        lockstep_qos(),
+        tx.clone(),
+        Inbound::Observation,
+    )?;
+    let cmd_topic = node.subscribe(topics::SUBGOAL, lockstep_qos(), tx, Inbound::Command)?;
+    let status_topic = node.setup.topic(topics::SUBGOAL_STATUS);
+    let status_pub = node.publisher::<SubgoalStatus>(topics::SUBGOAL_STATUS, lockstep_qos())?;
+    let action_topic = node.setup.topic(topics::ACTION);
+    let action_pub = node.publisher::<Action>(topics::ACTION, lockstep_qos())?;
+    node.log.info(&format!(
+        "robot {agent} ({kind:?} policy, seed {seed}) on {obs_topic}, {cmd_topic} -> {status_topic}, {action_topic}"
+    ));
+
+    let mut core = RobotCore::new(agent, graph.limits);
+    let mut counters = Counters::default();
+    let mut episode: Option<u32> = None;
+    let mut deadline: Option<tokio::time::Instant> = None;
+    let reject = |node: &RosNode, counters: &mut Counters, topic: &str, r: Rejection| {
+        counters.rejected += 1;
+        node.log.warn(&format!(
+            "rejected a sample on {topic} ({}): {r} [rejected this episode: {}]",
+            r.kind(),
+            counters.rejected
+        ));
+    };
+    let act = |core: &mut RobotCore, counters: &mut Counters, policy: &mut dyn RobotPolicy| {
+        let started = Instant::now();
+        let action = core.act(policy);
+        let elapsed = started.elapsed();
+        if let Some(action) = action {
+            counters.inference_us.push(elapsed.as_secs_f32() * 1e6);
+            counters.actions += 1;
+            publish(&action_pub, &action_topic, action);
+        }
+    };
+    let signal = loop {
+        let timer = async {
+            match deadline {
+                Some(d) => tokio::time::sleep_until(d).await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            signal = shutdown.recv() => break signal,
+            _ = timer => {
+                deadline = None;
+                counters.subgoal_timeouts += 1;
+                log::debug!("subgoal timeout at {:?}: keeping subgoal {:?}", core.pending(), core.subgoal());
+                act(&mut core, &mut counters, policy.as_mut());
+            }
+            msg = inbox.recv() => match msg {
+                None => bail!("the subscription readers stopped"),
+                Some(Inbound::Observation(Err(e))) => reject(&node, &mut counters, &obs_topic, Rejection::Malformed(e)),
+                Some(Inbound::Command(Err(e))) => reject(&node, &mut counters, &cmd_topic, Rejection::Malformed(e)),
+                Some(Inbound::Observation(Ok((msg, _)))) => {
+                    if episode.is_some_and(|e| e != msg.episode) {
+                        log_episode(&node, agent, episode, &mut counters);
+                    }
+                    match core.on_observation(&msg, policy.as_mut()) {
+                        Err(r) => reject(&node, &mut counters, &obs_topic, r),
+                        Ok((step, abandoned)) => {
+                            episode = Some(msg.episode);
+                            if let Some(stamp) = abandoned {
+                                counters.abandoned += 1;
+                                log::debug!("the sim moved on before robot {agent} acted on {stamp}");
+                            }
+                            match step {
+                                RobotStep::Report(status) => {
+                                    publish(&status_pub, &status_topic, status);
+                                    deadline = Some(tokio::time::Instant::now() + subgoal_timeout);
+                                }
+                                RobotStep::EpisodeOver => {
+                                    deadline = None;
+                                    log_episode(&node, agent, episode, &mut counters);
+                                    episode = None;
+                                }
+                            }
+                        }
+                    }
+                }
+                Some(Inbound::Command(Ok((msg, _)))) => match core.on_command(&msg) {
+                    Err(r) => reject(&node, &mut counters, &cmd_topic, r),
+                    Ok(_reason) => {
+                        counters.commands += 1;
+                        deadline = None;
+                        act(&mut core, &mut counters, policy.as_mut());
+                    }
+                },
+            }
+        }
+    };
+    node.log.info(&format!("{signal}: shutting down"));
+    log_episode(&node, agent, episode, &mut counters);
+    drop(status_pub);
+    drop(action_pub);
+    node.shutdown().await;
+    Ok(())
+}
+
+fn log_episode(node: &RosNode, agent: u8, episode: Option<u32>, c: &mut Counters) {
+    if c.actions == 0 && c.rejected == 0 && c.subgoal_timeouts == 0 {
+        return;
+    }
+    let (median, p99) = median_p99(&mut c.inference_us);
+    node.log.info(&format!(
+        "robot {agent} episode {}: {} actions, {} commands, {} subgoal timeouts, {} steps abandoned, {} rejected, inference median {median:.2} us p99 {p99:.2} us",
+        episode.map_or("-".to_string(), |e| e.to_string()),
+        c.actions,
+        c.commands,
+        c.subgoal_timeouts,
+        c.abandoned,
+        c.rejected,
+    ));
+    *c = Counters::default();
+}

@@ -1,0 +1,378 @@
+//! `sim_node`: owns the Trash-Grid world and drives the lockstep (SPEC 4.2). Publishes
+//! `/sim/state` and `/robot_<i>/observation` for each step, collects `/robot_<i>/action` until
+//! all are in or `action_timeout_ms` passes (a missing robot does nothing that step: logged and
+//! counted), steps, and publishes `/sim/episode_stats` after each episode.
+//!
+//! Parameters: `seed` (episode e uses seed + e), `episodes` (0 = until stopped),
+//! `action_timeout_ms`, `startup_timeout_s`, `startup_grace_ms`, `expect_coordinator`,
+//! `wait_for_stats_subscriber`, `linger_ms`, `env_config`, `robot_prefix`, `network_interfaces`.
+
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::Context as _;
+use gmah_env::trash_grid::{TrashGrid, TrashInfo, PICKUP, PUTDOWN, SPLIT};
+use gmah_env::{Action as EnvAction, ParallelEnv};
+use gmah_msgs::{Action, Cells, EpisodeStats, GridState, Observation, Stamp, N_CELLS};
+use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
+use gmah_nodes::lockstep::ActionCollector;
+use gmah_nodes::node::{median_p99, node_main, publish, NodeSetup, Received, RosNode, Shutdown};
+use gmah_nodes::transport::{lockstep_qos, stats_qos, topics};
+use ros2_client::Publisher;
+use tokio::sync::mpsc;
+
+const KNOWN: &[&str] = &[
+    "episodes",
+    "action_timeout_ms",
+    "startup_timeout_s",
+    "startup_grace_ms",
+    "expect_coordinator",
+    "wait_for_stats_subscriber",
+    "linger_ms",
+];
+
+fn main() -> ExitCode {
+    node_main("/", "sim", run)
+}
+
+struct SimConfig {
+    seed: u64,
+    episodes: u32,
+    action_timeout: Duration,
+    startup_timeout: Duration,
+    startup_grace: Duration,
+    expect_coordinator: bool,
+    wait_for_stats_subscriber: bool,
+    linger: Duration,
+}
+
+impl SimConfig {
+    fn from_setup(setup: &NodeSetup) -> anyhow::Result<SimConfig> {
+        let p = &setup.params;
+        let ms = |name: &str, default: f64| -> anyhow::Result<Duration> {
+            let v: f64 = p.get_or(name, default)?;
+            anyhow::ensure!(
+                v.is_finite() && v >= 0.0,
+                "parameter `{name}` = {v} must be >= 0"
+            );
+            Ok(Duration::from_secs_f64(v / 1000.0))
+        };
+        Ok(SimConfig {
+            seed: p.get_or("seed", 0u64)?,
+            episodes: p.get_or("episodes", 0u32)?,
+            action_timeout: ms("action_timeout_ms", 250.0)?,
+            startup_timeout: ms("startup_timeout_s", 20.0).map(|d| d * 1000)?,
+            startup_grace: ms("startup_grace_ms", 300.0)?,
+            expect_coordinator: p.get_or("expect_coordinator", true)?,
+            wait_for_stats_subscriber: p.get_or("wait_for_stats_subscriber", false)?,
+            linger: ms("linger_ms", 300.0)?,
+        })
+    }
+}
+
+enum Inbound {
+    Action(u8, Received<Action>),
+}
+
+/// The sim's publishers.
+struct Outputs {
+    state: Publisher<GridState>,
+    stats: Publisher<EpisodeStats>,
+    observations: Vec<(String, Publisher<Observation>)>,
+}
+
+async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
+    let graph = GraphConfig::from_params(&setup.params)?;
+    let cfg = SimConfig::from_setup(&setup)?;
+    let known: Vec<&str> = KNOWN.iter().chain(GRAPH_PARAMS).copied().collect();
+    setup.warn_unknown_params(&known);
+    let mut env = TrashGrid::new(graph.env.clone()).context("building the Trash-Grid")?;
+    let n = graph.n_robots();
+
+    let mut node = RosNode::start(setup)?;
+    let (tx, mut inbox) = mpsc::unbounded_channel();
+    let mut observations = Vec::with_capacity(n);
+    let mut action_topics = Vec::with_capacity(n);
+    for i in 0..n {
+        let obs_topic = topics::robot_topic(&graph.robot_prefix, i, topics::OBSERVATION);
+        observations.push((
+            obs_topic.clone(),
+            node.publisher(&obs_topic, lockstep_qos())?,
+        ));
+        let action_topic = topics::robot_topic(&graph.robot_prefix, i, topics::ACTION);
+        let agent = i as u8;
+        node.subscribe(&action_topic, lockstep_qos(), tx.clone(), move |r| {
+            Inbound::Action(agent, r)
+        })?;
+        action_topics.push(action_topic);
+    }
+    let out = Outputs {
+        state: node.publisher(topics::STATE, lockstep_qos())?,
+        stats: node.publisher(topics::EPISODE_STATS, stats_qos())?,
+        observations,
+    };
+
+    let result = tokio::select! {
+        r = simulate(&mut node, &out, &action_topics, &graph, &cfg, &mut env, &mut inbox) => r,
+        signal = shutdown.recv() => {
+            node.log.info(&format!("{signal}: shutting down"));
+            Ok(())
+        }
+    };
+    drop(out);
+    node.shutdown().await;
+    result
+}
+
+/// Waits until every robot (and the coordinator, the launcher) is discovered, or the start-up
+/// timeout passes, then lets endpoint matching settle: the first sample published right after
+/// matching can be lost with volatile durability (SPEC 4.4).
+async fn wait_for_peers(node: &RosNode, out: &Outputs, action_topics: &[String], cfg: &SimConfig) {
+    let obs_readers = if cfg.expect_coordinator { 2 } else { 1 };
+    let start = Instant::now();
+    loop {
+        let missing: Vec<String> = out
+            .observations
+            .iter()
+            .filter(|(topic, _)| node.node().subscription_count(topic) < obs_readers)
+            .map(|(topic, _)| topic.clone())
+            .chain(
+                action_topics
+                    .iter()
+                    .filter(|topic| node.node().publisher_count(topic) < 1)
+                    .cloned(),
+            )
+            .chain(
+                (cfg.expect_coordinator && node.node().subscription_count(topics::STATE) < 1)
+                    .then(|| topics::STATE.to_string()),
+            )
+            .chain(
+                (cfg.wait_for_stats_subscriber
+                    && node.node().subscription_count(topics::EPISODE_STATS) < 1)
+                    .then(|| topics::EPISODE_STATS.to_string()),
+            )
+            .collect();
+        if missing.is_empty() {
+            node.log.info(&format!(
+                "all peers discovered after {:.0} ms",
+                start.elapsed().as_secs_f64() * 1000.0
+            ));
+            break;
+        }
+        if start.elapsed() > cfg.startup_timeout {
+            node.log.warn(&format!(
+                "starting without peers on {} after {:.1} s",
+                missing.join(", "),
+                cfg.startup_timeout.as_secs_f64()
+            ));
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    tokio::time::sleep(cfg.startup_grace).await;
+}
+
+/// What the robot that did not answer in time "does": an action that changes nothing (the
+/// Trash-Grid has no no-op action). Putdown, Pickup or Split whose action mask is false does
+/// nothing (SPEC 2.1 rule 8); Pickup and Split cannot both be valid (one cell holds one trash),
+/// so one of the three always qualifies.
+fn idle_action(env: &TrashGrid, agent: usize, mask: &mut [bool]) -> EnvAction {
+    env.write_action_mask(agent, mask);
+    [PUTDOWN, PICKUP, SPLIT]
+        .into_iter()
+        .find(|&a| !mask[usize::from(a)])
+        .expect("Pickup and Split cannot both do something")
+}
+
+fn grid_state(env: &TrashGrid, stamp: Stamp, state: &mut [f32]) -> GridState {
+    env.write_state(state);
+    let mut cells = [0u8; N_CELLS];
+    for (cell, &code) in cells.iter_mut().zip(state.iter()) {
+        *cell = code as u8;
+    }
+    let agents = env.agents();
+    GridState {
+        episode: stamp.episode,
+        step: stamp.step,
+        cells: Cells(cells),
+        agent_rows: agents.iter().map(|a| a.row).collect(),
+        agent_cols: agents.iter().map(|a| a.col).collect(),
+        agent_dirs: agents.iter().map(|a| a.dir).collect(),
+        agent_loads: agents.iter().map(|a| a.load).collect(),
+        trash_left: env.trash_left() as u8,
+    }
+}
+
+fn observation(
+    env: &TrashGrid,
+    stamp: Stamp,
+    agent: usize,
+    reward: f32,
+    info: &TrashInfo,
+) -> Observation {
+    let mut obs = vec![0.0; env.observation_dim()];
+    env.write_observation(agent, &mut obs);
+    let status = env.status();
+    Observation {
+        episode: stamp.episode,
+        step: stamp.step,
+        agent_id: agent as u8,
+        obs,
+        reward,
+        terminated: status.terminated,
+        truncated: status.truncated,
+        picked_small: info.picked_small,
+        picked_split_piece: info.picked_split_piece,
+        split: info.split,
+        delivered: info.delivered,
+        collided: info.collided,
+        facing_trash: info.facing_trash,
+        achieved: info.achieved,
+    }
+}
+
+fn publish_step(
+    out: &Outputs,
+    env: &TrashGrid,
+    stamp: Stamp,
+    rewards: &[f32],
+    infos: &[TrashInfo],
+    state: &mut [f32],
+) {
+    publish(&out.state, topics::STATE, grid_state(env, stamp, state));
+    for (agent, (topic, publisher)) in out.observations.iter().enumerate() {
+        publish(
+            publisher,
+            topic,
+            observation(env, stamp, agent, rewards[agent], &infos[agent]),
+        );
+    }
+}
+
+async fn simulate(
+    node: &mut RosNode,
+    out: &Outputs,
+    action_topics: &[String],
+    graph: &GraphConfig,
+    cfg: &SimConfig,
+    env: &mut TrashGrid,
+    inbox: &mut mpsc::UnboundedReceiver<Inbound>,
+) -> anyhow::Result<()> {
+    wait_for_peers(node, out, action_topics, cfg).await;
+    let n = graph.n_robots();
+    let mut collector = ActionCollector::new(graph.limits);
+    let mut rewards = vec![0.0f32; n];
+    let mut infos = vec![TrashInfo::default(); n];
+    let mut actions: Vec<EnvAction> = vec![0; n];
+    let mut mask = vec![false; env.n_actions()];
+    let mut state = vec![0.0f32; env.spec().state_dim];
+    let mut episode: u32 = 0;
+    let mut rejected_total: u64 = 0;
+    while cfg.episodes == 0 || episode < cfg.episodes {
+        let seed = cfg.seed.wrapping_add(u64::from(episode));
+        env.reset_in_place(seed);
+        rewards.iter_mut().for_each(|r| *r = 0.0);
+        infos.iter_mut().for_each(|i| *i = TrashInfo::default());
+        let mut stats = EpisodeStats {
+            episode,
+            seed,
+            trash_total: graph.env.n_trash() as u32,
+            agent_returns: vec![0.0; n],
+            action_timeouts: vec![0; n],
+            ..Default::default()
+        };
+        let started = Instant::now();
+        let mut step: u32 = 0;
+        loop {
+            let stamp = Stamp::new(episode, step);
+            collector.begin(stamp);
+            let published = Instant::now();
+            publish_step(out, env, stamp, &rewards, &infos, &mut state);
+            let deadline = tokio::time::Instant::now() + cfg.action_timeout;
+            while !collector.complete() {
+                tokio::select! {
+                    msg = inbox.recv() => {
+                        let Some(Inbound::Action(agent, received)) = msg else {
+                            anyhow::bail!("all action readers stopped");
+                        };
+                        let topic = &action_topics[usize::from(agent)];
+                        let result = received
+                            .map_err(gmah_msgs::Rejection::Malformed)
+                            .and_then(|(msg, _)| collector.offer(agent, &msg).map(|_| ()));
+                        if let Err(rejection) = result {
+                            stats.rejected_messages += 1;
+                            rejected_total += 1;
+                            node.log.warn(&format!(
+                                "rejected a sample on {topic} ({}): {rejection} [rejected total: {rejected_total}]",
+                                rejection.kind()
+                            ));
+                        }
+                    }
+                    _ = tokio::time::sleep_until(deadline) => break,
+                }
+            }
+            stats
+                .step_latency_us
+                .push(published.elapsed().as_secs_f32() * 1e6);
+            for (agent, action) in collector.actions().iter().enumerate() {
+                actions[agent] = match action {
+                    Some(a) => *a,
+                    None => {
+                        stats.action_timeouts[agent] += 1;
+                        node.log.warn(&format!(
+                            "action timeout: no action from robot {agent} for {stamp} within {:.0} ms; it does nothing this step [timeouts this episode: {}]",
+                            cfg.action_timeout.as_secs_f64() * 1000.0,
+                            stats.action_timeouts[agent]
+                        ));
+                        idle_action(env, agent, &mut mask)
+                    }
+                };
+            }
+            let status = env
+                .step_in_place(&actions, &mut rewards, &mut infos)
+                .context("stepping the Trash-Grid")?;
+            step += 1;
+            for agent in 0..n {
+                stats.agent_returns[agent] += rewards[agent];
+                stats.collisions += u32::from(infos[agent].collided);
+                stats.trash_delivered += u32::from(infos[agent].delivered);
+            }
+            if status.done() {
+                publish_step(
+                    out,
+                    env,
+                    Stamp::new(episode, step),
+                    &rewards,
+                    &infos,
+                    &mut state,
+                );
+                stats.terminated = status.terminated;
+                stats.truncated = status.truncated;
+                break;
+            }
+        }
+        stats.steps = step;
+        stats.team_return = stats.agent_returns.iter().sum();
+        stats.full_clear = stats.trash_delivered == stats.trash_total;
+        stats.wall_time_s = started.elapsed().as_secs_f64();
+        let mut latencies = stats.step_latency_us.clone();
+        let (median, p99) = median_p99(&mut latencies);
+        node.log.info(&format!(
+            "episode {episode} (seed {seed}): {} steps, team return {:.3}, delivered {}/{}, collisions {}, action timeouts {:?}, rejected {}, {:.0} steps/s, step latency median {median:.0} us p99 {p99:.0} us",
+            stats.steps,
+            stats.team_return,
+            stats.trash_delivered,
+            stats.trash_total,
+            stats.collisions,
+            stats.action_timeouts,
+            stats.rejected_messages,
+            f64::from(stats.steps) / stats.wall_time_s.max(1e-9),
+        ));
+        publish(&out.stats, topics::EPISODE_STATS, stats);
+        episode = episode.wrapping_add(1);
+    }
+    node.log.info(&format!("{episode} episodes done"));
+    // Let reliable delivery of the last samples finish before the participant goes away.
+    tokio::time::sleep(cfg.linger).await;
+    Ok(())
+}

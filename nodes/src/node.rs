@@ -1,0 +1,390 @@
+//! What every GMAH-ROS node process shares: command line and parameters, the logger, the DDS
+//! context and ros2-client node with its spinner on tokio, subscriptions forwarded into one
+//! inbox channel, rosout logging, and clean shutdown on SIGINT/SIGTERM (readers, node and context
+//! dropped in order, so peers see the node leave instead of waiting out its lease).
+
+use std::io::Write as _;
+
+use anyhow::Context as _;
+use gmah_msgs::RosMessage;
+use ros2_client::rosout::RosoutRaw;
+use ros2_client::{
+    Context, MessageInfo, MessageTypeName, Name, Node, NodeLoggingHandle, NodeName, NodeOptions,
+    Publisher, QosProfile,
+};
+use tokio::signal::unix::{signal, Signal, SignalKind};
+use tokio::sync::mpsc;
+use tokio::task::JoinHandle;
+
+use crate::params::Params;
+use crate::ros_args::{resolve_topic, RosArgs};
+use crate::transport::{domain_id_from_env, make_context, NetworkScope};
+
+/// The parsed command line and parameters of a node, before anything touches the network.
+#[derive(Debug, Clone)]
+pub struct NodeSetup {
+    pub args: RosArgs,
+    pub namespace: String,
+    pub name: String,
+    pub params: Params,
+    pub domain: u16,
+}
+
+impl NodeSetup {
+    /// Parses `args` (program name excluded) with the node's default namespace and name.
+    pub fn from_args(
+        default_namespace: &str,
+        default_name: &str,
+        args: Vec<String>,
+    ) -> anyhow::Result<NodeSetup> {
+        let args = RosArgs::parse(args).context("parsing the command line")?;
+        let namespace = args
+            .namespace
+            .clone()
+            .unwrap_or_else(|| default_namespace.to_string());
+        let name = args
+            .node_name
+            .clone()
+            .unwrap_or_else(|| default_name.to_string());
+        let fqn = fully_qualified(&namespace, &name);
+        let params = Params::resolve(&args.param_sources, &fqn)
+            .with_context(|| format!("resolving the parameters of {fqn}"))?;
+        Ok(NodeSetup {
+            domain: domain_id_from_env()?,
+            args,
+            namespace,
+            name,
+            params,
+        })
+    }
+
+    /// `/robot_0/robot`, `/sim`.
+    pub fn fqn(&self) -> String {
+        fully_qualified(&self.namespace, &self.name)
+    }
+
+    /// A topic name resolved under the node's namespace, then remapped (`-r from:=to`).
+    pub fn topic(&self, name: &str) -> String {
+        let resolved = resolve_topic(&self.namespace, name);
+        self.args.remap_topic(name, &resolved)
+    }
+
+    /// Warns about parameters the node does not know (typos), without failing.
+    pub fn warn_unknown_params(&self, known: &[&str]) {
+        for unknown in self.params.unknown(known) {
+            log::warn!("ignoring unknown parameter {unknown}");
+        }
+    }
+
+    /// Sets up the process logger: RUST_LOG wins; else `--log-level` for our code and warnings
+    /// for dependencies, with RustDDS silenced (it warns noisily, SPEC 4.4).
+    pub fn init_logger(&self) {
+        let level = self
+            .args
+            .log_level
+            .as_deref()
+            .unwrap_or("info")
+            .to_lowercase();
+        let default = format!("warn,rustdds=off,ros2_client=error,gmah_nodes={level}");
+        let fqn = self.fqn();
+        let _ =
+            env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(default))
+                .format(move |buf, record| {
+                    writeln!(buf, "[{}] [{}]: {}", record.level(), fqn, record.args())
+                })
+                .try_init();
+    }
+}
+
+fn fully_qualified(namespace: &str, name: &str) -> String {
+    if namespace == "/" {
+        format!("/{name}")
+    } else {
+        format!("{namespace}/{name}")
+    }
+}
+
+/// SIGINT / SIGTERM, registered at start-up so a signal during set-up is not fatal either.
+pub struct Shutdown {
+    int: Signal,
+    term: Signal,
+}
+
+impl Shutdown {
+    pub fn register() -> anyhow::Result<Shutdown> {
+        Ok(Shutdown {
+            int: signal(SignalKind::interrupt()).context("installing the SIGINT handler")?,
+            term: signal(SignalKind::terminate()).context("installing the SIGTERM handler")?,
+        })
+    }
+
+    /// Resolves with the signal's name when one arrives.
+    pub async fn recv(&mut self) -> &'static str {
+        tokio::select! {
+            _ = self.int.recv() => "SIGINT",
+            _ = self.term.recv() => "SIGTERM",
+        }
+    }
+}
+
+/// Logs to the process log and, when enabled, to `/rosout` (rare events only: rejections,
+/// timeouts, episode summaries; never per step).
+#[derive(Clone)]
+pub struct NodeLog {
+    rosout: Option<std::sync::Arc<NodeLoggingHandle>>,
+}
+
+impl NodeLog {
+    pub fn log(&self, level: log::Level, msg: &str) {
+        log::log!(level, "{msg}");
+        if let Some(handle) = &self.rosout {
+            let ros_level = match level {
+                log::Level::Error => ros2_client::ros2::LogLevel::Error,
+                log::Level::Warn => ros2_client::ros2::LogLevel::Warn,
+                log::Level::Info => ros2_client::ros2::LogLevel::Info,
+                log::Level::Debug | log::Level::Trace => ros2_client::ros2::LogLevel::Debug,
+            };
+            handle.rosout_raw(
+                ros2_client::builtin_interfaces::Time::now(),
+                ros_level,
+                handle.base_name(),
+                msg,
+                file!(),
+                "gmah_nodes",
+                line!(),
+            );
+        }
+    }
+    pub fn info(&self, msg: &str) {
+        self.log(log::Level::Info, msg)
+    }
+    pub fn warn(&self, msg: &str) {
+        self.log(log::Level::Warn, msg)
+    }
+    pub fn error(&self, msg: &str) {
+        self.log(log::Level::Error, msg)
+    }
+}
+
+/// A received sample, or the reason it could not be decoded.
+pub type Received<M> = Result<(M, MessageInfo), String>;
+
+/// A live ROS 2 node: DDS context, ros2-client node, spinner task and subscription readers.
+pub struct RosNode {
+    pub setup: NodeSetup,
+    pub log: NodeLog,
+    node: Option<Node>,
+    context: Option<Context>,
+    spinner: Option<JoinHandle<()>>,
+    readers: Vec<JoinHandle<()>>,
+}
+
+impl RosNode {
+    /// Joins the DDS domain and starts the spinner (needs a tokio runtime).
+    pub fn start(setup: NodeSetup) -> anyhow::Result<RosNode> {
+        let interfaces: Vec<String> = setup.params.get_or("network_interfaces", Vec::new())?;
+        let scope = NetworkScope::from_param(&interfaces)?;
+        let context = make_context(setup.domain, &scope)?;
+        let rosout = !setup.args.disable_rosout;
+        let node_name = NodeName::new(&setup.namespace, &setup.name)
+            .map_err(|e| anyhow::anyhow!("node name {}: {e:?}", setup.fqn()))?;
+        let mut node = context
+            .new_node(
+                node_name,
+                NodeOptions::new()
+                    .enable_rosout(rosout)
+                    // The parameter services add 12 endpoints per node to discovery; parameters
+                    // come from the command line and params files instead.
+                    .start_parameter_services(false),
+            )
+            .map_err(|e| anyhow::anyhow!("creating node {}: {e:?}", setup.fqn()))?;
+        let spinner = node
+            .spinner()
+            .map_err(|e| anyhow::anyhow!("creating the spinner: {e:?}"))?;
+        let fqn = setup.fqn();
+        let spinner = tokio::spawn(async move {
+            if let Err(e) = spinner.spin().await {
+                log::error!("spinner of {fqn} stopped: {e:?}");
+            }
+        });
+        let log = NodeLog {
+            rosout: rosout.then(|| std::sync::Arc::new(node.logging_handle())),
+        };
+        log::debug!(
+            "{} on domain {} ({scope:?}); parameters: {}",
+            setup.fqn(),
+            setup.domain,
+            setup.params.describe()
+        );
+        Ok(RosNode {
+            setup,
+            log,
+            node: Some(node),
+            context: Some(context),
+            spinner: Some(spinner),
+            readers: Vec::new(),
+        })
+    }
+
+    /// The ros2-client node (for matched-count queries).
+    pub fn node(&self) -> &Node {
+        self.node.as_ref().expect("the node lives until shutdown")
+    }
+
+    fn node_mut(&mut self) -> &mut Node {
+        self.node.as_mut().expect("the node lives until shutdown")
+    }
+
+    fn topic<M: RosMessage>(
+        &mut self,
+        name: &str,
+        qos: &QosProfile,
+    ) -> anyhow::Result<(String, ros2_client::dds::rustdds::Topic)> {
+        let full = self.setup.topic(name);
+        let ros_name =
+            Name::parse(&full).map_err(|e| anyhow::anyhow!("topic name `{full}`: {e:?}"))?;
+        let topic = self
+            .node_mut()
+            .create_topic(
+                &ros_name,
+                MessageTypeName::new(gmah_msgs::PACKAGE, M::NAME),
+                qos,
+            )
+            .with_context(|| format!("creating topic {full}"))?;
+        Ok((full, topic))
+    }
+
+    /// A publisher on `name` (resolved under the namespace, remapped).
+    pub fn publisher<M: RosMessage>(
+        &mut self,
+        name: &str,
+        qos: QosProfile,
+    ) -> anyhow::Result<Publisher<M>> {
+        let (full, topic) = self.topic::<M>(name, &qos)?;
+        self.node_mut()
+            .create_publisher(&topic, Some(qos))
+            .with_context(|| format!("creating a publisher on {full}"))
+    }
+
+    /// Subscribes to `name` and forwards every sample (or decoding failure) into `inbox`,
+    /// wrapped by `wrap`. Returns the resolved topic name.
+    pub fn subscribe<M, E, F>(
+        &mut self,
+        name: &str,
+        qos: QosProfile,
+        inbox: mpsc::UnboundedSender<E>,
+        wrap: F,
+    ) -> anyhow::Result<String>
+    where
+        M: RosMessage,
+        E: Send + 'static,
+        F: Fn(Received<M>) -> E + Send + 'static,
+    {
+        let (full, topic) = self.topic::<M>(name, &qos)?;
+        let subscription = self
+            .node_mut()
+            .create_subscription::<M>(&topic, Some(qos))
+            .with_context(|| format!("subscribing to {full}"))?;
+        let reader = tokio::spawn(async move {
+            loop {
+                let item = subscription
+                    .async_take()
+                    .await
+                    .map_err(|e| format!("{e:?}"));
+                if inbox.send(wrap(item)).is_err() {
+                    break; // the node is shutting down
+                }
+            }
+        });
+        self.readers.push(reader);
+        Ok(full)
+    }
+
+    /// Publishers on topics matched by remote readers (for start-up handshakes).
+    pub fn subscription_count<M: serde::Serialize>(&self, publisher: &Publisher<M>) -> usize {
+        publisher.get_subscription_count(self.node())
+    }
+
+    /// Drops readers, node and context in order and waits for the spinner to stop.
+    pub async fn shutdown(mut self) {
+        for reader in self.readers.drain(..) {
+            reader.abort();
+            let _ = reader.await;
+        }
+        // Dropping the node tells the spinner to stop (stopping it first as well would
+        // overfill the spinner's one-slot stop channel).
+        drop(self.node.take());
+        if let Some(spinner) = self.spinner.take() {
+            let _ = tokio::time::timeout(std::time::Duration::from_secs(2), spinner).await;
+        }
+        drop(self.context.take());
+    }
+}
+
+/// Publishes, logging (not failing) when the send window stays full.
+pub fn publish<M: serde::Serialize + std::fmt::Debug>(
+    publisher: &Publisher<M>,
+    topic: &str,
+    msg: M,
+) {
+    if let Err(e) = publisher.publish(msg) {
+        log::warn!("publishing on {topic} failed: {e:?}");
+    }
+}
+
+/// The `main` of every node binary: parse the command line, set up the logger, run `run` on a
+/// single-threaded tokio runtime (the lockstep is sequential; RustDDS has its own threads), and
+/// turn an error into a message and a non-zero exit code.
+pub fn node_main<F, Fut>(
+    default_namespace: &str,
+    default_name: &str,
+    run: F,
+) -> std::process::ExitCode
+where
+    F: FnOnce(NodeSetup, Shutdown) -> Fut,
+    Fut: std::future::Future<Output = anyhow::Result<()>>,
+{
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let setup = match NodeSetup::from_args(default_namespace, default_name, args) {
+        Ok(setup) => setup,
+        Err(e) => {
+            eprintln!("[ERROR] [{default_namespace}{default_name}]: {e:#}");
+            return std::process::ExitCode::from(2);
+        }
+    };
+    setup.init_logger();
+    let runtime = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            log::error!("cannot start the tokio runtime: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    let result = runtime.block_on(async move {
+        let shutdown = Shutdown::register()?;
+        run(setup, shutdown).await
+    });
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            log::error!("{e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// Median and 99th percentile of a sample (nearest rank), `(0, 0)` when empty.
+pub fn median_p99(values: &mut [f32]) -> (f32, f32) {
+    if values.is_empty() {
+        return (0.0, 0.0);
+    }
+    values.sort_by(f32::total_cmp);
+    let rank = |q: f64| {
+        let r = (q * values.len() as f64).ceil() as usize;
+        values[r.clamp(1, values.len()) - 1]
+    };
+    (rank(0.5), rank(0.99))
+}
