@@ -140,9 +140,21 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     seed.inspect(|&s| c.seed = s);
                     a2c::train(&c, "doorkey", &make, &out, &opts(quiet, "a2c", &env_cfg))
                 }
-                DoorKeyAlgo::Low | DoorKeyAlgo::High => {
+                DoorKeyAlgo::Low => {
+                    let mut c: crate::gmah::low::LowConfig = load_config(&config)?;
+                    frames.inspect(|&f| c.ppo.total_frames = f);
+                    seed.inspect(|&s| c.ppo.seed = s);
+                    crate::gmah::low::train(
+                        &c,
+                        "doorkey",
+                        &make,
+                        &out,
+                        &opts(quiet, "gmah-low", &env_cfg),
+                    )
+                }
+                DoorKeyAlgo::High => {
                     let _ = (low, no_adapt);
-                    bail!("GMAH levels are not wired into the CLI yet")
+                    bail!("GMAH high level is not wired into the CLI yet")
                 }
             }
             .with_context(|| format!("training into {}", out.display()))?;

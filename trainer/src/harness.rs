@@ -71,6 +71,11 @@ pub fn open_run<C: Serialize + DeserializeOwned>(
         for v in [&mut want, &mut have] {
             if let Some(o) = v.as_object_mut() {
                 o.remove("total_frames");
+                for (_, inner) in o.iter_mut() {
+                    if let Some(io) = inner.as_object_mut() {
+                        io.remove("total_frames");
+                    }
+                }
             }
         }
         if want != have {

@@ -13,6 +13,7 @@ pub mod cli;
 pub mod core;
 pub mod error;
 pub mod eval;
+pub mod gmah;
 pub mod harness;
 pub mod logger;
 pub mod pool;

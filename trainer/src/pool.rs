@@ -114,6 +114,11 @@ impl<E: ParallelEnv> EnvPool<E> {
         self.envs.is_empty()
     }
 
+    /// Steps taken so far in env `i`'s current episode.
+    pub fn episode_len(&self, i: usize) -> u32 {
+        self.tracks[i].len
+    }
+
     pub fn env(&self, i: usize) -> &E {
         &self.envs[i]
     }

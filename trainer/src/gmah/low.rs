@@ -1,0 +1,600 @@
+//! GMAH's goal-conditioned low level `pi_l(a | o, g)` (SPEC §3.1), read top to bottom: config,
+//! rollout with intrinsic rewards, HER relabelling, PPO update, training loop.
+//!
+//! - Input `[normalised obs | one_hot(g)]`; separate actor and critic (PPO's networks).
+//! - Every env episode starts with a subgoal drawn uniformly. When it is achieved the agent gets
+//!   the intrinsic reward `1 - beta * t / T_M` (t = the env's step count, T_M its horizon), the
+//!   sub-episode ends for bootstrapping (terminal), and a new subgoal is drawn uniformly while the
+//!   env episode continues. An env termination (DoorKey: toggling the box) is terminal with
+//!   reward 0 unless it achieved the subgoal; a truncation bootstraps from `V(final obs, g)`.
+//! - HER ("Flexible Update Intervals"): a sub-episode that ends without its subgoal (at the end of
+//!   the env episode) is copied once per other subgoal g' it achieved, up to g''s first
+//!   achievement, relabelled with g' (reward and termination there); log-probs and values of the
+//!   copies are recomputed under g' with the pre-update network, so PPO's ratio is correct for
+//!   the relabelled goal. Sub-episodes that began in an earlier rollout are relabelled from the
+//!   start of this rollout. `her = false` switches it off.
+//! - Logged "episodes" are sub-episodes: return = intrinsic return, success = subgoal achieved.
+
+use std::path::Path;
+use std::time::Instant;
+
+use candle_nn::VarMap;
+use gmah_env::{Action, ParallelEnv, StepInfo};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::algos::ppo::{ppo_update, PpoConfig};
+use crate::checkpoint::{
+    load_into_varmap, varmap_tensors, Meta, RunDir, META_FILE, MODEL_FILE, OPTIM_FILE,
+};
+use crate::core::dist::sample_row;
+use crate::core::gae::{gae, GaeInput};
+use crate::core::nn::{write_input_row, ActorCritic, PolicySpec};
+use crate::core::normalize::RunningMeanStd;
+use crate::core::optim::{linear_lr, Adam, AdamParams};
+use crate::core::rng::{derive, rng_for, RngState};
+use crate::error::{Result, TrainerError};
+use crate::harness::{open_run, RunOpts, RunSummary};
+use crate::logger::{EpisodeWindow, Row};
+use crate::pool::{EnvPool, Episode};
+use crate::rollout::{forward_host, values_host, Rollout, Timing};
+
+/// Low-level hyper-parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LowConfig {
+    /// PPO settings. Defaults are SPEC §3.1's: 2 x 64, lr 1e-3 linearly decayed, gamma 0.99,
+    /// lambda 0.95, clip 0.1, 10 epochs, minibatch 64 (32 minibatches of a 2048 batch),
+    /// entropy 0.01, grad-norm 0.5, advantage and observation normalisation, orthogonal init.
+    pub ppo: PpoConfig,
+    /// Time decay of the intrinsic reward (paper: beta = 0.5).
+    pub beta: f32,
+    /// HER relabelling of failed sub-episodes (paper: on).
+    pub her: bool,
+}
+
+impl Default for LowConfig {
+    fn default() -> Self {
+        LowConfig {
+            ppo: PpoConfig {
+                total_frames: 1_000_000,
+                n_envs: 16,
+                n_steps: 128,
+                lr: 1e-3,
+                clip_coef: 0.1,
+                epochs: 10,
+                n_minibatches: 32,
+                ..PpoConfig::default()
+            },
+            beta: 0.5,
+            her: true,
+        }
+    }
+}
+
+/// A goal-conditioned policy with its (frozen at use) observation normaliser.
+pub struct GoalPolicy {
+    pub varmap: VarMap,
+    pub net: ActorCritic,
+    pub norm: Option<RunningMeanStd>,
+}
+
+impl GoalPolicy {
+    pub fn new(
+        obs_dim: usize,
+        n_goals: usize,
+        n_actions: usize,
+        hidden: &[usize],
+        seed: u64,
+    ) -> Result<Self> {
+        let varmap = VarMap::new();
+        let spec = PolicySpec {
+            obs_dim,
+            n_goals,
+            n_agent_ids: 0,
+            n_actions,
+            hidden: hidden.to_vec(),
+        };
+        let net = ActorCritic::new(&spec, &varmap, &mut rng_for(seed, 0))?;
+        Ok(GoalPolicy {
+            varmap,
+            net,
+            norm: None,
+        })
+    }
+
+    /// Writes `[normalised obs | one_hot(goal)]` into `row` (no normaliser update).
+    pub fn write_row(&self, obs: &[f32], goal: usize, row: &mut [f32], scratch: &mut [f32]) {
+        let src: &[f32] = match &self.norm {
+            Some(n) => {
+                n.normalize(obs, scratch);
+                &scratch[..obs.len()]
+            }
+            None => obs,
+        };
+        write_input_row(row, src, Some(goal), self.net.spec.n_goals, None, 0);
+    }
+
+    /// Loads the low level of a run folder.
+    pub fn load(run: &RunDir) -> Result<(Self, Meta)> {
+        let meta = run.meta()?;
+        if meta.algorithm != "gmah-low" {
+            return Err(TrainerError::BadRun {
+                path: run.path.clone(),
+                msg: format!("holds a `{}` run, not a GMAH low level", meta.algorithm),
+            });
+        }
+        let spec: PolicySpec =
+            serde_json::from_value(meta.extra["policy"].clone()).map_err(|e| {
+                TrainerError::BadRun {
+                    path: run.file(META_FILE),
+                    msg: format!("extra.policy: {e}"),
+                }
+            })?;
+        let p = GoalPolicy::new(spec.obs_dim, spec.n_goals, spec.n_actions, &spec.hidden, 0)?;
+        let model = run.load_checked(MODEL_FILE, &meta)?;
+        load_into_varmap(&p.varmap, &model, &run.file(MODEL_FILE), false)?;
+        Ok((
+            GoalPolicy {
+                norm: meta.obs_norm.clone(),
+                ..p
+            },
+            meta,
+        ))
+    }
+}
+
+/// A sub-episode that ended without its subgoal, for HER.
+struct Failed {
+    env: usize,
+    start: usize,
+    end: usize,
+    /// First step (rollout-local) at which each subgoal was achieved within the sub-episode.
+    first: Vec<Option<usize>>,
+}
+
+/// Per-env low-level state that survives rollouts (and checkpoints).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LowEnvState {
+    pub goals: Vec<usize>,
+}
+
+/// The rollout, its HER copies appended; returns the rollout and the finished sub-episodes.
+// Indexes several parallel per-env buffers at once: explicit indices read clearer here.
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+fn collect_low<E: ParallelEnv>(
+    pool: &mut EnvPool<E>,
+    policy: &mut GoalPolicy,
+    goals: &mut [usize],
+    cfg: &LowConfig,
+    rng: &mut ChaCha8Rng,
+    horizon: u32,
+    timing: &mut Timing,
+) -> Result<(Rollout, Vec<Episode>, [u64; 2])> {
+    let n = pool.len();
+    let d = pool.obs_dim;
+    let ng = policy.net.spec.n_goals;
+    let na = policy.net.spec.n_actions;
+    let w = policy.net.input_dim();
+    let steps = cfg.ppo.n_steps;
+    let rows_total = steps * n;
+    let mut ro = Rollout {
+        input_dim: w,
+        inputs: vec![0.0; rows_total * w],
+        actions: vec![0; rows_total],
+        log_probs: vec![0.0; rows_total],
+        values: vec![0.0; rows_total],
+        rewards: vec![0.0; rows_total],
+        advantages: vec![0.0; rows_total],
+        returns: vec![0.0; rows_total],
+    };
+    let mut next_values = vec![0.0; rows_total];
+    let mut terminal = vec![false; rows_total];
+    let mut cut = vec![false; rows_total];
+    let mut env_t = vec![0u32; rows_total]; // the env's step count after each step
+    let mut scratch = vec![0.0; d.max(na)];
+    let mut actions: Vec<Action> = vec![0; n];
+    let mut seg_start = vec![0usize; n];
+    let mut first: Vec<Vec<Option<usize>>> = vec![vec![None; ng]; n];
+    let mut failed = Vec::new();
+    let mut finished = Vec::new();
+    let mut row = vec![0.0; w];
+    let mut her_counts = [0u64; 2];
+    for t in 0..steps {
+        if let Some(nm) = policy.norm.as_mut() {
+            nm.update(&pool.obs);
+        }
+        for e in 0..n {
+            let r = &mut ro.inputs[(t * n + e) * w..(t * n + e + 1) * w];
+            policy.write_row(pool.obs_of(e, 0), goals[e], r, &mut scratch);
+        }
+        let t0 = Instant::now();
+        let (logits, values) =
+            forward_host(&policy.net, &ro.inputs[t * n * w..(t + 1) * n * w], n)?;
+        timing.forward += t0.elapsed().as_secs_f64();
+        for e in 0..n {
+            let (a, lp) = sample_row(&logits[e * na..(e + 1) * na], &mut scratch[..na], rng);
+            actions[e] = a as Action;
+            ro.actions[t * n + e] = a as u32;
+            ro.log_probs[t * n + e] = lp;
+            ro.values[t * n + e] = values[e];
+            env_t[t * n + e] = pool.episode_len(e) + 1;
+        }
+        let t0 = Instant::now();
+        pool.step(&actions)?;
+        timing.env += t0.elapsed().as_secs_f64();
+        for e in 0..n {
+            let i = t * n + e;
+            let st = pool.status[e];
+            let bits = pool.infos[e].achieved();
+            for (g, f) in first[e].iter_mut().enumerate() {
+                if f.is_none() && bits & (1 << g) != 0 {
+                    *f = Some(t);
+                }
+            }
+            let hit = bits & (1 << goals[e]) != 0;
+            let r = if hit {
+                1.0 - cfg.beta * env_t[i] as f32 / horizon as f32
+            } else {
+                0.0
+            };
+            ro.rewards[i] = r;
+            terminal[i] = hit || st.terminated;
+            cut[i] = terminal[i] || st.truncated;
+            if st.truncated && !terminal[i] {
+                let fo = &pool.next_obs[e * d..(e + 1) * d];
+                policy.write_row(fo, goals[e], &mut row, &mut scratch);
+                next_values[i] = values_host(&policy.net, &row, 1)?[0];
+            }
+            if cut[i] {
+                finished.push(Episode {
+                    env: e,
+                    ret: r,
+                    len: (t + 1 - seg_start[e]) as u32,
+                    success: hit,
+                });
+                if !hit && cfg.her {
+                    failed.push(Failed {
+                        env: e,
+                        start: seg_start[e],
+                        end: t,
+                        first: first[e].clone(),
+                    });
+                }
+                goals[e] = rng.gen_range(0..ng);
+                seg_start[e] = t + 1;
+                first[e].iter_mut().for_each(|f| *f = None);
+            }
+        }
+    }
+    // Bootstrap from the observations after the last step, under each env's current goal.
+    let mut last_rows = vec![0.0; n * w];
+    for e in 0..n {
+        policy.write_row(
+            pool.obs_of(e, 0),
+            goals[e],
+            &mut last_rows[e * w..(e + 1) * w],
+            &mut scratch,
+        );
+    }
+    let last_values = values_host(&policy.net, &last_rows, n)?;
+    for t in 0..steps {
+        for e in 0..n {
+            let i = t * n + e;
+            if !cut[i] {
+                next_values[i] = if t + 1 < steps {
+                    ro.values[i + n]
+                } else {
+                    last_values[e]
+                };
+            }
+        }
+    }
+    let discounts = vec![cfg.ppo.gamma; rows_total];
+    gae(
+        &GaeInput {
+            n_envs: n,
+            rewards: &ro.rewards,
+            values: &ro.values,
+            next_values: &next_values,
+            terminal: &terminal,
+            cut: &cut,
+            discounts: &discounts,
+        },
+        cfg.ppo.gae_lambda,
+        &mut ro.advantages,
+        &mut ro.returns,
+    );
+
+    // HER: relabelled copies of failed sub-episodes.
+    let mut h_rows: Vec<f32> = Vec::new();
+    let mut h_actions = Vec::new();
+    let mut h_rewards = Vec::new();
+    let mut h_terminal = Vec::new();
+    let mut h_segments = Vec::new(); // (offset, len)
+    for f in &failed {
+        for (g, k) in f.first.iter().enumerate() {
+            let Some(k) = *k else { continue };
+            if k < f.start || k > f.end {
+                continue;
+            }
+            let off = h_actions.len();
+            for t in f.start..=k {
+                let i = t * n + f.env;
+                let src = &ro.inputs[i * w..(i + 1) * w];
+                row.copy_from_slice(src);
+                row[d..d + ng].iter_mut().for_each(|x| *x = 0.0);
+                row[d + g] = 1.0;
+                h_rows.extend_from_slice(&row);
+                h_actions.push(ro.actions[i]);
+                let hit = t == k;
+                h_rewards.push(if hit {
+                    1.0 - cfg.beta * env_t[i] as f32 / horizon as f32
+                } else {
+                    0.0
+                });
+                h_terminal.push(hit);
+            }
+            h_segments.push((off, k + 1 - f.start));
+        }
+    }
+    her_counts[0] = h_segments.len() as u64;
+    her_counts[1] = h_actions.len() as u64;
+    if !h_actions.is_empty() {
+        let m = h_actions.len();
+        let (logits, values) = forward_host(&policy.net, &h_rows, m)?;
+        let mut lps = vec![0.0; m];
+        let mut lsm = vec![0.0; na];
+        for j in 0..m {
+            crate::core::dist::log_softmax_row(&logits[j * na..(j + 1) * na], &mut lsm);
+            lps[j] = lsm[h_actions[j] as usize];
+        }
+        let mut adv = vec![0.0; m];
+        let mut ret = vec![0.0; m];
+        for &(off, len) in &h_segments {
+            let seg = off..off + len;
+            let nv: Vec<f32> = (off..off + len)
+                .map(|j| {
+                    if j + 1 < off + len {
+                        values[j + 1]
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let cutv: Vec<bool> = (0..len).map(|j| j + 1 == len).collect();
+            gae(
+                &GaeInput {
+                    n_envs: 1,
+                    rewards: &h_rewards[seg.clone()],
+                    values: &values[seg.clone()],
+                    next_values: &nv,
+                    terminal: &h_terminal[seg.clone()],
+                    cut: &cutv,
+                    discounts: &vec![cfg.ppo.gamma; len],
+                },
+                cfg.ppo.gae_lambda,
+                &mut adv[seg.clone()],
+                &mut ret[seg],
+            );
+        }
+        ro.inputs.extend_from_slice(&h_rows);
+        ro.actions.extend_from_slice(&h_actions);
+        ro.log_probs.extend_from_slice(&lps);
+        ro.values.extend_from_slice(&values);
+        ro.rewards.extend_from_slice(&h_rewards);
+        ro.advantages.extend_from_slice(&adv);
+        ro.returns.extend_from_slice(&ret);
+    }
+    Ok((ro, finished, her_counts))
+}
+
+/// Trains the low level into `out` (resuming a checkpoint there).
+pub fn train<E: ParallelEnv>(
+    cfg: &LowConfig,
+    env_name: &str,
+    make_env: &dyn Fn() -> Result<E>,
+    out: &Path,
+    opts: &RunOpts,
+) -> Result<RunSummary> {
+    let p = &cfg.ppo;
+    p.validate()?;
+    let label = if opts.label.is_empty() {
+        "gmah-low"
+    } else {
+        &opts.label
+    };
+    let (run, meta, mut log, progress) =
+        open_run(out, cfg, "gmah-low", opts.quiet, p.total_frames, label)?;
+    let envs = (0..p.n_envs)
+        .map(|_| make_env())
+        .collect::<Result<Vec<E>>>()?;
+    let spec = envs[0].spec();
+    if spec.n_agents != 1 || spec.n_subgoals == 0 {
+        return Err(TrainerError::Config(
+            "the DoorKey low level needs a single-agent env with subgoals".into(),
+        ));
+    }
+    let mut pool = EnvPool::new(envs, derive(p.seed, &[1]))?;
+    let mut policy = GoalPolicy::new(
+        spec.observation_dim,
+        spec.n_subgoals,
+        spec.n_actions,
+        &p.hidden,
+        p.seed,
+    )?;
+    policy.norm = p
+        .norm_obs
+        .then(|| RunningMeanStd::new(spec.observation_dim));
+    let mut opt = Adam::new(
+        &policy.varmap,
+        AdamParams {
+            max_grad_norm: Some(p.max_grad_norm),
+            ..Default::default()
+        },
+    )?;
+    let mut rng = rng_for(p.seed, 2);
+    let mut goals: Vec<usize> = (0..p.n_envs)
+        .map(|_| rng.gen_range(0..spec.n_subgoals))
+        .collect();
+    let mut window = EpisodeWindow::new(p.log_window.max(400));
+    let (mut global_step, mut update, mut wall_before) = (0u64, 0u64, 0.0f64);
+    let mut timing = Timing::default();
+    if let Some(meta) = &meta {
+        let model = run.load_checked(MODEL_FILE, meta)?;
+        load_into_varmap(&policy.varmap, &model, &run.file(MODEL_FILE), false)?;
+        opt.load_state(&run.load_checked(OPTIM_FILE, meta)?, &run.file(OPTIM_FILE))?;
+        opt.step_t = meta.optimizer_step;
+        policy.norm = meta.obs_norm.clone();
+        rng = meta.rng.restore().ok_or_else(|| TrainerError::BadRun {
+            path: run.file(META_FILE),
+            msg: "unreadable rng.word_pos".into(),
+        })?;
+        if let Some(ps) = &meta.pool {
+            pool.restore(ps)?;
+        }
+        let st: LowEnvState =
+            serde_json::from_value(meta.extra["env_state"].clone()).map_err(|e| {
+                TrainerError::BadRun {
+                    path: run.file(META_FILE),
+                    msg: format!("extra.env_state: {e}"),
+                }
+            })?;
+        goals = st.goals;
+        window.extend(&meta.recent);
+        global_step = meta.global_step;
+        update = meta.update;
+        wall_before = meta.wall_time_s;
+        if let Ok(t) = serde_json::from_value::<Timing>(meta.extra["timing"].clone()) {
+            timing = t;
+        }
+    }
+    let n_updates = p.n_updates();
+    let start = Instant::now();
+    let mut her_total = [0u64; 2];
+    let save = |update: u64,
+                global_step: u64,
+                finished: bool,
+                rng: &ChaCha8Rng,
+                opt: &Adam,
+                policy: &GoalPolicy,
+                pool: &EnvPool<E>,
+                window: &EpisodeWindow,
+                timing: &Timing,
+                goals: &[usize],
+                her: [u64; 2]|
+     -> Result<()> {
+        let meta = Meta {
+            algorithm: "gmah-low".into(),
+            env: env_name.into(),
+            global_step,
+            update,
+            seed: p.seed,
+            obs_norm: policy.norm.clone(),
+            optimizer_step: opt.step_t,
+            rng: RngState::of(rng),
+            pool: Some(pool.state()),
+            wall_time_s: wall_before + start.elapsed().as_secs_f64(),
+            finished,
+            recent: window.episodes(),
+            extra: serde_json::json!({
+                "timing": timing,
+                "policy": policy.net.spec,
+                "env_config": opts.env_config,
+                "env_state": LowEnvState { goals: goals.to_vec() },
+                "her_segments_last_session": her[0],
+                "her_rows_last_session": her[1],
+            }),
+        };
+        run.save(
+            &varmap_tensors(&[&policy.varmap]),
+            Some(&opt.state_tensors()?),
+            &meta,
+        )
+    };
+    while update < n_updates {
+        if opts.stop_after_updates.is_some_and(|s| update >= s) {
+            break;
+        }
+        let t_update = Instant::now();
+        let lr = linear_lr(p.lr, update, n_updates, p.anneal_lr);
+        let (ro, finished, her) = collect_low(
+            &mut pool,
+            &mut policy,
+            &mut goals,
+            cfg,
+            &mut rng,
+            spec.max_steps,
+            &mut timing,
+        )?;
+        window.extend(&finished);
+        her_total[0] += her[0];
+        her_total[1] += her[1];
+        let t0 = Instant::now();
+        let stats = ppo_update(&policy.net, &mut opt, &ro, p, lr, &mut rng)?;
+        timing.update += t0.elapsed().as_secs_f64();
+        update += 1;
+        let frames = (p.n_envs * p.n_steps) as u64;
+        global_step += frames;
+        let (ret, len, succ) = window.stats();
+        let row = Row {
+            global_step,
+            episodic_return: ret,
+            episodic_length: len,
+            success_rate: succ,
+            value_loss: stats.value_loss,
+            policy_loss: stats.policy_loss,
+            entropy: stats.entropy,
+            approx_kl: stats.approx_kl,
+            learning_rate: lr,
+            steps_per_s: frames as f64 / t_update.elapsed().as_secs_f64(),
+        };
+        log.write(&row)?;
+        progress.update(&row);
+        let done = update >= n_updates;
+        if update % p.checkpoint_every.max(1) == 0 || done {
+            save(
+                update,
+                global_step,
+                done,
+                &rng,
+                &opt,
+                &policy,
+                &pool,
+                &window,
+                &timing,
+                &goals,
+                her_total,
+            )?;
+        }
+    }
+    if opts.stop_after_updates.is_some() && update < n_updates {
+        save(
+            update,
+            global_step,
+            false,
+            &rng,
+            &opt,
+            &policy,
+            &pool,
+            &window,
+            &timing,
+            &goals,
+            her_total,
+        )?;
+    }
+    progress.finish();
+    let wall = wall_before + start.elapsed().as_secs_f64();
+    let (ret, _, succ) = window.stats();
+    Ok(RunSummary {
+        global_step,
+        updates: update,
+        final_return: ret,
+        final_success_rate: succ,
+        wall_time_s: wall,
+        frames_per_s: global_step as f64 / wall.max(1e-9),
+        timing,
+        finished: update >= n_updates,
+    })
+}
