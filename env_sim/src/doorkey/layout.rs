@@ -41,7 +41,23 @@ pub struct DoorKeyLayout {
 
 impl DoorKeyLayout {
     /// Draws a layout from `seed` (a ChaCha8 generator seeded with it) with `_gen_grid`'s calls
-    /// in `_gen_grid`'s order (see [`generate_with`]).
+    /// in `_gen_grid`'s order.
+    ///
+    /// The port of `DoorKeyEnv._gen_grid` (minigrid 3.2.0), with the box added last:
+    ///
+    /// 1. `splitIdx = _rand_int(2, width - 2)`; the vertical wall at that column;
+    /// 2. `place_agent(size=(splitIdx, height))`: rejection sampling of `x = _rand_int(0, splitIdx)`,
+    ///    `y = _rand_int(0, height)` until the cell is empty, then `agent_dir = _rand_int(0, 4)`;
+    /// 3. `doorIdx = _rand_int(1, height - 2)` (so never the last interior row, as in MiniGrid);
+    /// 4. `place_obj(Key, top=(0, 0), size=(splitIdx, height))`: same rejection sampling, also
+    ///    refusing the agent's cell;
+    /// 5. the box: `rng.gen_bool(box_in_agent_room_prob)` picks the left room, else the right room
+    ///    (`top=(splitIdx + 1, 0), size=(width - splitIdx - 1, height)`), then `place_obj` there.
+    ///
+    /// MiniGrid's green goal at `(width-2, height-2)` is not placed: the box is the target.
+    /// numpy's generator cannot be reproduced, so a seed gives a different layout from
+    /// MiniGrid's for the same seed; `_rand_int` is rand's unbiased `gen_range`, so every draw has
+    /// MiniGrid's distribution.
     pub fn generate(seed: u64, config: &DoorKeyConfig) -> Result<Self, EnvError> {
         config.validate()?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -161,18 +177,7 @@ fn rand_int(rng: &mut ChaCha8Rng, low: i32, high: i32) -> i32 {
     rng.gen_range(low..high)
 }
 
-/// The port of `DoorKeyEnv._gen_grid` (minigrid 3.2.0), with the box added last:
-///
-/// 1. `splitIdx = _rand_int(2, width - 2)`; the vertical wall at that column;
-/// 2. `place_agent(size=(splitIdx, height))`: rejection sampling of `x = _rand_int(0, splitIdx)`,
-///    `y = _rand_int(0, height)` until the cell is empty, then `agent_dir = _rand_int(0, 4)`;
-/// 3. `doorIdx = _rand_int(1, height - 2)` (so never the last interior row, as in MiniGrid);
-/// 4. `place_obj(Key, top=(0, 0), size=(splitIdx, height))`: same rejection sampling, also
-///    refusing the agent's cell;
-/// 5. the box: `rng.gen_bool(box_in_agent_room_prob)` picks the left room, else the right room
-///    (`top=(splitIdx + 1, 0), size=(width - splitIdx - 1, height)`), then `place_obj` there.
-///
-/// MiniGrid's green goal at `(width-2, height-2)` is not placed: the box is the target.
+/// [`DoorKeyLayout::generate`] on a given generator.
 ///
 /// `config` must be valid ([`DoorKeyConfig::validate`]).
 pub(crate) fn generate_with(rng: &mut ChaCha8Rng, config: &DoorKeyConfig) -> DoorKeyLayout {
