@@ -325,3 +325,36 @@ fn bench_prints_json() {
     let out = gmah_env(&["bench", "--env", "trash", "--envs", "0"]);
     assert!(!out.status.success());
 }
+
+#[test]
+fn scripted_summary_and_its_actions_replay() {
+    let dir = scratch("scripted");
+    let actions = dir.join("scripted.json");
+    let out = gmah_env(&[
+        "trash",
+        "scripted",
+        "--episodes",
+        "5",
+        "--seed",
+        "3",
+        "--actions-out",
+        actions.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v: Value = serde_json::from_str(stdout(&out).trim()).unwrap();
+    assert_eq!(v["episodes"], 5);
+    assert!(v["full_clear_rate"].as_f64().unwrap() >= 0.8);
+    assert!(v["mean_steps"].as_f64().unwrap() > 10.0);
+    // The written actions replay seed 3 to its termination.
+    let out = gmah_env(&[
+        "trash",
+        "replay",
+        "--seed",
+        "3",
+        "--actions",
+        actions.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let last: Value = serde_json::from_str(stdout(&out).lines().last().unwrap()).unwrap();
+    assert_eq!(last["terminated"], true);
+}

@@ -7,7 +7,7 @@ mod trash_common;
 
 use gmah_env::conformance::{self, CheckOptions};
 use gmah_env::trash_grid::{TrashGrid, TrashGridConfig};
-use gmah_env::EnvSpec;
+use gmah_env::{EnvSpec, ParallelEnv};
 
 fn spec(max_steps: u32) -> EnvSpec {
     EnvSpec {
@@ -109,4 +109,30 @@ fn other_sizes_conform_with_matching_dimensions() {
         &options,
     )
     .unwrap();
+}
+
+#[test]
+fn trash_grid_conforms_under_the_scripted_team() {
+    // Episodes that end by termination (all trash delivered), not only by truncation.
+    use gmah_env::trash_grid::ScriptedTeam;
+    let config = TrashGridConfig::default();
+    let mut team = ScriptedTeam::new(&config);
+    let options = CheckOptions {
+        seeds: (20..26).collect(),
+        expected_spec: Some(spec(128)),
+        ..Default::default()
+    };
+    let report = conformance::check_with_invariant(
+        || TrashGrid::new(TrashGridConfig::default()).unwrap(),
+        move |env: &TrashGrid, out: &mut [u8]| {
+            if env.step_count() == 0 {
+                team.reset();
+            }
+            team.act(env, out);
+        },
+        trash_common::invariant,
+        &options,
+    )
+    .unwrap();
+    assert_eq!(report.terminated, 6, "{report:?}");
 }

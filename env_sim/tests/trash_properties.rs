@@ -188,3 +188,47 @@ fn reference_comparison_covers_every_event() {
         "events seen (split, small, piece, delivered, terminated): {totals:?}"
     );
 }
+
+/// Whole episodes of the scripted team (which clears the grid) against the reference: covers
+/// terminations, full loads and deliveries of 3.
+#[test]
+fn scripted_episodes_match_the_reference_to_termination() {
+    use gmah_env::trash_grid::ScriptedTeam;
+    let config = TrashGridConfig::default();
+    let mut team = ScriptedTeam::new(&config);
+    let (mut terminated_episodes, mut full_deliveries) = (0, 0);
+    for seed in 0..40u64 {
+        let layout = TrashLayout::generate(seed, &config);
+        let mut env = TrashGrid::new(config.clone()).unwrap();
+        env.reset_with_layout(&layout).unwrap();
+        let mut reference = Reference::new(&layout);
+        team.reset();
+        let mut joint = vec![0u8; 3];
+        loop {
+            team.act(&env, &mut joint);
+            let got = env.step(&joint).unwrap();
+            let (rewards, infos, terminated, truncated) = reference.step(&joint);
+            assert_eq!(got.rewards, rewards, "seed {seed}");
+            assert_eq!(got.infos, infos, "seed {seed}");
+            assert_eq!(
+                (got.terminated[0], got.truncated[0]),
+                (terminated, truncated)
+            );
+            for i in 0..3 {
+                assert_eq!(got.obs[i], reference.obs(i));
+            }
+            assert_eq!(env.state(), reference.state());
+            invariant(&env).unwrap();
+            full_deliveries += infos.iter().filter(|i| i.delivered == 3).count();
+            if terminated || truncated {
+                terminated_episodes += usize::from(terminated);
+                break;
+            }
+        }
+    }
+    assert!(
+        terminated_episodes >= 36,
+        "{terminated_episodes} of 40 terminated"
+    );
+    assert!(full_deliveries > 0);
+}

@@ -35,10 +35,12 @@ pub mod layout;
 pub mod render;
 #[cfg(test)]
 mod rules_tests;
+pub mod scripted;
 
 pub use config::{TrashGridConfig, MAX_AGENTS, MAX_CELLS, MAX_SIDE, MAX_TRASH};
 pub use env::{AgentState, Cell, TrashGrid, TrashSlot, TrashState};
 pub use layout::{AgentPlacement, TrashKind, TrashLayout, TrashPlacement};
+pub use scripted::ScriptedTeam;
 
 use serde::Serialize;
 

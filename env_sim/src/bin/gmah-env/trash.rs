@@ -1,5 +1,6 @@
-//! `gmah-env trash layout|replay|render`: print a seed's layout, replay an action file as JSON
-//! Lines, and draw an episode's state as ASCII and PNG. All use the default configuration.
+//! `gmah-env trash layout|replay|render|scripted`: print a seed's layout, replay an action file
+//! as JSON Lines, draw an episode's state as ASCII and PNG, and run the scripted reference team.
+//! All use the default configuration.
 //!
 //! Action files are JSON `[[a0,a1,a2], ...]`, one joint action per step. A replay stops after
 //! the step that terminates or truncates the episode (later actions are ignored) or after the
@@ -12,7 +13,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use gmah_env::trash_grid::{render, TrashGrid, TrashGridConfig, TrashLayout, N_ACTIONS};
+use gmah_env::trash_grid::{
+    global_reward, render, ScriptedTeam, TrashGrid, TrashGridConfig, TrashLayout, N_ACTIONS,
+};
 use gmah_env::{Action, ParallelEnv, StepInfo};
 use serde::Serialize;
 
@@ -42,6 +45,18 @@ pub enum TrashCommand {
         /// Also write a PNG picture here.
         #[arg(long)]
         png: Option<PathBuf>,
+    },
+    /// Run the scripted reference team on seeded episodes; prints a JSON summary.
+    Scripted {
+        /// Number of episodes (seeds `seed`, `seed + 1`, ...).
+        #[arg(long, default_value_t = 100)]
+        episodes: u64,
+        /// First seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Write the first episode's actions here (an action file for `replay`/`render`).
+        #[arg(long)]
+        actions_out: Option<PathBuf>,
     },
 }
 
@@ -89,7 +104,68 @@ pub fn run(command: TrashCommand) -> Result<()> {
                 eprintln!("wrote {}", path.display());
             }
         }
+        TrashCommand::Scripted {
+            episodes,
+            seed,
+            actions_out,
+        } => scripted(&config, episodes, seed, actions_out.as_deref())?,
     }
+    Ok(())
+}
+
+#[derive(Serialize)]
+struct ScriptedSummary {
+    episodes: u64,
+    first_seed: u64,
+    full_clear_rate: f64,
+    mean_steps: f64,
+    mean_team_return: f64,
+    mean_collisions: f64,
+}
+
+fn scripted(
+    config: &TrashGridConfig,
+    episodes: u64,
+    first_seed: u64,
+    actions_out: Option<&Path>,
+) -> Result<()> {
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let mut env = TrashGrid::new(config.clone()).context("building the Trash-Grid")?;
+    let mut team = ScriptedTeam::new(config);
+    let (mut cleared, mut steps, mut ret, mut collisions) = (0u64, 0u64, 0.0f64, 0u64);
+    let mut joint = vec![0 as Action; env.n_agents()];
+    for k in 0..episodes {
+        env.reset_in_place(first_seed.wrapping_add(k));
+        team.reset();
+        let mut recorded = Vec::new();
+        while env.is_running() {
+            team.act(&env, &mut joint);
+            let result = env.step(&joint).context("stepping the scripted team")?;
+            ret += f64::from(global_reward(&result.rewards));
+            collisions += result.infos.iter().filter(|i| i.collided).count() as u64;
+            if k == 0 {
+                recorded.push(joint.clone());
+            }
+        }
+        cleared += u64::from(env.status().terminated);
+        steps += u64::from(env.step_count());
+        if let (0, Some(path)) = (k, actions_out) {
+            fs::write(path, serde_json::to_string(&recorded)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+        }
+    }
+    let n = episodes as f64;
+    let summary = ScriptedSummary {
+        episodes,
+        first_seed,
+        full_clear_rate: cleared as f64 / n,
+        mean_steps: steps as f64 / n,
+        mean_team_return: ret / n,
+        mean_collisions: collisions as f64 / n,
+    };
+    println!("{}", serde_json::to_string(&summary)?);
     Ok(())
 }
 
