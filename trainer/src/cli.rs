@@ -60,10 +60,18 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// GMAH on Trash-Grid: train a stage (or `all`) into a pipeline folder (see `trash::cli`).
+    Trash(crate::trash::cli::TrashArgs),
     /// Evaluate a run folder's policy on fresh episodes.
     Eval {
+        #[arg(long, required_unless_present = "policy")]
+        run: Option<PathBuf>,
+        /// Evaluate a reference policy instead of a run: `scripted` or `random` (with --env).
         #[arg(long)]
-        run: PathBuf,
+        policy: Option<String>,
+        /// Environment of --policy (`trash`).
+        #[arg(long)]
+        env: Option<String>,
         #[arg(long, default_value_t = 100)]
         episodes: usize,
         /// Argmax actions instead of sampling.
@@ -153,21 +161,51 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     )
                 }
                 DoorKeyAlgo::High => {
-                    let _ = (low, no_adapt);
-                    bail!("GMAH high level is not wired into the CLI yet")
+                    let mut c: crate::gmah::high::HighConfig = load_config(&config)?;
+                    frames.inspect(|&f| c.ppo.total_frames = f);
+                    seed.inspect(|&s| c.ppo.seed = s);
+                    if no_adapt {
+                        c.scheduler.adaptive = false;
+                    }
+                    let Some(low) = low else {
+                        bail!("`doorkey high` needs --low DIR (a `doorkey low` run folder)")
+                    };
+                    crate::gmah::high::train(
+                        &c,
+                        "doorkey",
+                        &make,
+                        &low,
+                        &out,
+                        &opts(quiet, "gmah-high", &env_cfg),
+                    )
                 }
             }
             .with_context(|| format!("training into {}", out.display()))?;
             println!("{}", serde_json::to_string_pretty(&summary)?);
             Ok(())
         }
+        Command::Trash(args) => crate::trash::cli::run(args),
         Command::Eval {
             run,
+            policy,
+            env,
             episodes,
             greedy,
             seed,
             json,
         } => {
+            if policy.is_some() || run.as_deref().is_some_and(crate::trash::cli::is_trash_run) {
+                return crate::trash::cli::eval(
+                    run.as_deref(),
+                    policy.as_deref(),
+                    env.as_deref(),
+                    episodes,
+                    greedy,
+                    seed,
+                    json,
+                );
+            }
+            let run = run.context("--run is required")?;
             let rep = eval_run(&run, episodes, greedy, seed)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&rep)?);
@@ -211,6 +249,10 @@ pub fn eval_run(
         "ppo" | "a2c" => {
             let (policy, _) = ppo::load_flat_policy(&dir)?;
             let mut ctrl = FlatController::new(&policy, rng_for(seed, 99), greedy);
+            evaluate(&mut env, &mut ctrl, episodes, seed)?
+        }
+        "gmah-high" => {
+            let mut ctrl = crate::gmah::high::GmahController::load(&dir, seed, greedy)?;
             evaluate(&mut env, &mut ctrl, episodes, seed)?
         }
         other => bail!("{}: cannot evaluate algorithm `{other}`", run.display()),
