@@ -60,8 +60,27 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// GMAH on Trash-Grid: train a stage (or `all`) into a pipeline folder (see `trash::cli`).
-    Trash(crate::trash::cli::TrashArgs),
+    /// The paper's comparison: GMAH-adapt, GMAH-no, PPO and A2C with one budget and seeds.
+    Experiment {
+        /// Only `doorkey` for now.
+        env: String,
+        /// Frames per method (GMAH: high-level frames).
+        #[arg(long, default_value_t = 1_000_000)]
+        frames: u64,
+        /// Low-level pre-training frames per seed (default: --frames).
+        #[arg(long)]
+        low_frames: Option<u64>,
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        #[arg(long, default_value_t = 256)]
+        max_steps: u32,
+        #[arg(long, default_value_t = 200)]
+        eval_episodes: usize,
+        #[arg(long)]
+        quiet: bool,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Evaluate a run folder's policy on fresh episodes.
     Eval {
         #[arg(long, required_unless_present = "policy")]
@@ -184,7 +203,31 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             println!("{}", serde_json::to_string_pretty(&summary)?);
             Ok(())
         }
-        Command::Trash(args) => crate::trash::cli::run(args),
+        Command::Experiment {
+            env,
+            frames,
+            low_frames,
+            seeds,
+            max_steps,
+            eval_episodes,
+            quiet,
+            out,
+        } => {
+            if env != "doorkey" {
+                bail!("experiment: only `doorkey` is supported here (got `{env}`)");
+            }
+            let cfg = crate::experiment::ExperimentConfig {
+                frames,
+                low_frames: low_frames.unwrap_or(frames),
+                seeds,
+                max_steps,
+                eval_episodes,
+            };
+            let s = crate::experiment::run_doorkey(&cfg, &out, quiet)
+                .with_context(|| format!("experiment into {}", out.display()))?;
+            println!("{}", serde_json::to_string_pretty(&s)?);
+            Ok(())
+        }
         Command::Eval {
             run,
             policy,
@@ -194,16 +237,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             json,
         } => {
-            if policy.is_some() || run.as_deref().is_some_and(crate::trash::cli::is_trash_run) {
-                return crate::trash::cli::eval(
-                    run.as_deref(),
-                    policy.as_deref(),
-                    env.as_deref(),
-                    episodes,
-                    greedy,
-                    seed,
-                    json,
-                );
+            if policy.is_some() || env.is_some() {
+                bail!("--policy/--env: reference policies are not available in this build");
             }
             let run = run.context("--run is required")?;
             let rep = eval_run(&run, episodes, greedy, seed)?;

@@ -13,9 +13,11 @@ pub mod cli;
 pub mod core;
 pub mod error;
 pub mod eval;
+pub mod experiment;
 pub mod gmah;
 pub mod harness;
 pub mod logger;
+pub mod plot;
 pub mod pool;
 pub mod rollout;
 

@@ -11,7 +11,7 @@ use crate::error::{Result, TrainerError};
 use crate::pool::Episode;
 
 /// CSV columns, in order.
-pub const COLUMNS: [&str; 10] = [
+pub const COLUMNS: [&str; 11] = [
     "global_step",
     "charts/episodic_return",
     "charts/episodic_length",
@@ -22,6 +22,7 @@ pub const COLUMNS: [&str; 10] = [
     "losses/approx_kl",
     "charts/learning_rate",
     "perf/steps_per_s",
+    "charts/episodic_return_min",
 ];
 
 /// One update's metrics. Episode statistics are over the episodes finished in the last
@@ -88,6 +89,14 @@ impl EpisodeWindow {
         self.eps.iter().copied().collect()
     }
 
+    /// Lowest return in the window (NaN when empty).
+    pub fn min_return(&self) -> f64 {
+        self.eps
+            .iter()
+            .map(|e| e.ret as f64)
+            .fold(f64::NAN, |m, r| if m.is_nan() || r < m { r } else { m })
+    }
+
     /// (mean return, mean length, success rate), NaN when empty.
     pub fn stats(&self) -> (f64, f64, f64) {
         if self.eps.is_empty() {
@@ -136,9 +145,16 @@ impl CsvLog {
         })
     }
 
+    /// Writes a row; the `charts/episodic_return_min` column is left NaN.
     pub fn write(&mut self, row: &Row) -> Result<()> {
-        let line: Vec<String> = row
-            .values()
+        self.write_with_min(row, f64::NAN)
+    }
+
+    /// Writes a row with the window-minimum return (the paper's "min reward" curve).
+    pub fn write_with_min(&mut self, row: &Row, min_return: f64) -> Result<()> {
+        let mut vals = row.values().to_vec();
+        vals.push(min_return);
+        let line: Vec<String> = vals
             .iter()
             .enumerate()
             .map(|(i, v)| {

@@ -274,7 +274,7 @@ pub fn train<E: ParallelEnv>(
                 learning_rate: lr,
                 steps_per_s: frames_block as f64 / t_block.elapsed().as_secs_f64(),
             };
-            log.write(&row)?;
+            log.write_with_min(&row, window.min_return())?;
             progress.update(&row);
             t_block = Instant::now();
             frames_block = 0;

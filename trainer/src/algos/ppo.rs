@@ -506,7 +506,7 @@ pub fn train<E: ParallelEnv>(
             learning_rate: lr,
             steps_per_s: ro.len() as f64 / t_update.elapsed().as_secs_f64(),
         };
-        log.write(&last_row)?;
+        log.write_with_min(&last_row, window.min_return())?;
         progress.update(&last_row);
         let done = update >= n_updates;
         if update % cfg.checkpoint_every.max(1) == 0 || done {

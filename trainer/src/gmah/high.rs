@@ -625,7 +625,7 @@ pub fn train<E: ParallelEnv>(
             learning_rate: lr,
             steps_per_s: frames as f64 / t_update.elapsed().as_secs_f64(),
         };
-        log.write(&row)?;
+        log.write_with_min(&row, window.min_return())?;
         progress.update(&row);
         let done = update >= n_updates;
         if update % p.checkpoint_every.max(1) == 0 || done {
