@@ -13,6 +13,8 @@ pub const MAX_CELLS: usize = MAX_SIDE * MAX_SIDE;
 pub const MAX_AGENTS: usize = 8;
 /// Most trash items (small + big) a Trash-Grid can have.
 pub const MAX_TRASH: usize = 32;
+/// Most station cells a Trash-Grid can have.
+pub const MAX_STATION_CELLS: usize = 64;
 
 /// Configuration of a Trash-Grid. `Default` is SPEC §2.1's table (the paper's setting).
 ///
@@ -175,6 +177,12 @@ impl TrashGridConfig {
                     range[0], range[1]
                 ));
             }
+        }
+        if self.n_station_cells() > MAX_STATION_CELLS {
+            return bad(format!(
+                "the station has {} cells; at most {MAX_STATION_CELLS} are supported",
+                self.n_station_cells()
+            ));
         }
         let free = self.spawn_cells().count();
         if free < self.n_trash() {

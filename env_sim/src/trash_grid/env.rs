@@ -2,7 +2,9 @@
 //! index per cell, fixed arrays of agents and trash slots), the step rules of SPEC §2.1, and the
 //! allocation-free observation, state and action-mask writers.
 
-use super::config::{TrashGridConfig, MAX_AGENTS, MAX_CELLS, MAX_SIDE, MAX_TRASH};
+use super::config::{
+    TrashGridConfig, MAX_AGENTS, MAX_CELLS, MAX_SIDE, MAX_STATION_CELLS, MAX_TRASH,
+};
 use super::layout::{
     generate_into, spawn_candidates, AgentPlacement, TrashKind, TrashLayout, TrashPlacement,
 };
@@ -23,6 +25,8 @@ const NO_SLOT: u8 = u8::MAX;
 /// Row and column steps per direction (east, south, west, north); -1 is `u8::MAX` so that
 /// `wrapping_add` followed by `< rows` also rejects the cells above row 0 / left of col 0.
 const DROW: [u8; 4] = [0, 1, 0, u8::MAX];
+/// Longest observation tail (trash slots and station cells).
+const TAIL: usize = 3 * MAX_TRASH + 2 * MAX_STATION_CELLS;
 const DCOL: [u8; 4] = [1, 0, u8::MAX, 0];
 
 /// One agent's state.
@@ -131,6 +135,16 @@ pub struct TrashGrid {
     delivered: u8,
     status: Status,
     started: bool,
+
+    // The observation's tail (trash slots, then station cells) kept ready to write:
+    // `tail_abs - tail_row * self.row - tail_col * self.col` is an agent's tail, so writing it
+    // is one branch-free, vectorisable loop. `tail_abs` holds absolute (row, col, type) per
+    // slot ((0, 0, 0) once gone) and (row, col) per station cell; `tail_row` / `tail_col` are 1
+    // where an entry is a row / column to be made relative. Updated on reset, pickup and split.
+    tail_len: usize,
+    tail_abs: [f32; TAIL],
+    tail_row: [f32; TAIL],
+    tail_col: [f32; TAIL],
 }
 
 #[inline(always)]
@@ -197,8 +211,21 @@ impl TrashGrid {
             delivered: 0,
             status: Status::default(),
             started: false,
+            tail_len: 3 * config.n_trash() + 2 * config.n_station_cells(),
+            tail_abs: [0.0; TAIL],
+            tail_row: [0.0; TAIL],
+            tail_col: [0.0; TAIL],
             config,
         };
+        let mut k = 3 * env.n_trash;
+        for r in env.station[0]..=env.station[1] {
+            for c in env.station[2]..=env.station[3] {
+                env.tail_abs[k..k + 2].copy_from_slice(&[f32::from(r), f32::from(c)]);
+                env.tail_row[k..k + 2].copy_from_slice(&[1.0, 0.0]);
+                env.tail_col[k..k + 2].copy_from_slice(&[0.0, 1.0]);
+                k += 2;
+            }
+        }
         env.reset_in_place(0);
         env.started = false;
         Ok(env)
@@ -249,6 +276,14 @@ impl TrashGrid {
                 TrashKind::Big => BIG,
             };
             self.slot_at[cell] = i as u8;
+            let kind = match p.kind {
+                TrashKind::Small => 1.0,
+                TrashKind::Big => 2.0,
+            };
+            let k = 3 * i;
+            self.tail_abs[k..k + 3].copy_from_slice(&[f32::from(p.row), f32::from(p.col), kind]);
+            self.tail_row[k..k + 3].copy_from_slice(&[1.0, 0.0, 0.0]);
+            self.tail_col[k..k + 3].copy_from_slice(&[0.0, 1.0, 0.0]);
         }
         self.step = 0;
         self.delivered = 0;
@@ -383,6 +418,10 @@ impl TrashGrid {
                         self.grid[cell] = EMPTY;
                         self.slot_at[cell] = NO_SLOT;
                         self.trash[slot].state = TrashState::Carried { agent: i as u8 };
+                        let k = 3 * slot;
+                        self.tail_abs[k..k + 3].fill(0.0);
+                        self.tail_row[k..k + 3].fill(0.0);
+                        self.tail_col[k..k + 3].fill(0.0);
                         self.agents[i].load += 1;
                         if self.trash[slot].was_big {
                             info.picked_split_piece = true;
@@ -413,7 +452,9 @@ impl TrashGrid {
                 if let Some(cell) = ahead {
                     if self.grid[cell] == BIG {
                         self.grid[cell] = SMALL;
-                        self.trash[usize::from(self.slot_at[cell])].kind = TrashKind::Small;
+                        let slot = usize::from(self.slot_at[cell]);
+                        self.trash[slot].kind = TrashKind::Small;
+                        self.tail_abs[3 * slot + 2] = 1.0;
                         info.split = true;
                     }
                 }
@@ -516,28 +557,14 @@ impl ParallelEnv for TrashGrid {
             chunk[2] = f32::from(other.load);
             chunk[3] = f32::from(other.dir);
         }
-        let (trash, station) = rest.split_at_mut(3 * self.n_trash);
-        for (chunk, slot) in trash.chunks_exact_mut(3).zip(&self.trash[..self.n_trash]) {
-            if slot.state == TrashState::OnGrid {
-                chunk[0] = f32::from(slot.row) - sr;
-                chunk[1] = f32::from(slot.col) - sc;
-                chunk[2] = match slot.kind {
-                    TrashKind::Small => 1.0,
-                    TrashKind::Big => 2.0,
-                };
-            } else {
-                chunk.fill(0.0);
-            }
-        }
-        let [r0, r1, c0, c1] = self.station;
-        let mut k = 0;
-        for r in r0..=r1 {
-            let dr = f32::from(r) - sr;
-            for c in c0..=c1 {
-                station[k] = dr;
-                station[k + 1] = f32::from(c) - sc;
-                k += 2;
-            }
+        let n = self.tail_len;
+        for (((o, &abs), &row), &col) in rest[..n]
+            .iter_mut()
+            .zip(&self.tail_abs[..n])
+            .zip(&self.tail_row[..n])
+            .zip(&self.tail_col[..n])
+        {
+            *o = abs - row * sr - col * sc;
         }
     }
 

@@ -114,7 +114,7 @@ impl TryFrom<RawLayout> for TrashLayout {
         let max_steps = u32::try_from(raw.max_steps)
             .ok()
             .filter(|&t| t >= 1)
-            .ok_or_else(|| format!("max_steps = {} must be at least 1", raw.max_steps))?;
+            .ok_or_else(|| format!("max_steps = {} must be in 1..={}", raw.max_steps, u32::MAX))?;
         Ok(TrashLayout {
             agents,
             trash,

@@ -27,7 +27,8 @@
 //!   ([`TrashSlot::row`]/[`TrashSlot::col`]); observations still read it as (0, 0, 0).
 //! - Seeded layouts: see [`layout`] for the exact, platform-independent procedure.
 //! - The grid, agent and trash counts are configurable up to [`MAX_SIDE`] x [`MAX_SIDE`],
-//!   [`MAX_AGENTS`] agents and [`MAX_TRASH`] trash; the station is any rectangle.
+//!   [`MAX_AGENTS`] agents and [`MAX_TRASH`] trash; the station is any rectangle of at most
+//!   [`MAX_STATION_CELLS`] cells.
 
 mod config;
 mod env;
@@ -37,7 +38,7 @@ pub mod render;
 mod rules_tests;
 pub mod scripted;
 
-pub use config::{TrashGridConfig, MAX_AGENTS, MAX_CELLS, MAX_SIDE, MAX_TRASH};
+pub use config::{TrashGridConfig, MAX_AGENTS, MAX_CELLS, MAX_SIDE, MAX_STATION_CELLS, MAX_TRASH};
 pub use env::{AgentState, Cell, TrashGrid, TrashSlot, TrashState};
 pub use layout::{AgentPlacement, TrashKind, TrashLayout, TrashPlacement};
 pub use scripted::ScriptedTeam;
