@@ -47,7 +47,7 @@ fn layout_prints_the_seeds_layout() {
     let out = gmah_env(&["trash", "layout", "--seed", "42"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let config = TrashGridConfig::default();
-    let expected = TrashLayout::generate(42, &config);
+    let expected = TrashLayout::generate(42, &config).unwrap();
     assert_eq!(stdout(&out).trim_end(), expected.to_json());
     assert_eq!(
         TrashLayout::from_json(&stdout(&out), &config).unwrap(),

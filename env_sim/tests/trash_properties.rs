@@ -122,7 +122,7 @@ proptest! {
     #[test]
     fn seeded_layouts_are_valid_and_keep_the_invariants(seed in any::<u64>()) {
         let config = TrashGridConfig::default();
-        let layout = TrashLayout::generate(seed, &config);
+        let layout = TrashLayout::generate(seed, &config).unwrap();
         prop_assert!(layout.validate(&config).is_ok());
         let mut env = TrashGrid::new(config).expect("default config");
         env.reset_in_place(seed);
@@ -139,7 +139,7 @@ fn reference_comparison_covers_every_event() {
     let config = TrashGridConfig::default();
     let mut totals = [0usize; 5]; // split, picked small, picked piece, delivered, terminated
     for seed in 0..300u64 {
-        let layout = TrashLayout::generate(seed, &config);
+        let layout = TrashLayout::generate(seed, &config).unwrap();
         let mut env = TrashGrid::new(config.clone()).unwrap();
         env.reset_with_layout(&layout).unwrap();
         let mut reference = Reference::new(&layout);
@@ -198,7 +198,7 @@ fn scripted_episodes_match_the_reference_to_termination() {
     let mut team = ScriptedTeam::new(&config);
     let (mut terminated_episodes, mut full_deliveries) = (0, 0);
     for seed in 0..40u64 {
-        let layout = TrashLayout::generate(seed, &config);
+        let layout = TrashLayout::generate(seed, &config).unwrap();
         let mut env = TrashGrid::new(config.clone()).unwrap();
         env.reset_with_layout(&layout).unwrap();
         let mut reference = Reference::new(&layout);

@@ -227,9 +227,10 @@ impl TrashLayout {
         Ok(())
     }
 
-    /// The layout seed `seed` generates under `config` (see the module docs for the procedure).
-    /// `config` must be valid.
-    pub fn generate(seed: u64, config: &TrashGridConfig) -> Self {
+    /// The layout seed `seed` generates under `config` (see the module docs for the procedure);
+    /// an invalid `config` is refused.
+    pub fn generate(seed: u64, config: &TrashGridConfig) -> Result<Self, EnvError> {
+        config.validate()?;
         let mut agents = [AgentPlacement {
             row: 0,
             col: 0,
@@ -249,11 +250,11 @@ impl TrashLayout {
             &mut agents,
             &mut trash,
         );
-        TrashLayout {
+        Ok(TrashLayout {
             agents: agents[..config.n_agents()].to_vec(),
             trash: trash[..config.n_trash()].to_vec(),
             max_steps: config.max_steps,
-        }
+        })
     }
 }
 
@@ -412,9 +413,13 @@ mod tests {
     fn seeded_layouts_follow_rule_9() {
         let config = TrashGridConfig::default();
         for seed in 0..200 {
-            let l = TrashLayout::generate(seed, &config);
+            let l = TrashLayout::generate(seed, &config).unwrap();
             l.validate(&config).unwrap();
-            assert_eq!(l, TrashLayout::generate(seed, &config), "deterministic");
+            assert_eq!(
+                l,
+                TrashLayout::generate(seed, &config).unwrap(),
+                "deterministic"
+            );
             assert_eq!(l.max_steps, 128);
             let starts: Vec<_> = l.agents.iter().map(|a| (a.row, a.col, a.dir)).collect();
             assert_eq!(starts, vec![(0, 0, 1), (0, 2, 1), (0, 4, 1)]);
@@ -424,9 +429,21 @@ mod tests {
             }
         }
         assert_ne!(
-            TrashLayout::generate(1, &config),
-            TrashLayout::generate(2, &config)
+            TrashLayout::generate(1, &config).unwrap(),
+            TrashLayout::generate(2, &config).unwrap()
         );
+    }
+
+    #[test]
+    fn generating_from_an_invalid_config_is_refused() {
+        let config = TrashGridConfig {
+            spawn_rows: [3, 3],
+            ..Default::default()
+        };
+        assert!(matches!(
+            TrashLayout::generate(0, &config),
+            Err(EnvError::InvalidConfig(_))
+        ));
     }
 
     #[test]
@@ -436,7 +453,7 @@ mod tests {
         let config = TrashGridConfig::default();
         let mut counts = [0u32; MAX_CELLS];
         for seed in 0..2000 {
-            for t in TrashLayout::generate(seed, &config).trash {
+            for t in TrashLayout::generate(seed, &config).unwrap().trash {
                 counts[usize::from(t.row) * MAX_SIDE + usize::from(t.col)] += 1;
             }
         }

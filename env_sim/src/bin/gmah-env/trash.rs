@@ -76,7 +76,8 @@ pub fn run(command: TrashCommand) -> Result<()> {
     let config = TrashGridConfig::default();
     match command {
         TrashCommand::Layout { seed } => {
-            println!("{}", TrashLayout::generate(seed, &config).to_json());
+            let layout = TrashLayout::generate(seed, &config).context("generating the layout")?;
+            println!("{}", layout.to_json());
         }
         TrashCommand::Replay { start, actions } => {
             let mut env = start_env(&config, &start)?;
