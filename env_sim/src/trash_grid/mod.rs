@@ -12,6 +12,10 @@
 //! | termination | terminated when all K1 + K2 = 10 trash are delivered (also at t == T); otherwise truncated at t == T = 128 |
 //! | infos | [`TrashInfo`]: events and the achieved-subgoal bitmask (0 FindTrash, 1 PickupSTrash, 2 PickupBTrash, 3 PutTrash) |
 //!
+//! Also here: [`layout`] (JSON layouts, validation, seeded generation), [`render`] (ASCII and
+//! PNG pictures) and [`scripted`] (a hand-written reference team, the yardstick for learned
+//! policies: clears all 10 trash in about 31.6 steps).
+//!
 //! Decisions where SPEC leaves room (a user's reading, written down):
 //! - A new [`TrashGrid`] holds the layout of seed 0 but must be reset before it can be stepped
 //!   (stepping first gives [`EnvError::EpisodeOver`](crate::EnvError::EpisodeOver)), as in

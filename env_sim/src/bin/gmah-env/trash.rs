@@ -5,7 +5,9 @@
 //! Action files are JSON `[[a0,a1,a2], ...]`, one joint action per step. A replay stops after
 //! the step that terminates or truncates the episode (later actions are ignored) or after the
 //! last given step; an action outside 0..=5 or a step with the wrong number of actions (before
-//! the end) is refused with a message, and then nothing is printed. `render` applies the actions the same way
+//! the end) is refused with a message, and then nothing is printed. Observations and states
+//! are printed as JSON integers (they are raw integers, SPEC §2.1 rule 7), rewards as the
+//! shortest decimal that reads back as the same f32. `render` applies the actions the same way
 //! and draws the state reached.
 
 use std::fs;
