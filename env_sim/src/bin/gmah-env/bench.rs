@@ -6,8 +6,9 @@
 //! `ceil(N / E)` vectorised steps. The figure `obs_write_only_steps_per_s` times the same number
 //! of steps doing nothing but writing every agent's observation into the same-shaped buffer:
 //! `obs_write_share` = (time of writing alone) / (time of a full step) says how close stepping is
-//! to the cost of simply writing the observations. Generic over [`ParallelEnv`]; an environment
-//! only needs a constructor in [`run`].
+//! to the cost of simply writing the observations; `obs_copy_only_steps_per_s` is the memory
+//! floor (copying already-made observations of the same size). Generic over [`ParallelEnv`]; an
+//! environment only needs a constructor in [`run`].
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -51,6 +52,7 @@ struct Report {
     agent_steps_per_s: f64,
     obs_write_only_steps_per_s: f64,
     obs_write_share: f64,
+    obs_copy_only_steps_per_s: f64,
     ns_per_env_step: f64,
     ns_per_env_obs_write: f64,
     episodes: u64,
@@ -129,6 +131,14 @@ fn bench<E: ParallelEnv>(
     }
     let obs_secs = start.elapsed().as_secs_f64();
 
+    // The memory floor: copying finished observations of the same size.
+    let start = Instant::now();
+    for _ in 0..vec_steps {
+        obs.copy_from_slice(black_box(venv.obs()));
+        black_box(&mut obs);
+    }
+    let copy_secs = start.elapsed().as_secs_f64();
+
     let env_steps_per_s = total as f64 / step_secs;
     let obs_write_only_steps_per_s = total as f64 / obs_secs;
     Ok(Report {
@@ -139,6 +149,7 @@ fn bench<E: ParallelEnv>(
         agent_steps_per_s: env_steps_per_s * spec.n_agents as f64,
         obs_write_only_steps_per_s,
         obs_write_share: obs_secs / step_secs,
+        obs_copy_only_steps_per_s: total as f64 / copy_secs,
         ns_per_env_step: step_secs * 1e9 / total as f64,
         ns_per_env_obs_write: obs_secs * 1e9 / total as f64,
         episodes,
