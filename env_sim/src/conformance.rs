@@ -2,8 +2,8 @@
 //! `seed_test` and `parallel_api_test`). Every environment's tests call it.
 //!
 //! What it checks, for each seed:
-//! - the spec equals the expected one (if given) and the convenience methods return vectors of
-//!   the spec's lengths (`observation_dim`, `state_dim`, `n_actions` mask entries);
+//! - the spec equals the expected one (if given), stays the same while stepping, and the
+//!   convenience methods return vectors of the spec's lengths (`observation_dim`, `state_dim`, `n_actions` mask entries);
 //! - the writers fill every entry and do not depend on what the buffer held before;
 //! - `step_count` is 0 after reset and grows by one per step; rewards are finite; achieved
 //!   bitmasks use only `n_subgoals` bits; `StepResult` vectors have one entry per agent and all
@@ -465,6 +465,9 @@ where
             }
             check_refusals(&mut env, &buf, &ctx).map_err(fail)?;
             let frame = step_frame(&mut env, &buf, &ctx).map_err(fail)?;
+            if env.spec() != spec {
+                return Err(fail(format!("{ctx}: spec changed to {:?}", env.spec())));
+            }
             invariant(&env).map_err(|m| fail(format!("{ctx}: {m}")))?;
             let done = frame.status.done();
             report.terminated += usize::from(frame.status.terminated);
