@@ -81,6 +81,23 @@ impl<E: ParallelEnv> Controller<E> for FlatController<'_> {
     }
 }
 
+/// Uniformly random actions: the baseline every learning test must beat.
+pub struct RandomController {
+    pub rng: ChaCha8Rng,
+    pub n_actions: usize,
+}
+
+impl<E: ParallelEnv> Controller<E> for RandomController {
+    fn reset(&mut self, _env: &E) -> Result<()> {
+        Ok(())
+    }
+
+    fn act(&mut self, _env: &E, _obs: &[f32]) -> Result<Action> {
+        use rand::Rng;
+        Ok(self.rng.gen_range(0..self.n_actions) as Action)
+    }
+}
+
 /// The outcome of an evaluation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {

@@ -186,15 +186,19 @@ pub fn run_doorkey(cfg: &ExperimentConfig, out: &Path, quiet: bool) -> Result<Su
             )?;
             runs.push((name.into(), d, s));
         }
-        let mut pc = ppo::PpoConfig::default();
-        pc.total_frames = cfg.frames;
-        pc.seed = seed;
+        let pc = ppo::PpoConfig {
+            total_frames: cfg.frames,
+            seed,
+            ..Default::default()
+        };
         let d = dir.join("ppo");
         let s = ppo::train(&pc, "doorkey", &make, &d, &opts(format!("seed {seed} ppo")))?;
         runs.push(("ppo".into(), d, s));
-        let mut ac = a2c::A2cConfig::default();
-        ac.total_frames = cfg.frames;
-        ac.seed = seed;
+        let ac = a2c::A2cConfig {
+            total_frames: cfg.frames,
+            seed,
+            ..Default::default()
+        };
         let d = dir.join("a2c");
         let s = a2c::train(&ac, "doorkey", &make, &d, &opts(format!("seed {seed} a2c")))?;
         runs.push(("a2c".into(), d, s));

@@ -63,10 +63,17 @@ pub fn open_run<C: Serialize + DeserializeOwned>(
             });
         }
         let saved: serde_json::Value = read_json(&cfg_path)?;
-        let mut want = serde_json::to_value(cfg).map_err(|e| TrainerError::Json {
+        // Compare through the JSON text, as written to disk (f32 fields would otherwise differ
+        // in their f64 widening).
+        let text = serde_json::to_string(cfg).map_err(|e| TrainerError::Json {
             path: cfg_path.clone(),
             source: e,
         })?;
+        let mut want: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| TrainerError::Json {
+                path: cfg_path.clone(),
+                source: e,
+            })?;
         let mut have = saved.clone();
         for v in [&mut want, &mut have] {
             if let Some(o) = v.as_object_mut() {

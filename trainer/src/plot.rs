@@ -50,9 +50,8 @@ impl Canvas {
             return;
         }
         let i = (y as usize * W + x as usize) * 3;
-        for k in 0..3 {
-            let old = self.px[i + k] as f32;
-            self.px[i + k] = (old * (1.0 - alpha) + c[k] as f32 * alpha).round() as u8;
+        for (p, &ck) in self.px[i..i + 3].iter_mut().zip(&c) {
+            *p = (*p as f32 * (1.0 - alpha) + ck as f32 * alpha).round() as u8;
         }
     }
 

@@ -117,11 +117,12 @@ pub struct AdaptiveThresholds {
 }
 
 impl Default for AdaptiveThresholds {
-    /// Chosen by a small sweep on DoorKey (see `gmah::trigger` docs).
+    /// eps1 = 0.5, eps2 = 0.3: the best of a small sweep on DoorKey T = 256 (see the
+    /// `gmah::trigger` docs for the table; the differences were within noise).
     fn default() -> Self {
         AdaptiveThresholds {
-            eps1: 0.9,
-            eps2: 0.05,
+            eps1: 0.5,
+            eps2: 0.3,
         }
     }
 }
@@ -198,6 +199,6 @@ mod tests {
         // Orthogonal (cos 0 < 0.5), KL above and below eps2.
         assert!(adaptive_fires(&th, &[1.0, 0.0], &[0.0, 1.0], || 0.2));
         assert!(!adaptive_fires(&th, &[1.0, 0.0], &[0.0, 1.0], || 0.05));
-        assert!((cosine(&[1.0, 1.0], &[1.0, 0.0]) - 0.707_106_8).abs() < 1e-6);
+        assert!((cosine(&[1.0, 1.0], &[1.0, 0.0]) - std::f32::consts::FRAC_1_SQRT_2).abs() < 1e-6);
     }
 }

@@ -7,6 +7,21 @@
 //! `phi(s_t)` and `phi(s_{t+1})` with [`crate::gmah::scheduler::adaptive_fires`].
 //!
 //! Parameter names: `trigger.encoder.*`, `trigger.decoder.*`, `trigger.reward.*`.
+//!
+//! Threshold sweep (DoorKey T = 256, one low level trained 1M frames with seed 1, 100k high-level
+//! frames each, eval 1000 episodes; `runs/sweep/sweep.sh`): mean return / min return / mean length
+//! / adaptive switches during training.
+//!
+//! | eps1 \ eps2 | 0.02 | 0.1 | 0.3 |
+//! |---|---|---|---|
+//! | 0.5 | 0.9697 / 0.00 / 15.0 / 15881 | 0.9700 / 0.00 / 14.8 / 2337 | **0.9718 / 0.69 / 14.5 / 188** |
+//! | 0.7 | 0.9700 / 0.00 / 15.1 / 18972 | 0.9708 / 0.00 / 14.7 / 5854 | 0.9689 / 0.00 / 15.2 / 626 |
+//! | 0.9 | 0.9692 / 0.00 / 15.0 / 27935 | 0.9710 / 0.52 / 14.9 / 5027 | 0.9689 / 0.00 / 15.2 / 626 |
+//! | 0.97 | 0.9684 / 0.00 / 15.2 / 22210 | 0.9710 / 0.52 / 14.9 / 5027 | 0.9689 / 0.00 / 15.2 / 626 |
+//!
+//! GMAH-no on the same low level: 0.9676 / 0.00 / 15.6. Every setting is within ~0.003 of the
+//! others (one seed); the adaptive trigger mostly shortens episodes slightly. The default is the
+//! best cell, (0.5, 0.3).
 //! Inputs are observations normalised by the low level's (frozen) normaliser.
 
 use candle_core::{DType, Device, Module, Tensor};
