@@ -161,8 +161,20 @@ impl ScriptedTeam {
         best
     }
 
-    /// Writes one action per agent for the environment's current state.
+    /// Writes one action per agent for the environment's current state (`out` is
+    /// `n_agents` long; extra entries are left alone). A team built for another configuration
+    /// re-sizes itself to `env`'s.
     pub fn act(&mut self, env: &TrashGrid, out: &mut [Action]) {
+        if (self.rows, self.cols, self.n_agents, self.capacity)
+            != (
+                i32::from(env.rows()),
+                i32::from(env.cols()),
+                env.n_agents(),
+                env.config().capacity,
+            )
+        {
+            *self = Self::new(env.config());
+        }
         let n = self.n_agents.min(out.len());
         // Predicted occupancy, updated as earlier agents act.
         self.occupancy.fill(FREE);
@@ -399,6 +411,30 @@ mod tests {
             ret / 100.0
         );
         assert!(cleared >= 90, "cleared only {cleared} of 100");
+    }
+
+    #[test]
+    fn a_team_for_another_configuration_adapts() {
+        let small = TrashGridConfig {
+            rows: 6,
+            cols: 7,
+            agent_starts: vec![[0, 0, 1], [0, 3, 1]],
+            n_small: 2,
+            n_big: 2,
+            spawn_rows: [2, 3],
+            spawn_cols: [0, 4],
+            station_rows: [5, 5],
+            station_cols: [5, 6],
+            ..Default::default()
+        };
+        let mut env = TrashGrid::new(small).unwrap();
+        let mut team = ScriptedTeam::new(&TrashGridConfig::default());
+        let mut cleared = 0;
+        for seed in 0..20 {
+            env.reset_in_place(seed);
+            cleared += usize::from(run_episode(&mut env, &mut team).2);
+        }
+        assert!(cleared >= 18, "{cleared} of 20");
     }
 
     #[test]
