@@ -81,6 +81,14 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Measure training speed: PPO (CleanRL defaults) on DoorKey for --frames frames in a
+    /// temporary folder; prints JSON with frames/s and where the time went.
+    Bench {
+        #[arg(long, default_value_t = 262_144)]
+        frames: u64,
+        #[arg(long, default_value_t = 256)]
+        max_steps: u32,
+    },
     /// Evaluate a run folder's policy on fresh episodes.
     Eval {
         #[arg(long, required_unless_present = "policy")]
@@ -226,6 +234,49 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let s = crate::experiment::run_doorkey(&cfg, &out, quiet)
                 .with_context(|| format!("experiment into {}", out.display()))?;
             println!("{}", serde_json::to_string_pretty(&s)?);
+            Ok(())
+        }
+        Command::Bench { frames, max_steps } => {
+            let dir = std::env::temp_dir().join(format!("gmah-bench-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&dir);
+            let env_cfg = DoorKeyConfig {
+                max_steps,
+                ..DoorKeyConfig::default()
+            };
+            let cfg = ppo::PpoConfig {
+                total_frames: frames,
+                ..Default::default()
+            };
+            let s = ppo::train(
+                &cfg,
+                "doorkey",
+                &doorkey_factory(max_steps),
+                &dir,
+                &opts(true, "bench", &env_cfg),
+            )?;
+            let _ = std::fs::remove_dir_all(&dir);
+            let t = s.timing;
+            let total = s.wall_time_s.max(1e-9);
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&serde_json::json!({
+                    "algorithm": "ppo",
+                    "env": "doorkey",
+                    "frames": s.global_step,
+                    "wall_time_s": s.wall_time_s,
+                    "frames_per_s": s.frames_per_s,
+                    "env_step_s": t.env,
+                    "rollout_forward_s": t.forward,
+                    "update_s": t.update,
+                    "other_s": total - t.env - t.forward - t.update,
+                    "share": {
+                        "env_step": t.env / total,
+                        "rollout_forward": t.forward / total,
+                        "update": t.update / total,
+                    },
+                    "rayon_threads": std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
+                }))?
+            );
             Ok(())
         }
         Command::Eval {
