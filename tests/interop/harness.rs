@@ -1,0 +1,136 @@
+//! Runs one Python interop check (tests/interop/*.py) inside its own network namespace
+//! (scripts/netns-run, SPEC 4.4) on its own ROS_DOMAIN_ID, with a timeout after which the check
+//! is stopped by pid (SIGTERM, which makes it stop the nodes it started, then SIGKILL).
+//!
+//! Needs the node binaries (`cargo build --release --workspace --bins`, as scripts/test-all
+//! does) and a Python with the interop packages: `.venv/bin/python` (or `GMAH_PYTHON`) after
+//! `python3 -m venv .venv && .venv/bin/pip install cyclonedds mcap mcap-ros2-support`.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// Multi-process checks run one at a time (the machine has 2 cores).
+pub static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn python() -> PathBuf {
+    let python = std::env::var_os("GMAH_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".venv/bin/python"));
+    let ok = Command::new(&python)
+        .args(["-c", "import cyclonedds, mcap, mcap_ros2"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "{} cannot import cyclonedds, mcap and mcap_ros2: run `python3 -m venv .venv && .venv/bin/pip install cyclonedds mcap mcap-ros2-support` (or set GMAH_PYTHON)",
+        python.display()
+    );
+    python
+}
+
+fn bin_dir() -> PathBuf {
+    let dir = std::env::var_os("GMAH_BIN_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("target/release"));
+    for exe in [
+        "sim_node",
+        "robot_node",
+        "coordinator_node",
+        "gmah-topic",
+        "gmah-record",
+    ] {
+        assert!(
+            dir.join(exe).exists(),
+            "{} is missing: build the node binaries first (`cargo build --release --workspace --bins`, as scripts/test-all does)",
+            dir.join(exe).display()
+        );
+    }
+    dir
+}
+
+/// Runs `tests/interop/<script>` with `args` and returns its output; panics with the output
+/// when it fails or times out.
+pub fn run_check(script: &str, domain: u16, args: &[&str], timeout: Duration) -> String {
+    let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let script_path = root().join("tests/interop").join(script);
+    let logdir = std::env::temp_dir().join(format!("gmah-interop-{domain}-{}", std::process::id()));
+    let mut child = Command::new(root().join("scripts/netns-run"))
+        .arg(python())
+        .arg(&script_path)
+        .args(args)
+        .arg("--logdir")
+        .arg(&logdir)
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("GMAH_BIN_DIR", bin_dir())
+        .env(
+            "RUST_LOG",
+            std::env::var("RUST_LOG").unwrap_or_else(|_| "warn,rustdds=off,gmah_nodes=info".into()),
+        )
+        .env("PYTHONUNBUFFERED", "1")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("scripts/netns-run starts (needs root or unprivileged user namespaces)");
+    let mut stdout = child.stdout.take().expect("piped stdout");
+    let mut stderr = child.stderr.take().expect("piped stderr");
+    let out_reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stdout.read_to_string(&mut s);
+        s
+    });
+    let err_reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stderr.read_to_string(&mut s);
+        s
+    });
+    let started = Instant::now();
+    let mut timed_out = false;
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("waiting for the check") {
+            break status;
+        }
+        if started.elapsed() > timeout {
+            timed_out = true;
+            // SIGTERM first: the check then stops the graph it started.
+            let _ = Command::new("kill")
+                .args(["-TERM", &child.id().to_string()])
+                .status();
+            let grace = Instant::now();
+            while grace.elapsed() < Duration::from_secs(8) {
+                if child.try_wait().ok().flatten().is_some() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let _ = child.kill();
+            break child.wait().expect("waiting for the killed check");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let out = out_reader.join().unwrap_or_default();
+    let err = err_reader.join().unwrap_or_default();
+    let report = format!(
+        "{script} ({:.1} s, logs in {}):\n{out}\n--- stderr ---\n{err}",
+        started.elapsed().as_secs_f64(),
+        logdir.display()
+    );
+    assert!(!timed_out, "timed out after {timeout:?}: {report}");
+    assert!(status.success(), "failed with {status}: {report}");
+    println!("{report}");
+    out
+}
+
+/// The repository root, for tests that read files (not every test file does).
+#[allow(dead_code)]
+pub fn repo() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}

@@ -1,0 +1,167 @@
+#!/usr/bin/env python3
+"""gmah-record records a live graph to MCAP; the independent Python `mcap` reader and the
+`mcap-ros2-support` decoder (which decodes CDR from the `ros2msg` schema text alone) read it back.
+
+Checks the file is what rosbag2 would write (profile `ros2`; per channel: ROS topic name, `cdr`
+encoding, schema `gmah_msgs/msg/<Type>` in `ros2msg` equal to our .msg file, `offered_qos_profiles`
+metadata), the message counts per topic against the recorded episode stats (steps + 1 states and
+observations per robot, one status, command and action per robot per acting step), and the
+contents (every message decodes; step sequences are complete; each robot's rewards sum to its
+return in the stats; the stats equal what the sim logged). Then renders the recording with
+`gmah-record render` (GIF, PNG frames, heatmap) and checks the files.
+
+Run inside a network namespace (scripts/netns-run), with ROS_DOMAIN_ID set.
+"""
+
+import argparse
+import json
+import math
+import re
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter, defaultdict
+
+import common
+from common import ROOT, log
+
+ROBOTS = 3
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--logdir", default=None)
+    args = ap.parse_args()
+    logdir = args.logdir or tempfile.mkdtemp(prefix="interop-mcap-")
+    fails = common.Failures()
+    bag = f"{logdir}/run.mcap"
+
+    graph = common.Graph(logdir)
+    try:
+        graph.start("recorder", "gmah-record", extra_args=["record", "-o", bag, "--episodes", str(args.episodes), "--json"])
+        time.sleep(0.5)
+        graph.default(args.episodes)
+        sim_code = graph.wait("sim", timeout=120)
+        rec_code = graph.wait("recorder", timeout=20)
+    finally:
+        graph.stop()
+    fails.check(sim_code == 0, "the sim finished its episodes")
+    fails.check(rec_code == 0, "gmah-record finished and exited 0")
+
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(bag, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        header = reader.get_header()
+        summary = reader.get_summary()
+        decoded = defaultdict(list)
+        undecodable = 0
+        try:
+            for schema, channel, message, msg in reader.iter_decoded_messages():
+                decoded[channel.topic].append(msg)
+        except Exception as e:  # noqa: BLE001 - any decoding failure fails the check below
+            undecodable += 1
+            log(f"decoding failed: {e}")
+
+    fails.check(header.profile == "ros2", f"MCAP profile is ros2 (got {header.profile!r})")
+    fails.check(summary is not None, "the file has a summary section (the recorder finished it)")
+    channels = list(summary.channels.values())
+    schemas = summary.schemas
+    want_topics = {"/sim/state", "/sim/episode_stats", "/coordinator/q_tot"}
+    for i in range(ROBOTS):
+        want_topics |= {f"/robot_{i}/{leaf}" for leaf in ("observation", "action", "subgoal_status", "subgoal")}
+    fails.check({c.topic for c in channels} == want_topics, f"one channel per graph topic ({sorted(c.topic for c in channels)})")
+    for c in channels:
+        s = schemas[c.schema_id]
+        ty = s.name.split("/")[-1]
+        msg_file = ROOT / "msgs" / "msg" / f"{ty}.msg"
+        ok = (
+            c.message_encoding == "cdr"
+            and s.encoding == "ros2msg"
+            and s.name.startswith("gmah_msgs/msg/")
+            and msg_file.exists()
+            and s.data.decode().strip() == msg_file.read_text().strip()
+            and re.search(r"^- history: \d+\n  depth: \d+\n  reliability: [12]\n  durability: [12]\n", c.metadata.get("offered_qos_profiles", ""), re.M)
+        )
+        fails.check(bool(ok), f"{c.topic}: cdr, schema {s.name} (ros2msg = {ty}.msg), offered_qos_profiles")
+    qos = {c.topic: c.metadata.get("offered_qos_profiles", "") for c in channels}
+    fails.check("reliability: 2" in qos.get("/coordinator/q_tot", ""), "q_tot offered best effort (reliability 2)")
+    fails.check("durability: 1" in qos.get("/sim/episode_stats", ""), "episode stats offered transient local (durability 1)")
+    fails.check(undecodable == 0, "mcap-ros2-support decodes every message from the schema text")
+
+    stats = decoded["/sim/episode_stats"]
+    fails.check([s.episode for s in stats] == list(range(args.episodes)), f"episode stats of episodes 0..{args.episodes - 1}")
+    steps = sum(s.steps for s in stats)
+    counts = {t: len(v) for t, v in decoded.items()}
+    fails.check(counts.get("/sim/state") == steps + len(stats), f"/sim/state: {counts.get('/sim/state')} = steps + 1 per episode ({steps + len(stats)})")
+    for i in range(ROBOTS):
+        timeouts = sum(s.action_timeouts[i] for s in stats)
+        fails.check(counts.get(f"/robot_{i}/observation") == steps + len(stats), f"/robot_{i}/observation: steps + 1 per episode")
+        fails.check(counts.get(f"/robot_{i}/subgoal_status") == steps, f"/robot_{i}/subgoal_status: one per acting step ({counts.get(f'/robot_{i}/subgoal_status')} of {steps})")
+        fails.check(counts.get(f"/robot_{i}/subgoal") == steps, f"/robot_{i}/subgoal: one command per acting step")
+        fails.check(counts.get(f"/robot_{i}/action") == steps - timeouts, f"/robot_{i}/action: one per step without a timeout ({counts.get(f'/robot_{i}/action')} = {steps} - {timeouts})")
+        fails.check(all(o.agent_id == i and len(o.obs) == 58 for o in decoded[f"/robot_{i}/observation"]), f"/robot_{i}/observation: agent id {i}, 58 values")
+        fails.check(all(a.agent_id == i and 0 <= a.action < 6 for a in decoded[f"/robot_{i}/action"]), f"/robot_{i}/action: agent id {i}, actions in 0..6")
+    # Best effort on loopback: losses are possible in principle but none are expected here.
+    fails.check(counts.get("/coordinator/q_tot", 0) >= 0.9 * steps, f"/coordinator/q_tot: {counts.get('/coordinator/q_tot')} of {steps}")
+
+    per_episode = defaultdict(list)
+    for s in decoded["/sim/state"]:
+        per_episode[s.episode].append(s.step)
+    for st in stats:
+        fails.check(per_episode[st.episode] == list(range(st.steps + 1)), f"episode {st.episode}: states of steps 0..={st.steps} in order")
+        for i in range(ROBOTS):
+            rewards = [o.reward for o in decoded[f"/robot_{i}/observation"] if o.episode == st.episode]
+            fails.check(math.isclose(sum(rewards), st.agent_returns[i], abs_tol=1e-3),
+                        f"episode {st.episode} robot {i}: rewards sum to the recorded return {st.agent_returns[i]:.3f}")
+    sim_log = graph.log_text("sim")
+    for st in stats:
+        m = re.search(rf"episode {st.episode} \(seed \d+\): (\d+) steps, team return (-?[0-9.]+), delivered (\d+)/(\d+)", sim_log)
+        fails.check(
+            m is not None and int(m[1]) == st.steps and abs(float(m[2]) - st.team_return) < 5e-3 and int(m[3]) == st.trash_delivered,
+            f"episode {st.episode}: recorded stats equal the sim's log ({m.group(0) if m else 'no log line'})",
+        )
+
+    # gmah-record info agrees with the independent reader.
+    p = subprocess.run([str(common.BIN / "gmah-record"), "info", bag, "--json"], capture_output=True, text=True)
+    try:
+        info = json.loads(p.stdout)
+        ours = {t["topic"]: t["count"] for t in info["topics"]}
+    except (ValueError, KeyError):
+        ours = {}
+    fails.check(ours == counts, "`gmah-record info` counts equal the mcap reader's")
+
+    # Rendering.
+    gif, heat, frames = f"{logdir}/ep.gif", f"{logdir}/heat.png", f"{logdir}/frames"
+    p = subprocess.run(
+        [str(common.BIN / "gmah-record"), "render", "--from", bag, "--episode", "1", "--gif", gif, "--png-dir", frames, "--heatmap", heat],
+        capture_output=True, text=True,
+    )
+    fails.check(p.returncode == 0, f"gmah-record render exits 0 ({p.stderr.strip()[-300:]})")
+    try:
+        gif_bytes = open(gif, "rb").read()
+        # Image descriptors (0x2C after a graphic control extension) count the frames.
+        n_frames = gif_bytes.count(b"\x21\xf9\x04")
+        png = open(heat, "rb").read(32)
+        w, h = struct.unpack(">II", png[16:24])
+        pngs = sorted(p for p in __import__("os").listdir(frames) if p.endswith(".png"))
+    except OSError as e:
+        fails.check(False, f"reading the rendered files: {e}")
+        gif_bytes, n_frames, w, h, pngs = b"", 0, 0, 0, []
+    ep1 = next((s for s in stats if s.episode == 1), None)
+    want_frames = ep1.steps + 1 if ep1 else -1
+    fails.check(gif_bytes[:6] == b"GIF89a" and n_frames == want_frames, f"GIF of episode 1 has {n_frames} frames (steps + 1 = {want_frames})")
+    fails.check(len(pngs) == want_frames and pngs[0] == "frame_0001_0000.png", f"{len(pngs)} PNG frames of episode 1")
+    fails.check((w, h) == (3 * 10 * 32 + 2 * 16, 10 * 32), f"heatmap: 3 robot panels of 10 x 10 cells ({w} x {h})")
+    code = fails.finish()
+    if code:
+        graph.dump_logs()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
