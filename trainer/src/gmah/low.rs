@@ -145,13 +145,72 @@ impl GoalPolicy {
     }
 }
 
-/// A sub-episode that ended without its subgoal, for HER.
-struct Failed {
-    env: usize,
-    start: usize,
-    end: usize,
-    /// First step (rollout-local) at which each subgoal was achieved within the sub-episode.
-    first: Vec<Option<usize>>,
+/// A sub-episode that ended without its subgoal, for HER (steps are rollout-local).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Failed {
+    pub env: usize,
+    pub start: usize,
+    pub end: usize,
+    /// First step at which each subgoal was achieved within the sub-episode.
+    pub first: Vec<Option<usize>>,
+}
+
+/// HER copies, before log-probs, values and advantages are computed under the new goals.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Relabelled {
+    /// `[rows, input_dim]`: the original input rows with the goal one-hot replaced.
+    pub rows: Vec<f32>,
+    pub actions: Vec<u32>,
+    pub rewards: Vec<f32>,
+    pub terminal: Vec<bool>,
+    /// `(offset, len)` of each relabelled sub-episode in the rows above.
+    pub segments: Vec<(usize, usize)>,
+}
+
+/// For each failed sub-episode and each other subgoal `g'` first achieved at step `k` inside
+/// it: a copy of steps `start..=k` with goal `g'`, reward `1 - beta * t_k / T_M` and
+/// termination at `k`. `ro` is time-major over `n_envs`; `env_t` the env step count per row.
+#[allow(clippy::too_many_arguments)]
+pub fn her_relabel(
+    failed: &[Failed],
+    ro: &Rollout,
+    env_t: &[u32],
+    n_envs: usize,
+    obs_dim: usize,
+    n_goals: usize,
+    beta: f32,
+    horizon: u32,
+) -> Relabelled {
+    let w = ro.input_dim;
+    let (n, d) = (n_envs, obs_dim);
+    let mut out = Relabelled::default();
+    for f in failed {
+        for (g, k) in f.first.iter().enumerate() {
+            let Some(k) = *k else { continue };
+            if k < f.start || k > f.end {
+                continue;
+            }
+            let off = out.actions.len();
+            for t in f.start..=k {
+                let i = t * n + f.env;
+                let base = out.rows.len();
+                out.rows.extend_from_slice(&ro.inputs[i * w..(i + 1) * w]);
+                let row = &mut out.rows[base..base + w];
+                row[d..d + n_goals].iter_mut().for_each(|x| *x = 0.0);
+                row[d + g] = 1.0;
+                out.actions.push(ro.actions[i]);
+                let hit = t == k;
+                out.rewards.push(if hit {
+                    1.0 - beta * env_t[i] as f32 / horizon as f32
+                } else {
+                    0.0
+                });
+                out.terminal.push(hit);
+            }
+            out.segments.push((off, k + 1 - f.start));
+        }
+    }
+    out
 }
 
 /// Per-env low-level state that survives rollouts (and checkpoints).
@@ -308,37 +367,13 @@ fn collect_low<E: ParallelEnv>(
     );
 
     // HER: relabelled copies of failed sub-episodes.
-    let mut h_rows: Vec<f32> = Vec::new();
-    let mut h_actions = Vec::new();
-    let mut h_rewards = Vec::new();
-    let mut h_terminal = Vec::new();
-    let mut h_segments = Vec::new(); // (offset, len)
-    for f in &failed {
-        for (g, k) in f.first.iter().enumerate() {
-            let Some(k) = *k else { continue };
-            if k < f.start || k > f.end {
-                continue;
-            }
-            let off = h_actions.len();
-            for t in f.start..=k {
-                let i = t * n + f.env;
-                let src = &ro.inputs[i * w..(i + 1) * w];
-                row.copy_from_slice(src);
-                row[d..d + ng].iter_mut().for_each(|x| *x = 0.0);
-                row[d + g] = 1.0;
-                h_rows.extend_from_slice(&row);
-                h_actions.push(ro.actions[i]);
-                let hit = t == k;
-                h_rewards.push(if hit {
-                    1.0 - cfg.beta * env_t[i] as f32 / horizon as f32
-                } else {
-                    0.0
-                });
-                h_terminal.push(hit);
-            }
-            h_segments.push((off, k + 1 - f.start));
-        }
-    }
+    let Relabelled {
+        rows: h_rows,
+        actions: h_actions,
+        rewards: h_rewards,
+        terminal: h_terminal,
+        segments: h_segments,
+    } = her_relabel(&failed, &ro, &env_t, n, d, ng, cfg.beta, horizon);
     her_counts[0] = h_segments.len() as u64;
     her_counts[1] = h_actions.len() as u64;
     if !h_actions.is_empty() {
@@ -597,4 +632,61 @@ pub fn train<E: ParallelEnv>(
         timing,
         finished: update >= n_updates,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn her_copies_failed_segments_up_to_each_achieved_subgoal() {
+        // 2 envs x 4 steps, obs_dim 1, 3 goals: row = [obs, g0, g1, g2], obs = 10 t + env.
+        let (n, steps, w) = (2, 4, 4);
+        let mut ro = Rollout {
+            input_dim: w,
+            ..Default::default()
+        };
+        for t in 0..steps {
+            for e in 0..n {
+                ro.inputs.extend([(10 * t + e) as f32, 1.0, 0.0, 0.0]); // goal 0 everywhere
+                ro.actions.push((t * n + e) as u32);
+            }
+        }
+        let env_t: Vec<u32> = (0..steps * n).map(|i| 100 + i as u32).collect();
+        // Env 1 failed goal 0 over steps 1..=3; it achieved goal 2 at step 2 and goal 1 at step 3.
+        let failed = [Failed {
+            env: 1,
+            start: 1,
+            end: 3,
+            first: vec![None, Some(3), Some(2)],
+        }];
+        let r = her_relabel(&failed, &ro, &env_t, n, 1, 3, 0.5, 200);
+        // Goal 1: steps 1, 2, 3 (rows 3, 5, 7); goal 2: steps 1, 2 (rows 3, 5).
+        assert_eq!(r.segments, vec![(0, 3), (3, 2)]);
+        assert_eq!(r.actions, vec![3, 5, 7, 3, 5]);
+        assert_eq!(r.terminal, vec![false, false, true, false, true]);
+        // Reward at the achievement: 1 - 0.5 * env_t / 200 (row 7: t = 107; row 5: t = 105).
+        let want = [
+            0.0,
+            0.0,
+            1.0 - 0.5 * 107.0 / 200.0,
+            0.0,
+            1.0 - 0.5 * 105.0 / 200.0,
+        ];
+        for (a, b) in r.rewards.iter().zip(want) {
+            assert!((a - b).abs() < 1e-6);
+        }
+        assert_eq!(&r.rows[0..4], &[11.0, 0.0, 1.0, 0.0]);
+        assert_eq!(&r.rows[16..20], &[21.0, 0.0, 0.0, 1.0]);
+        // Achievements outside the segment are ignored.
+        let outside = [Failed {
+            env: 0,
+            start: 2,
+            end: 3,
+            first: vec![Some(1), None, None],
+        }];
+        assert!(her_relabel(&outside, &ro, &env_t, n, 1, 3, 0.5, 200)
+            .segments
+            .is_empty());
+    }
 }
