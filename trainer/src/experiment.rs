@@ -9,6 +9,9 @@
 //! | `min_curves.csv` / `min_curves.png` | the same for the window-minimum return, GMAH-adapt vs GMAH-no |
 //! | `summary.json` / `summary.md` | per method: `final_return` {mean, ci95}, `frames_to_0.9` (mean over seeds that reached it, and how many did), `wall_time_s`, `frames_per_s`, `eval_return`; and the pre-training frames (low level, trigger) reported separately |
 //!
+//! `frames_to_0.9` is the first logged update at which the mean return of the last 100
+//! training episodes (a full window, see `logger::EpisodeWindow`) is at least 0.9.
+//!
 //! Runs live in `<out>/seed<k>/<method>/` and are resumed if present, so an interrupted
 //! experiment continues where it stopped.
 

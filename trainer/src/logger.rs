@@ -59,6 +59,10 @@ impl Row {
 }
 
 /// The last `cap` finished episodes (CleanRL logs each episode; we average a window per update).
+///
+/// Statistics are NaN until the window is full: the first episodes to finish are the short
+/// ones, which for DoorKey are the successes, so a partly filled window overstates the return
+/// early in training (it made PPO look like it reached 0.9 in its first update).
 #[derive(Debug, Clone)]
 pub struct EpisodeWindow {
     cap: usize,
@@ -89,17 +93,25 @@ impl EpisodeWindow {
         self.eps.iter().copied().collect()
     }
 
-    /// Lowest return in the window (NaN when empty).
+    /// Whether `cap` episodes have been seen.
+    pub fn is_full(&self) -> bool {
+        self.eps.len() >= self.cap
+    }
+
+    /// Lowest return in the window (NaN until full).
     pub fn min_return(&self) -> f64 {
+        if !self.is_full() {
+            return f64::NAN;
+        }
         self.eps
             .iter()
             .map(|e| e.ret as f64)
             .fold(f64::NAN, |m, r| if m.is_nan() || r < m { r } else { m })
     }
 
-    /// (mean return, mean length, success rate), NaN when empty.
+    /// (mean return, mean length, success rate), NaN until full.
     pub fn stats(&self) -> (f64, f64, f64) {
-        if self.eps.is_empty() {
+        if !self.is_full() {
             return (f64::NAN, f64::NAN, f64::NAN);
         }
         let n = self.eps.len() as f64;
