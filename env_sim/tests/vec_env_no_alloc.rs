@@ -1,6 +1,6 @@
 //! The vectorised path allocates nothing per step: a counting global allocator (per thread, so
-//! other tests cannot disturb the count) watches `VecEnv::step` over many auto-resets, and the
-//! single-env in-place methods.
+//! other tests cannot disturb the count) watches `VecEnv::step` over many auto-resets, the
+//! single-env in-place methods, and the scripted team's `act`.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -102,6 +102,28 @@ fn in_place_env_methods_do_not_allocate() {
                 env.write_action_mask(agent, &mut mask);
             }
             env.write_state(&mut state);
+        }
+    }
+    assert_eq!(allocations() - before, 0);
+}
+
+#[test]
+fn scripted_team_act_does_not_allocate() {
+    use gmah_env::trash_grid::ScriptedTeam;
+    let config = TrashGridConfig::default();
+    let mut env = TrashGrid::new(config.clone()).unwrap();
+    let mut team = ScriptedTeam::new(&config);
+    let mut actions = [0u8; 3];
+    let mut rewards = [0.0f32; 3];
+    let mut infos = [TrashInfo::default(); 3];
+    let before = allocations();
+    for seed in 0..10 {
+        env.reset_in_place(seed);
+        team.reset();
+        while env.is_running() {
+            team.act(&env, &mut actions);
+            env.step_in_place(&actions, &mut rewards, &mut infos)
+                .unwrap();
         }
     }
     assert_eq!(allocations() - before, 0);

@@ -17,10 +17,12 @@
 //!    waits; after being blocked twice in a row it side-steps (turns to a free neighbour cell and
 //!    moves there).
 //!
+//! `act` allocates nothing (fixed-size scratch, buffers sized at construction).
+//!
 //! Measured over seeds 0..100 of the default configuration (`gmah-env trash scripted
 //! --episodes 100`): every episode fully cleared, 31.65 steps on average, mean team return 8.13.
 
-use super::config::TrashGridConfig;
+use super::config::{TrashGridConfig, MAX_AGENTS, MAX_TRASH};
 use super::env::{TrashGrid, TrashState};
 use super::layout::TrashKind;
 use super::{FORWARD, LEFT, PICKUP, PUTDOWN, RIGHT, SPLIT};
@@ -79,7 +81,7 @@ impl ScriptedTeam {
             dist: vec![UNSEEN; cells * 4],
             first: vec![0; cells * 4],
             queue: Vec::with_capacity(cells * 4),
-            pairs: Vec::with_capacity(n * crate::trash_grid::MAX_TRASH),
+            pairs: Vec::with_capacity(n * MAX_TRASH),
         }
     }
 
@@ -178,19 +180,20 @@ impl ScriptedTeam {
         let n = self.n_agents.min(out.len());
         // Predicted occupancy, updated as earlier agents act.
         self.occupancy.fill(FREE);
-        let mut agents: Vec<(i32, i32, u8, u8)> = env
-            .agents()
-            .iter()
-            .map(|a| (i32::from(a.row), i32::from(a.col), a.dir, a.load))
-            .collect();
-        for &(r, c, _, _) in &agents {
+        let mut agents_buf = [(0i32, 0i32, 0u8, 0u8); MAX_AGENTS];
+        let agents = &mut agents_buf[..env.agents().len()];
+        for (slot, a) in agents.iter_mut().zip(env.agents()) {
+            *slot = (i32::from(a.row), i32::from(a.col), a.dir, a.load);
+        }
+        for &(r, c, _, _) in agents.iter() {
             let cell = (r * self.cols + c) as usize;
             self.occupancy[cell] = AGENT;
         }
-        let mut trash: Vec<(i32, i32, bool)> = Vec::with_capacity(env.trash().len());
-        for t in env.trash() {
+        let mut trash_buf = [(0i32, 0i32, false); MAX_TRASH];
+        let trash = &mut trash_buf[..env.trash().len()];
+        for (slot, t) in trash.iter_mut().zip(env.trash()) {
             let on_grid = t.state == TrashState::OnGrid;
-            trash.push((i32::from(t.row), i32::from(t.col), on_grid));
+            *slot = (i32::from(t.row), i32::from(t.col), on_grid);
             if on_grid {
                 let cell = (i32::from(t.row) * self.cols + i32::from(t.col)) as usize;
                 self.occupancy[cell] = if t.kind == TrashKind::Big { BIG } else { SMALL };
@@ -215,9 +218,9 @@ impl ScriptedTeam {
             }
         }
         self.pairs.sort_unstable();
-        let mut goals = vec![Goal::Idle; n];
-        let mut taken = vec![false; trash.len()];
-        let mut assigned = vec![false; n];
+        let mut goals = [Goal::Idle; MAX_AGENTS];
+        let mut taken = [false; MAX_TRASH];
+        let mut assigned = [false; MAX_AGENTS];
         for &(_, i, k) in &self.pairs {
             if !assigned[i] && !taken[k] {
                 assigned[i] = true;
@@ -225,7 +228,7 @@ impl ScriptedTeam {
                 goals[i] = Goal::Trash(k);
             }
         }
-        for (i, goal) in goals.iter_mut().enumerate() {
+        for (i, goal) in goals[..n].iter_mut().enumerate() {
             let (r, c, _, load) = agents[i];
             let in_station = env.is_station(r as u8, c as u8);
             if load > 0 && (load >= self.capacity || *goal == Goal::Idle || in_station) {
@@ -236,7 +239,7 @@ impl ScriptedTeam {
         // 2./3. Plan each agent in id order on the predicted state.
         for i in 0..n {
             let (r, c, d, load) = agents[i];
-            let action = self.plan(env, i, (r, c, d, load), goals[i], &trash);
+            let action = self.plan(env, i, (r, c, d, load), goals[i], trash);
             out[i] = action;
             // Predict the effect for the agents after this one.
             let here = (r * self.cols + c) as usize;
