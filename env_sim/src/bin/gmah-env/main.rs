@@ -10,7 +10,11 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "gmah-env", version, about = "GMAH-ROS environments: layouts, replays, renders, benchmarks")]
+#[command(
+    name = "gmah-env",
+    version,
+    about = "GMAH-ROS environments: layouts, replays, renders, benchmarks"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
