@@ -210,7 +210,11 @@ fn open_doors_close_and_reopen_without_the_key() {
     step(&mut env, action::FORWARD);
     assert_eq!(env.agent_pos(), [4, 3]);
     assert_eq!(env.image()[3][6], E);
-    assert_eq!(env.cell(4, 3), DO, "the door is still there under the agent");
+    assert_eq!(
+        env.cell(4, 3),
+        DO,
+        "the door is still there under the agent"
+    );
 }
 
 #[test]
