@@ -15,6 +15,9 @@ bool full_clear
 bool terminated
 bool truncated
 uint32 collisions
+# FNV-1a (64 bit) over the applied joint actions, step by step (`step` as little-endian uint32,
+# then one byte per agent): two runs with the same hash took the same actions.
+uint64 action_hash
 # Per agent: steps at which the agent's action did not arrive within the action timeout (the
 # agent did nothing at those steps).
 uint32[] action_timeouts

@@ -154,6 +154,7 @@ pub struct EpisodeStats {
     pub terminated: bool,
     pub truncated: bool,
     pub collisions: u32,
+    pub action_hash: u64,
     pub action_timeouts: Vec<u32>,
     pub rejected_messages: u32,
     pub wall_time_s: f64,

@@ -71,6 +71,8 @@ pub enum Rejection {
     DuplicateStep { got: Stamp },
     #[error("future: {got} is ahead of {current}")]
     FutureStep { got: Stamp, current: Stamp },
+    #[error("late: {got} was already acted on without it (after the timeout)")]
+    LateStep { got: Stamp },
     #[error("malformed sample: {0}")]
     Malformed(String),
 }
@@ -89,6 +91,7 @@ impl Rejection {
             Rejection::StaleStep { .. } => "stale",
             Rejection::DuplicateStep { .. } => "duplicate",
             Rejection::FutureStep { .. } => "future",
+            Rejection::LateStep { .. } => "late",
             Rejection::Malformed(_) => "malformed",
         }
     }

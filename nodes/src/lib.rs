@@ -15,5 +15,6 @@ pub mod lockstep;
 pub mod node;
 pub mod params;
 pub mod policy;
+pub mod reference;
 pub mod ros_args;
 pub mod transport;

@@ -76,6 +76,29 @@ impl ActionCollector {
     }
 }
 
+/// `EpisodeStats.action_hash`: FNV-1a (64 bit) over each step's index (u32 little-endian) and
+/// joint action (one byte per agent).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ActionDigest(u64);
+
+impl Default for ActionDigest {
+    fn default() -> Self {
+        ActionDigest(0xcbf2_9ce4_8422_2325)
+    }
+}
+
+impl ActionDigest {
+    pub fn push(&mut self, step: u32, actions: &[u8]) {
+        for &byte in step.to_le_bytes().iter().chain(actions) {
+            self.0 ^= u64::from(byte);
+            self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    pub fn value(self) -> u64 {
+        self.0
+    }
+}
+
 // ------------------------------------------------------------------------------------------------
 // robot
 
@@ -96,6 +119,7 @@ pub struct RobotCore {
     subgoal: Option<u8>,
     steps_active: u32,
     pending: Option<PendingStep>,
+    last_command: Option<Stamp>,
     /// Subgoal used when the coordinator never answered in this episode.
     pub fallback_subgoal: u8,
 }
@@ -119,6 +143,7 @@ impl RobotCore {
             subgoal: None,
             steps_active: 0,
             pending: None,
+            last_command: None,
             fallback_subgoal: 0,
         }
     }
@@ -175,12 +200,16 @@ impl RobotCore {
         let got = Stamp::new(msg.episode, msg.step);
         match &self.pending {
             Some(p) => Stamp::check_current(p.stamp, got)?,
-            // Nothing pending: a repeat of the step already acted on, or an old one.
+            // Nothing pending: a repeat of a command already applied, a late one for a step
+            // the robot already acted on after its subgoal timeout (stale), or one ahead.
             None => match self.last_obs {
-                Some(last) if got == last => return Err(Rejection::DuplicateStep { got }),
+                _ if self.last_command == Some(got) => {
+                    return Err(Rejection::DuplicateStep { got })
+                }
                 Some(last) if got > last => {
                     return Err(Rejection::FutureStep { got, current: last })
                 }
+                Some(last) if got == last => return Err(Rejection::LateStep { got }),
                 Some(last) => return Err(Rejection::StaleStep { got, current: last }),
                 None => {
                     return Err(Rejection::FutureStep {
@@ -190,6 +219,7 @@ impl RobotCore {
                 }
             },
         }
+        self.last_command = Some(got);
         if self.subgoal != Some(msg.subgoal) {
             self.subgoal = Some(msg.subgoal);
             self.steps_active = 0;
@@ -506,6 +536,22 @@ mod tests {
         // The coordinator is silent: the robot keeps subgoal 2.
         robot.act(&mut policy).expect("acts on timeout");
         assert_eq!(robot.subgoal(), Some(2));
+        // The command for step 1 arrives late: not applied; step 0's again is a duplicate.
+        assert_eq!(
+            robot
+                .on_command(&cmd(1, 1, 3, SubgoalReason::Achieved))
+                .unwrap_err()
+                .kind(),
+            "late"
+        );
+        assert_eq!(
+            robot
+                .on_command(&cmd(1, 0, 3, SubgoalReason::Achieved))
+                .unwrap_err()
+                .kind(),
+            "duplicate"
+        );
+        assert_eq!(robot.subgoal(), Some(2));
 
         // Stale and duplicate observations are rejected.
         assert_eq!(
@@ -668,6 +714,22 @@ mod tests {
             core.on_state(&bad_state).unwrap_err().kind(),
             "wrong_length"
         );
+    }
+
+    #[test]
+    fn action_digest_is_fnv1a() {
+        // FNV-1a 64 of the bytes 00 00 00 00 01 02, computed by hand from the reference
+        // definition (offset basis cbf29ce484222325, prime 100000001b3).
+        let mut reference: u64 = 0xcbf2_9ce4_8422_2325;
+        for b in [0u8, 0, 0, 0, 1, 2] {
+            reference = (reference ^ u64::from(b)).wrapping_mul(0x100_0000_01b3);
+        }
+        let mut d = ActionDigest::default();
+        d.push(0, &[1, 2]);
+        assert_eq!(d.value(), reference);
+        let mut e = ActionDigest::default();
+        e.push(0, &[2, 1]);
+        assert_ne!(d, e, "order matters");
     }
 
     #[test]

@@ -235,9 +235,10 @@ impl RosNode {
         self.node.as_mut().expect("the node lives until shutdown")
     }
 
-    fn topic<M: RosMessage>(
+    fn topic(
         &mut self,
         name: &str,
+        type_name: &str,
         qos: &QosProfile,
     ) -> anyhow::Result<(String, ros2_client::dds::rustdds::Topic)> {
         let full = self.setup.topic(name);
@@ -247,7 +248,7 @@ impl RosNode {
             .node_mut()
             .create_topic(
                 &ros_name,
-                MessageTypeName::new(gmah_msgs::PACKAGE, M::NAME),
+                MessageTypeName::new(gmah_msgs::PACKAGE, type_name),
                 qos,
             )
             .with_context(|| format!("creating topic {full}"))?;
@@ -260,7 +261,18 @@ impl RosNode {
         name: &str,
         qos: QosProfile,
     ) -> anyhow::Result<Publisher<M>> {
-        let (full, topic) = self.topic::<M>(name, &qos)?;
+        self.publisher_as::<M>(name, M::NAME, qos)
+    }
+
+    /// A publisher of any serde type under the `gmah_msgs` type name `type_name` (tools and
+    /// tests: e.g. deliberately malformed samples).
+    pub fn publisher_as<M: serde::Serialize>(
+        &mut self,
+        name: &str,
+        type_name: &str,
+        qos: QosProfile,
+    ) -> anyhow::Result<Publisher<M>> {
+        let (full, topic) = self.topic(name, type_name, &qos)?;
         self.node_mut()
             .create_publisher(&topic, Some(qos))
             .with_context(|| format!("creating a publisher on {full}"))
@@ -280,7 +292,7 @@ impl RosNode {
         E: Send + 'static,
         F: Fn(Received<M>) -> E + Send + 'static,
     {
-        let (full, topic) = self.topic::<M>(name, &qos)?;
+        let (full, topic) = self.topic(name, M::NAME, &qos)?;
         let subscription = self
             .node_mut()
             .create_subscription::<M>(&topic, Some(qos))

@@ -165,12 +165,13 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
                 Some(Inbound::Observation(Err(e))) => reject(&node, &mut counters, &obs_topic, Rejection::Malformed(e)),
                 Some(Inbound::Command(Err(e))) => reject(&node, &mut counters, &cmd_topic, Rejection::Malformed(e)),
                 Some(Inbound::Observation(Ok((msg, _)))) => {
-                    if episode.is_some_and(|e| e != msg.episode) {
-                        log_episode(&node, agent, episode, &mut counters);
-                    }
                     match core.on_observation(&msg, policy.as_mut()) {
                         Err(r) => reject(&node, &mut counters, &obs_topic, r),
                         Ok((step, abandoned)) => {
+                            if episode.is_some_and(|e| e != msg.episode) {
+                                // The previous episode's last observation never came.
+                                log_episode(&node, agent, episode, &mut counters);
+                            }
                             episode = Some(msg.episode);
                             if let Some(stamp) = abandoned {
                                 counters.abandoned += 1;

@@ -15,7 +15,7 @@ use gmah_env::trash_grid::{TrashGrid, TrashInfo, PICKUP, PUTDOWN, SPLIT};
 use gmah_env::{Action as EnvAction, ParallelEnv};
 use gmah_msgs::{Action, Cells, EpisodeStats, GridState, Observation, Stamp, N_CELLS};
 use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
-use gmah_nodes::lockstep::ActionCollector;
+use gmah_nodes::lockstep::{ActionCollector, ActionDigest};
 use gmah_nodes::node::{median_p99, node_main, publish, NodeSetup, Received, RosNode, Shutdown};
 use gmah_nodes::transport::{lockstep_qos, stats_qos, topics};
 use ros2_client::Publisher;
@@ -282,6 +282,7 @@ async fn simulate(
             ..Default::default()
         };
         let started = Instant::now();
+        let mut digest = ActionDigest::default();
         let mut step: u32 = 0;
         loop {
             let stamp = Stamp::new(episode, step);
@@ -328,6 +329,7 @@ async fn simulate(
                     }
                 };
             }
+            digest.push(step, &actions);
             let status = env
                 .step_in_place(&actions, &mut rewards, &mut infos)
                 .context("stepping the Trash-Grid")?;
@@ -352,6 +354,7 @@ async fn simulate(
             }
         }
         stats.steps = step;
+        stats.action_hash = digest.value();
         stats.team_return = stats.agent_returns.iter().sum();
         stats.full_clear = stats.trash_delivered == stats.trash_total;
         stats.wall_time_s = started.elapsed().as_secs_f64();

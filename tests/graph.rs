@@ -1,0 +1,814 @@
+//! Multi-process tests of the node graph (SPEC 4.4): each test re-runs itself inside a private
+//! network namespace (loopback with multicast, nothing leaves the machine) on its own
+//! ROS_DOMAIN_ID, starts the graph with `gmah-launch`, and ends every process it started by
+//! process group. The tests serialise themselves (one graph at a time on the 2 cores).
+//!
+//! The binaries must be built first: `cargo build --release --workspace --bins`.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{channel, Receiver};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use gmah_env::trash_grid::TrashGridConfig;
+use gmah_msgs::{Action, Observation, RosMessage, SubgoalCommand, SubgoalReason, SubgoalStatus};
+use gmah_nodes::policy::{RandomRobot, RandomSubgoals, RobotPolicy, Schedule};
+use gmah_nodes::reference::run_episode;
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use serde_json::Value;
+
+const INNER_ENV: &str = "GMAH_GRAPH_TEST_INNER";
+
+/// One graph at a time in this process (the cases re-run themselves in child processes).
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// `target/release`, where cargo puts the workspace's binaries next to `deps/<this test>`.
+fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("the test runs from target/<profile>/deps")
+        .to_path_buf();
+    for bin in ["gmah-launch", "sim_node", "robot_node", "coordinator_node"] {
+        assert!(
+            dir.join(bin).is_file(),
+            "{} is missing: build the binaries first with `cargo build --release --workspace --bins`",
+            dir.join(bin).display()
+        );
+    }
+    dir
+}
+
+/// Runs test `name` in a fresh network namespace (re-executing this test binary) and returns
+/// false; inside the namespace returns true so the caller runs the body.
+fn in_netns(name: &str, domain: u16, limit: Duration) -> bool {
+    if std::env::var_os(INNER_ENV).is_some() {
+        return true;
+    }
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let exe = std::env::current_exe().expect("test executable path");
+    let flag = if nix::unistd::geteuid().is_root() {
+        "-n"
+    } else {
+        "-rn"
+    };
+    let script = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo && exec \"$@\"";
+    use std::os::unix::process::CommandExt;
+    let mut child = Command::new("unshare")
+        .args([flag, "sh", "-c", script, "sh"])
+        .arg(&exe)
+        .args(["--exact", name, "--nocapture", "--test-threads=1"])
+        .env(INNER_ENV, "1")
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env(
+            "RUST_LOG",
+            "warn,rustdds=off,ros2_client=error,gmah_nodes=info",
+        )
+        .process_group(0)
+        .spawn()
+        .expect("run unshare (needs root or user namespaces)");
+    let start = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("wait for the netns child") {
+            assert!(
+                status.success(),
+                "{name} failed inside its network namespace: {status}"
+            );
+            return false;
+        }
+        if start.elapsed() > limit {
+            let _ = kill(Pid::from_raw(-(child.id() as i32)), Signal::SIGKILL);
+            let _ = child.wait();
+            panic!("{name} took longer than {limit:?}; its process group was killed");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// A running `gmah-launch --json` in its own process group.
+struct Launch {
+    child: Child,
+    episodes: Receiver<Value>,
+    log: Arc<Mutex<Vec<String>>>,
+    summary: Arc<Mutex<Option<Value>>>,
+}
+
+impl Launch {
+    fn start(args: &[&str]) -> Launch {
+        use std::os::unix::process::CommandExt;
+        let mut child = Command::new(bin_dir().join("gmah-launch"))
+            .arg(repo().join("launch_configs/default.yaml"))
+            .arg("--json")
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .process_group(0)
+            .spawn()
+            .expect("start gmah-launch");
+        let (tx, episodes) = channel();
+        let summary = Arc::new(Mutex::new(None));
+        let stdout = child.stdout.take().expect("piped stdout");
+        let sum = summary.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                let v: Value = serde_json::from_str(&line).unwrap_or_else(|e| {
+                    panic!("gmah-launch --json printed a non-JSON line `{line}`: {e}")
+                });
+                if v.get("summary").is_some() {
+                    *sum.lock().expect("summary lock") = Some(v);
+                } else if tx.send(v).is_err() {
+                    break;
+                }
+            }
+        });
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let stderr = child.stderr.take().expect("piped stderr");
+        let l = log.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if std::env::var_os("GMAH_TEST_ECHO").is_some() {
+                    eprintln!("{line}");
+                }
+                l.lock().expect("log lock").push(line);
+            }
+        });
+        Launch {
+            child,
+            episodes,
+            log,
+            summary,
+        }
+    }
+
+    fn next_episode(&self, within: Duration) -> Value {
+        self.episodes.recv_timeout(within).unwrap_or_else(|_| {
+            panic!(
+                "no episode within {within:?}; log tail:\n{}",
+                self.log_tail(40)
+            )
+        })
+    }
+
+    fn log_lines(&self) -> Vec<String> {
+        self.log.lock().expect("log lock").clone()
+    }
+
+    fn log_tail(&self, n: usize) -> String {
+        let lines = self.log_lines();
+        lines[lines.len().saturating_sub(n)..].join("\n")
+    }
+
+    /// Waits for a log line containing `needle` (the `k`-th such line, 1-based).
+    fn wait_log(&self, needle: &str, k: usize, within: Duration) -> String {
+        let start = Instant::now();
+        loop {
+            let hits: Vec<String> = self
+                .log_lines()
+                .into_iter()
+                .filter(|l| l.contains(needle))
+                .collect();
+            if hits.len() >= k {
+                return hits[k - 1].clone();
+            }
+            assert!(
+                start.elapsed() < within,
+                "no log line {k} with `{needle}` within {within:?}; log tail:\n{}",
+                self.log_tail(40)
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// The pid of launch label `label` (e.g. `robot_node-4`) from its k-th start line.
+    fn pid_of(&self, label: &str, k: usize) -> i32 {
+        let line = self.wait_log(
+            &format!("[{label}]: process started with pid ["),
+            k,
+            Duration::from_secs(10),
+        );
+        line.rsplit('[')
+            .next()
+            .and_then(|s| s.trim_end_matches(']').parse().ok())
+            .unwrap_or_else(|| panic!("no pid in `{line}`"))
+    }
+
+    /// SIGINT, as Ctrl-C would; returns the exit code.
+    fn interrupt(mut self, within: Duration) -> (i32, Vec<String>) {
+        let _ = kill(Pid::from_raw(self.child.id() as i32), Signal::SIGINT);
+        let code = self.wait(within);
+        (code, self.log_lines())
+    }
+
+    fn wait(&mut self, within: Duration) -> i32 {
+        let start = Instant::now();
+        loop {
+            if let Some(status) = self.child.try_wait().expect("wait for gmah-launch") {
+                // Give the reader threads a moment to drain the pipes.
+                std::thread::sleep(Duration::from_millis(100));
+                return status.code().unwrap_or(-1);
+            }
+            assert!(
+                start.elapsed() < within,
+                "gmah-launch did not exit within {within:?}; log tail:\n{}",
+                self.log_tail(40)
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Launch {
+    fn drop(&mut self) {
+        // The launcher and every node it started share its process group.
+        if self.child.try_wait().ok().flatten().is_none() {
+            let _ = kill(Pid::from_raw(-(self.child.id() as i32)), Signal::SIGKILL);
+            let _ = self.child.wait();
+        }
+    }
+}
+
+fn assert_no_panics(log: &[String]) {
+    let panics: Vec<&String> = log.iter().filter(|l| l.contains("panicked")).collect();
+    assert!(panics.is_empty(), "a node panicked:\n{panics:#?}");
+}
+
+fn timeouts_of(episode: &Value, robot: usize) -> u64 {
+    episode["action_timeouts_per_robot"][robot]
+        .as_u64()
+        .expect("per-robot timeouts")
+}
+
+#[test]
+fn full_launch_completes_episodes_and_matches_in_process() {
+    if !in_netns(
+        "full_launch_completes_episodes_and_matches_in_process",
+        31,
+        Duration::from_secs(90),
+    ) {
+        return;
+    }
+    let seed = 11u64;
+    let mut launch = Launch::start(&[
+        "--episodes",
+        "3",
+        "--seed",
+        "11",
+        "--timeout",
+        "60",
+        // Generous timeouts: any timeout would change the actions and is itself a failure here.
+        "action_timeout_ms:=10000",
+        "subgoal_timeout_ms:=5000",
+    ]);
+    let episodes: Vec<Value> = (0..3)
+        .map(|_| launch.next_episode(Duration::from_secs(40)))
+        .collect();
+    let code = launch.wait(Duration::from_secs(20));
+    let log = launch.log_lines();
+    assert_eq!(
+        code,
+        0,
+        "gmah-launch failed; log tail:\n{}",
+        launch.log_tail(40)
+    );
+    assert_no_panics(&log);
+    let summary = launch
+        .summary
+        .lock()
+        .expect("summary")
+        .clone()
+        .expect("a summary line");
+    for key in [
+        "trash_delivered",
+        "team_return",
+        "full_clear_rate",
+        "steps_per_s",
+        "action_timeouts",
+    ] {
+        assert!(
+            summary.get(key).is_some(),
+            "summary lacks `{key}`: {summary}"
+        );
+    }
+    assert_eq!(summary["episodes"], 3);
+    assert_eq!(summary["action_timeouts"], 0);
+
+    // The in-process evaluation of the same policies and seeds.
+    let config = TrashGridConfig::default();
+    let mut robots: Vec<Box<dyn RobotPolicy>> = (0..3)
+        .map(|i| Box::new(RandomRobot::new(seed, i, 6)) as Box<dyn RobotPolicy>)
+        .collect();
+    let mut high = RandomSubgoals::new(seed, 3);
+    for ep in &episodes {
+        let e = ep["episode"].as_u64().expect("episode") as u32;
+        let want = run_episode(
+            &config,
+            seed,
+            e,
+            &Schedule::default(),
+            &mut robots,
+            &mut high,
+        )
+        .expect("in-process episode");
+        assert_eq!(ep["seed"].as_u64(), Some(want.seed));
+        assert_eq!(
+            ep["steps"].as_u64(),
+            Some(u64::from(want.steps)),
+            "episode {e}: {ep}"
+        );
+        assert_eq!(
+            ep["action_hash"].as_str(),
+            Some(format!("{:016x}", want.action_hash).as_str()),
+            "episode {e}: different actions"
+        );
+        assert_eq!(
+            ep["trash_delivered"].as_u64(),
+            Some(u64::from(want.trash_delivered))
+        );
+        assert_eq!(ep["collisions"].as_u64(), Some(u64::from(want.collisions)));
+        assert_eq!(
+            ep["team_return"].as_f64().map(|v| v as f32),
+            Some(want.team_return)
+        );
+        let returns: Vec<f32> = ep["agent_returns"]
+            .as_array()
+            .expect("agent returns")
+            .iter()
+            .map(|v| v.as_f64().expect("number") as f32)
+            .collect();
+        assert_eq!(returns, want.agent_returns);
+        assert_eq!(ep["action_timeouts"], 0);
+        assert_eq!(ep["rejected_messages"], 0);
+    }
+}
+
+#[test]
+fn robots_subscribe_only_to_their_own_topics() {
+    if !in_netns(
+        "robots_subscribe_only_to_their_own_topics",
+        32,
+        Duration::from_secs(60),
+    ) {
+        return;
+    }
+    let launch = Launch::start(&["--episodes", "0", "--timeout", "40"]);
+    launch.next_episode(Duration::from_secs(30));
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("tokio runtime");
+    let expected: Vec<String> = [
+        "/sim",
+        "/coordinator",
+        "/robot_0/robot",
+        "/robot_1/robot",
+        "/robot_2/robot",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let graph = runtime.block_on(discover_graph(&expected, Duration::from_secs(10)));
+    for i in 0..3 {
+        let fqn = format!("/robot_{i}/robot");
+        let (readers, writers) = graph
+            .get(&fqn)
+            .unwrap_or_else(|| panic!("{fqn} not discovered; saw {:?}", graph.keys()));
+        let user = |topics: &Vec<String>| -> Vec<String> {
+            let mut t: Vec<String> = topics
+                .iter()
+                .filter(|t| {
+                    t.starts_with("rt/")
+                        && !["rt/rosout", "rt/parameter_events", "rt/clock"].contains(&t.as_str())
+                })
+                .cloned()
+                .collect();
+            t.sort();
+            t.dedup();
+            t
+        };
+        assert_eq!(
+            user(readers),
+            vec![
+                format!("rt/robot_{i}/observation"),
+                format!("rt/robot_{i}/subgoal")
+            ],
+            "{fqn} reads other topics than its own"
+        );
+        assert_eq!(
+            user(writers),
+            vec![
+                format!("rt/robot_{i}/action"),
+                format!("rt/robot_{i}/subgoal_status")
+            ],
+            "{fqn} writes other topics than its own"
+        );
+    }
+    // The coordinator sees every robot's observation and status, and the state.
+    let (readers, _) = graph.get("/coordinator").expect("coordinator discovered");
+    for topic in [
+        "rt/sim/state",
+        "rt/robot_0/observation",
+        "rt/robot_2/subgoal_status",
+    ] {
+        assert!(
+            readers.iter().any(|t| t == topic),
+            "coordinator does not read {topic}"
+        );
+    }
+    let (code, log) = launch.interrupt(Duration::from_secs(20));
+    assert_eq!(code, 130, "Ctrl-C should stop the launch with 130");
+    assert_no_panics(&log);
+}
+
+/// Node name -> (topics it reads, topics it writes), from DDS discovery (SEDP endpoints grouped
+/// by participant) and ROS 2's `ros_discovery_info` topic (participant -> node names), which is
+/// what `ros2 node info` reads.
+async fn discover_graph(
+    expected: &[String],
+    within: Duration,
+) -> std::collections::BTreeMap<String, (Vec<String>, Vec<String>)> {
+    use ros2_client::entities_info::ParticipantEntitiesInfo;
+    use ros2_client::qos::{Durability, History};
+    use ros2_client::{MessageTypeName, NodeName, NodeOptions, QosProfile};
+    type Graph = std::collections::BTreeMap<String, (Vec<String>, Vec<String>)>;
+    let domain = gmah_nodes::transport::domain_id_from_env().expect("ROS_DOMAIN_ID");
+    let context = gmah_nodes::transport::make_context(
+        domain,
+        &gmah_nodes::transport::NetworkScope::Localhost,
+    )
+    .expect("test participant");
+    let mut node = context
+        .new_node(
+            NodeName::new("/", "graph_probe").expect("name"),
+            NodeOptions::new().enable_rosout(false),
+        )
+        .expect("probe node");
+    let qos = QosProfile::publisher_default()
+        .durability(Durability::TransientLocal)
+        .history(History::KeepLast { depth: 1 });
+    let topic = context
+        .create_topic(
+            "ros_discovery_info".to_string(),
+            MessageTypeName::new("rmw_dds_common", "ParticipantEntitiesInfo"),
+            &qos,
+        )
+        .expect("ros_discovery_info topic");
+    let infos = node
+        .create_subscription::<ParticipantEntitiesInfo>(&topic, Some(qos))
+        .expect("ros_discovery_info reader");
+    let prefix_of = |gid: ros2_client::Gid| {
+        let mut p = [0u8; 12];
+        p.copy_from_slice(&gid.as_bytes()[..12]);
+        p
+    };
+    let mut participants: std::collections::BTreeMap<[u8; 12], Vec<String>> = Default::default();
+    let start = Instant::now();
+    loop {
+        while let Ok(Some((info, _))) = infos.take() {
+            participants.insert(
+                prefix_of(info.gid()),
+                info.nodes()
+                    .iter()
+                    .map(|n| n.fully_qualified_name())
+                    .collect(),
+            );
+        }
+        let dp = context.domain_participant();
+        let mut graph = Graph::new();
+        for r in dp.discovered_readers() {
+            let p = prefix_of(r.reader_proxy.remote_reader_guid.into());
+            for name in participants.get(&p).into_iter().flatten() {
+                graph
+                    .entry(name.clone())
+                    .or_default()
+                    .0
+                    .push(r.subscription_topic_data.topic_name.clone());
+            }
+        }
+        for w in dp.discovered_writers() {
+            let p = prefix_of(w.writer_proxy.remote_writer_guid.into());
+            for name in participants.get(&p).into_iter().flatten() {
+                graph
+                    .entry(name.clone())
+                    .or_default()
+                    .1
+                    .push(w.publication_topic_data.topic_name.clone());
+            }
+        }
+        if expected.iter().all(|n| graph.contains_key(n)) || start.elapsed() > within {
+            return graph;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+#[test]
+fn killed_robot_times_out_and_rejoins_when_respawned() {
+    if !in_netns(
+        "killed_robot_times_out_and_rejoins_when_respawned",
+        33,
+        Duration::from_secs(90),
+    ) {
+        return;
+    }
+    let launch = Launch::start(&[
+        "--episodes",
+        "0",
+        "--timeout",
+        "70",
+        "action_timeout_ms:=40",
+        "subgoal_timeout_ms:=15",
+    ]);
+    launch.next_episode(Duration::from_secs(30));
+    // robot_node-4 is robot 1 (the launch file's 4th node).
+    let pid = launch.pid_of("robot_node-4", 1);
+    kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill robot 1");
+    // The sim times robot 1 out and goes on.
+    let start = Instant::now();
+    loop {
+        let ep = launch.next_episode(Duration::from_secs(20));
+        if timeouts_of(&ep, 1) > 0 {
+            assert!(ep["steps"].as_u64().expect("steps") > 0);
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "robot 1 never timed out"
+        );
+    }
+    launch.wait_log(
+        "[launch]: [robot_node-4]: respawning",
+        1,
+        Duration::from_secs(10),
+    );
+    launch.pid_of("robot_node-4", 2);
+    // Respawned, it acts again: an episode where every robot answered every step.
+    let start = Instant::now();
+    loop {
+        let ep = launch.next_episode(Duration::from_secs(20));
+        if ep["action_timeouts"] == 0 {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "robot 1 never rejoined: {ep}"
+        );
+    }
+    let (code, log) = launch.interrupt(Duration::from_secs(20));
+    assert_eq!(code, 130);
+    assert_no_panics(&log);
+    assert!(log
+        .iter()
+        .any(|l| l.contains("action timeout: no action from robot 1")));
+}
+
+#[test]
+fn killed_coordinator_robots_go_on_with_their_subgoals() {
+    if !in_netns(
+        "killed_coordinator_robots_go_on_with_their_subgoals",
+        34,
+        Duration::from_secs(90),
+    ) {
+        return;
+    }
+    let launch = Launch::start(&[
+        "--episodes",
+        "0",
+        "--timeout",
+        "70",
+        "action_timeout_ms:=2000",
+        "subgoal_timeout_ms:=5",
+    ]);
+    launch.next_episode(Duration::from_secs(30));
+    let pid = launch.pid_of("coordinator_node-2", 1);
+    kill(Pid::from_raw(pid), Signal::SIGKILL).expect("kill the coordinator");
+    launch.wait_log(
+        "[launch]: [coordinator_node-2]: process has died",
+        1,
+        Duration::from_secs(10),
+    );
+    // Two whole episodes after the kill, every robot acting at every step on its own.
+    let died_at = launch.log_lines().len();
+    let mut full = 0;
+    let start = Instant::now();
+    while full < 2 {
+        let ep = launch.next_episode(Duration::from_secs(30));
+        assert_eq!(
+            ep["action_timeouts"], 0,
+            "a robot stopped acting without its coordinator: {ep}"
+        );
+        full += 1;
+        assert!(start.elapsed() < Duration::from_secs(50));
+    }
+    let (code, log) = launch.interrupt(Duration::from_secs(20));
+    assert_eq!(code, 130);
+    assert_no_panics(&log);
+    // The robots noticed: whole episodes of subgoal timeouts, no commands.
+    let silent = log[died_at..]
+        .iter()
+        .filter(|l| l.contains("episode") && l.contains(" 0 commands, 128 subgoal timeouts"))
+        .count();
+    assert!(
+        silent >= 3,
+        "expected robots to report episodes without commands:\n{}",
+        log[died_at..].join("\n")
+    );
+}
+
+/// A sample whose bytes are not the type the topic says (a 1-byte struct on an Action topic).
+#[derive(serde::Serialize, serde::Deserialize, Debug, Clone)]
+struct Garbage {
+    byte: u8,
+}
+
+#[test]
+fn injected_malformed_and_out_of_range_samples_are_rejected() {
+    if !in_netns(
+        "injected_malformed_and_out_of_range_samples_are_rejected",
+        35,
+        Duration::from_secs(90),
+    ) {
+        return;
+    }
+    let launch = Launch::start(&["--episodes", "0", "--timeout", "60"]);
+    launch.next_episode(Duration::from_secs(30));
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("tokio runtime");
+    runtime.block_on(inject());
+    // The graph runs on, and the sim's episode stats count what it rejected.
+    // (Episodes reported before the injection may still be queued: read on until the count
+    // shows up, or a few more episodes have passed.)
+    let mut rejected = 0;
+    let start = Instant::now();
+    while rejected < 4 && start.elapsed() < Duration::from_secs(15) {
+        let ep = launch.next_episode(Duration::from_secs(20));
+        rejected += ep["rejected_messages"].as_u64().expect("rejected count");
+    }
+    assert_eq!(
+        rejected, 4,
+        "the sim's episode stats count {rejected} rejections, expected 4"
+    );
+    launch.next_episode(Duration::from_secs(20));
+    let (code, log) = launch.interrupt(Duration::from_secs(20));
+    assert_eq!(code, 130);
+    assert_no_panics(&log);
+    let has = |topic: &str, kind: &str| {
+        log.iter()
+            .any(|l| l.contains(&format!("rejected a sample on {topic} ({kind})")))
+    };
+    // The sim: unknown agent, out-of-range action, a future step, undecodable bytes.
+    for kind in [
+        "unknown_agent",
+        "action_out_of_range",
+        "future",
+        "malformed",
+    ] {
+        assert!(
+            has("/robot_0/action", kind),
+            "sim did not reject `{kind}` on /robot_0/action"
+        );
+    }
+    // Robot 1: out-of-range subgoal, another robot's command, an unknown reason, garbage.
+    for kind in [
+        "subgoal_out_of_range",
+        "agent_mismatch",
+        "unknown_reason",
+        "malformed",
+    ] {
+        assert!(
+            has("/robot_1/subgoal", kind),
+            "robot 1 did not reject `{kind}`"
+        );
+    }
+    // Robot 2 and the coordinator: an observation of the wrong length.
+    assert!(has("/robot_2/observation", "wrong_length"));
+    // The coordinator: a status with an out-of-range subgoal.
+    assert!(has("/robot_0/subgoal_status", "subgoal_out_of_range"));
+}
+
+async fn inject() {
+    use gmah_nodes::node::{NodeSetup, RosNode};
+    use gmah_nodes::transport::lockstep_qos;
+    let setup = NodeSetup {
+        args: Default::default(),
+        namespace: "/".into(),
+        name: "injector".into(),
+        params: Default::default(),
+        domain: gmah_nodes::transport::domain_id_from_env().expect("ROS_DOMAIN_ID"),
+    };
+    let mut node = RosNode::start(setup).expect("injector node");
+    let action = node
+        .publisher::<Action>("/robot_0/action", lockstep_qos())
+        .expect("pub");
+    let action_garbage = node
+        .publisher_as::<Garbage>("/robot_0/action", Action::NAME, lockstep_qos())
+        .expect("pub");
+    let command = node
+        .publisher::<SubgoalCommand>("/robot_1/subgoal", lockstep_qos())
+        .expect("pub");
+    let command_garbage = node
+        .publisher_as::<Garbage>("/robot_1/subgoal", SubgoalCommand::NAME, lockstep_qos())
+        .expect("pub");
+    let observation = node
+        .publisher::<Observation>("/robot_2/observation", lockstep_qos())
+        .expect("pub");
+    let status = node
+        .publisher::<SubgoalStatus>("/robot_0/subgoal_status", lockstep_qos())
+        .expect("pub");
+    // Wait until every reader is matched, then a little more (SPEC 4.4).
+    let start = Instant::now();
+    while [
+        node.subscription_count(&action),
+        node.subscription_count(&command),
+        node.subscription_count(&observation),
+        node.subscription_count(&status),
+    ]
+    .contains(&0)
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "the graph's readers never matched the injector"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let bad_actions = [
+        Action {
+            episode: 0,
+            step: 0,
+            agent_id: 7,
+            action: 0,
+        },
+        Action {
+            episode: 0,
+            step: 0,
+            agent_id: 0,
+            action: 99,
+        },
+        Action {
+            episode: 1_000_000,
+            step: 5,
+            agent_id: 0,
+            action: 1,
+        },
+    ];
+    for a in bad_actions {
+        action.publish(a).expect("publish");
+    }
+    action_garbage
+        .publish(Garbage { byte: 1 })
+        .expect("publish");
+    let cmd = |agent_id, subgoal, reason| SubgoalCommand {
+        episode: 1_000_000,
+        step: 0,
+        agent_id,
+        subgoal,
+        reason,
+    };
+    for c in [
+        cmd(1, 9, SubgoalReason::Initial.code()),
+        cmd(2, 0, SubgoalReason::Initial.code()),
+        cmd(1, 0, 77),
+    ] {
+        command.publish(c).expect("publish");
+    }
+    command_garbage
+        .publish(Garbage { byte: 2 })
+        .expect("publish");
+    observation
+        .publish(Observation {
+            episode: 1_000_000,
+            agent_id: 2,
+            obs: vec![0.0; 3],
+            ..Default::default()
+        })
+        .expect("publish");
+    status
+        .publish(SubgoalStatus {
+            episode: 1_000_000,
+            agent_id: 0,
+            subgoal: 42,
+            ..Default::default()
+        })
+        .expect("publish");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    drop((
+        action,
+        action_garbage,
+        command,
+        command_garbage,
+        observation,
+        status,
+    ));
+    node.shutdown().await;
+}
