@@ -306,7 +306,7 @@ fn full_launch_completes_episodes_and_matches_in_process() {
     let mut robots: Vec<Box<dyn RobotPolicy>> = (0..3)
         .map(|i| Box::new(RandomRobot::new(seed, i, 6)) as Box<dyn RobotPolicy>)
         .collect();
-    let mut high = RandomSubgoals::new(seed, 3);
+    let mut high = RandomSubgoals::new(seed, 3, 4);
     for ep in &episodes {
         let e = ep["episode"].as_u64().expect("episode") as u32;
         let want = run_episode(
@@ -811,4 +811,32 @@ async fn inject() {
         status,
     ));
     node.shutdown().await;
+}
+
+#[test]
+fn failing_required_node_fails_the_launch() {
+    if !in_netns(
+        "failing_required_node_fails_the_launch",
+        36,
+        Duration::from_secs(60),
+    ) {
+        return;
+    }
+    // A negative timeout is refused by the sim at start-up: the required node fails, the
+    // launcher stops the others and exits 1.
+    let mut launch = Launch::start(&[
+        "--episodes",
+        "1",
+        "--timeout",
+        "30",
+        "action_timeout_ms:=-5",
+    ]);
+    let code = launch.wait(Duration::from_secs(30));
+    let log = launch.log_lines();
+    assert_eq!(code, 1, "log:\n{}", log.join("\n"));
+    assert!(log
+        .iter()
+        .any(|l| l.contains("action_timeout_ms") && l.contains("must be >= 0")));
+    assert!(log.iter().any(|l| l.contains("a required node failed")));
+    assert_no_panics(&log);
 }

@@ -347,12 +347,15 @@ impl CoordinatorCore {
             return None;
         }
         let stamp = *stamp;
-        let choice = policy.evaluate(i, obs, &mut self.values);
+        policy.values(i, obs, &mut self.values);
         let triggered = match &slot.prev_obs {
             Some((_, prev)) if self.schedule.adaptive => policy.adaptive_trigger(i, prev, obs),
             _ => false,
         };
-        let (subgoal, reason) = decide(&self.schedule, status, choice, triggered);
+        let (subgoal, reason) = match decide(&self.schedule, status, triggered) {
+            Some(reason) => (policy.choose(i, obs, &self.values), reason),
+            None => (status.subgoal, SubgoalReason::Continue),
+        };
         let q = self.values[usize::from(subgoal)];
         self.robots[i].decided = Some((stamp, subgoal, q));
         Some(SubgoalCommand {
@@ -608,7 +611,7 @@ mod tests {
             adaptive: false,
         };
         let mut core = CoordinatorCore::new(LIMITS, schedule);
-        let mut policy = RandomSubgoals::new(0, 2);
+        let mut policy = RandomSubgoals::new(0, 2, 4);
         let mut mixer = SumMixer;
         let status = |agent, step, subgoal, achieved, steps_active| SubgoalStatus {
             episode: 0,
@@ -658,7 +661,8 @@ mod tests {
             .expect("decided");
         let joint = core.joint_value(&mut mixer).expect("all decided");
         assert_eq!(joint.subgoals, vec![cmd0.subgoal, cmd1.subgoal]);
-        assert!((joint.q_tot - joint.agent_q.iter().sum::<f32>()).abs() < 1e-6);
+        // The random policy has no value estimates; the sum mixer adds its zeros.
+        assert_eq!((joint.q_tot, joint.agent_q.clone()), (0.0, vec![0.0, 0.0]));
         assert!(core.joint_value(&mut mixer).is_none(), "once per step");
 
         // Step 1: robot 0 continues, robot 1 achieved.

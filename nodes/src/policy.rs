@@ -25,14 +25,17 @@ pub trait RobotPolicy: Send {
 }
 
 /// The coordinator's high level for every robot (policy `i` only ever sees robot `i`'s
-/// observation).
+/// observation). Matches `gmah_trainer`'s determinism contract: goal values are a pure function
+/// of the observation; random draws happen only in [`SubgoalPolicy::choose`], which the
+/// coordinator calls only when a decision is due.
 pub trait SubgoalPolicy: Send {
     /// Called at robot `agent`'s first observation of each episode (robots may be in
     /// different episodes for a moment at an episode boundary).
     fn begin_episode(&mut self, agent: usize, episode: u32);
-    /// Writes robot `agent`'s goal values `Q_i(o_i, g)` for every subgoal into `values` and
-    /// returns the subgoal the policy would choose now.
-    fn evaluate(&mut self, agent: usize, obs: &[f32], values: &mut [f32]) -> u8;
+    /// Writes robot `agent`'s goal values `Q_i(o_i, g)` for every subgoal into `values`.
+    fn values(&mut self, agent: usize, obs: &[f32], values: &mut [f32]);
+    /// The new subgoal for robot `agent` (called only when its schedule says one is due).
+    fn choose(&mut self, agent: usize, obs: &[f32], values: &[f32]) -> u8;
     /// The adaptive trigger (paper Algorithm 1) between two consecutive observations of
     /// robot `agent`; `false` for policies without one.
     fn adaptive_trigger(&mut self, agent: usize, prev_obs: &[f32], obs: &[f32]) -> bool {
@@ -93,16 +96,19 @@ impl RobotPolicy for RandomRobot {
     }
 }
 
-/// Uniformly random goal values in [0, 1) per robot and step; the choice is their argmax.
+/// Uniformly random subgoals, one draw per decision from the robot's own stream. It has no
+/// value estimates: its goal values are all 0 (so its `Q_tot` is 0).
 pub struct RandomSubgoals {
     seed: u64,
+    n_subgoals: u8,
     rngs: Vec<ChaCha8Rng>,
 }
 
 impl RandomSubgoals {
-    pub fn new(seed: u64, n_agents: usize) -> Self {
+    pub fn new(seed: u64, n_agents: usize, n_subgoals: u8) -> Self {
         RandomSubgoals {
             seed,
+            n_subgoals,
             rngs: (0..n_agents)
                 .map(|agent| episode_rng(seed, ROLE_HIGH, 0, agent))
                 .collect(),
@@ -114,12 +120,11 @@ impl SubgoalPolicy for RandomSubgoals {
     fn begin_episode(&mut self, agent: usize, episode: u32) {
         self.rngs[agent] = episode_rng(self.seed, ROLE_HIGH, episode, agent);
     }
-    fn evaluate(&mut self, agent: usize, _obs: &[f32], values: &mut [f32]) -> u8 {
-        let rng = &mut self.rngs[agent];
-        for v in values.iter_mut() {
-            *v = rng.gen::<f32>();
-        }
-        argmax(values)
+    fn values(&mut self, _agent: usize, _obs: &[f32], values: &mut [f32]) {
+        values.iter_mut().for_each(|v| *v = 0.0);
+    }
+    fn choose(&mut self, agent: usize, _obs: &[f32], _values: &[f32]) -> u8 {
+        self.rngs[agent].gen_range(0..self.n_subgoals)
     }
 }
 
@@ -161,24 +166,25 @@ impl Default for Schedule {
     }
 }
 
-/// The commanded subgoal and why, from the robot's status, the policy's current choice, and
-/// whether the adaptive trigger fired between this and the previous observation.
+/// Whether the robot's status calls for a new subgoal, and why (`None`: the current one goes
+/// on). The same rule, in the same priority, as `gmah_trainer`'s `SubgoalScheduler::after_step`:
+/// `status.steps_active` counts the steps taken under the subgoal and `status.achieved` is its
+/// bit in the last step's achieved mask.
 pub fn decide(
     schedule: &Schedule,
     status: &SubgoalStatus,
-    choice: u8,
     triggered: bool,
-) -> (u8, SubgoalReason) {
+) -> Option<SubgoalReason> {
     if status.subgoal == SubgoalStatus::NO_SUBGOAL {
-        (choice, SubgoalReason::Initial)
+        Some(SubgoalReason::Initial)
     } else if status.achieved {
-        (choice, SubgoalReason::Achieved)
+        Some(SubgoalReason::Achieved)
     } else if status.steps_active >= schedule.interval {
-        (choice, SubgoalReason::Interval)
+        Some(SubgoalReason::Interval)
     } else if schedule.adaptive && triggered {
-        (choice, SubgoalReason::Adaptive)
+        Some(SubgoalReason::Adaptive)
     } else {
-        (status.subgoal, SubgoalReason::Continue)
+        None
     }
 }
 
@@ -225,14 +231,21 @@ mod tests {
     }
 
     #[test]
-    fn random_subgoals_choose_the_argmax() {
-        let mut high = RandomSubgoals::new(0, 3);
-        high.begin_episode(2, 0);
-        let mut values = [0.0; 4];
-        for _ in 0..20 {
-            let g = high.evaluate(2, &[], &mut values);
-            assert!(values.iter().all(|v| (0.0..1.0).contains(v)));
-            assert!(values.iter().all(|v| *v <= values[usize::from(g)]));
+    fn random_subgoals_draw_only_when_asked() {
+        let mut a = RandomSubgoals::new(0, 3, 4);
+        let mut b = RandomSubgoals::new(0, 3, 4);
+        a.begin_episode(2, 0);
+        b.begin_episode(2, 0);
+        let mut values = [1.0; 4];
+        for _ in 0..5 {
+            b.values(2, &[], &mut values); // values draw nothing
+        }
+        assert_eq!(values, [0.0; 4]);
+        let xs: Vec<u8> = (0..40).map(|_| a.choose(2, &[], &values)).collect();
+        let ys: Vec<u8> = (0..40).map(|_| b.choose(2, &[], &values)).collect();
+        assert_eq!(xs, ys);
+        for g in 0..4 {
+            assert!(xs.contains(&g), "subgoal {g} never drawn");
         }
     }
 
@@ -248,39 +261,29 @@ mod tests {
             steps_active,
             ..Default::default()
         };
+        let none_yet = status(SubgoalStatus::NO_SUBGOAL, false, 0);
         assert_eq!(
-            decide(
-                &schedule,
-                &status(SubgoalStatus::NO_SUBGOAL, false, 0),
-                2,
-                false
-            ),
-            (2, SubgoalReason::Initial)
+            decide(&schedule, &none_yet, false),
+            Some(SubgoalReason::Initial)
         );
         assert_eq!(
-            decide(&schedule, &status(1, true, 9), 3, true),
-            (3, SubgoalReason::Achieved)
+            decide(&schedule, &status(1, true, 9), true),
+            Some(SubgoalReason::Achieved)
         );
         assert_eq!(
-            decide(&schedule, &status(1, false, 4), 0, true),
-            (0, SubgoalReason::Interval)
+            decide(&schedule, &status(1, false, 4), true),
+            Some(SubgoalReason::Interval)
         );
         assert_eq!(
-            decide(&schedule, &status(1, false, 3), 0, true),
-            (0, SubgoalReason::Adaptive)
+            decide(&schedule, &status(1, false, 3), true),
+            Some(SubgoalReason::Adaptive)
         );
-        assert_eq!(
-            decide(&schedule, &status(1, false, 3), 0, false),
-            (1, SubgoalReason::Continue)
-        );
+        assert_eq!(decide(&schedule, &status(1, false, 3), false), None);
         let no_adapt = Schedule {
             adaptive: false,
             ..schedule
         };
-        assert_eq!(
-            decide(&no_adapt, &status(1, false, 3), 0, true),
-            (1, SubgoalReason::Continue)
-        );
+        assert_eq!(decide(&no_adapt, &status(1, false, 3), true), None);
     }
 
     #[test]

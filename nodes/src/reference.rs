@@ -76,12 +76,15 @@ pub fn run_episode(
                 steps_active: steps_active[i],
                 ..Default::default()
             };
-            let choice = high.evaluate(i, &obs, &mut values);
+            high.values(i, &obs, &mut values);
             let triggered = match &prev_obs[i] {
                 Some(prev) if schedule.adaptive => high.adaptive_trigger(i, prev, &obs),
                 _ => false,
             };
-            let (g, _reason) = decide(schedule, &status, choice, triggered);
+            let g = match decide(schedule, &status, triggered) {
+                Some(_reason) => high.choose(i, &obs, &values),
+                None => status.subgoal,
+            };
             if subgoal[i] != Some(g) {
                 subgoal[i] = Some(g);
                 steps_active[i] = 0;
@@ -119,7 +122,7 @@ mod tests {
         let robots = (0..3)
             .map(|i| Box::new(RandomRobot::new(seed, i, 6)) as Box<dyn RobotPolicy>)
             .collect();
-        (robots, RandomSubgoals::new(seed, 3))
+        (robots, RandomSubgoals::new(seed, 3, 4))
     }
 
     #[test]

@@ -58,7 +58,10 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
     };
     anyhow::ensure!(schedule.interval >= 1, "subgoal_interval must be >= 1");
     let (mut policy, mut mixer): (Box<dyn SubgoalPolicy>, Box<dyn GoalMixer>) = match kind {
-        PolicyKind::Random => (Box::new(RandomSubgoals::new(seed, n)), Box::new(SumMixer)),
+        PolicyKind::Random => (
+            Box::new(RandomSubgoals::new(seed, n, graph.limits.n_subgoals)),
+            Box::new(SumMixer),
+        ),
     };
 
     let mut node = RosNode::start(setup)?;
