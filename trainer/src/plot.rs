@@ -31,7 +31,7 @@ const W: usize = 800;
 const H: usize = 500;
 const L: usize = 70; // left margin
 const R: usize = 20;
-const T: usize = 40;
+const T: usize = 56;
 const B: usize = 50;
 
 struct Canvas {
@@ -237,9 +237,9 @@ pub fn line_chart(
             cv.line(sx(s.x[i - 1]), sy(a), sx(s.x[i]), sy(b), s.color, 2);
         }
     }
-    cv.text(L as i64, 10, title, black, 2);
+    cv.text(L as i64, 8, title, black, 2);
     cv.text((W / 2) as i64 - 40, (H - 20) as i64, x_label, black, 2);
-    cv.text(8, T as i64 - 22, y_label, black, 1);
+    cv.text(8, T as i64 - 16, y_label, black, 1);
     for (k, s) in series.iter().enumerate() {
         let y = (H - B - 20 - 18 * k) as i64;
         let x = (W - R - 190) as i64;

@@ -102,8 +102,11 @@ fn subgoal_rate(policy: Option<&low::GoalPolicy>) -> f64 {
 fn gmah_low_learns_subgoals_and_high_beats_random() {
     let make = doorkey_factory(T);
     let low_dir = common::tmp("learn-low");
+    // Fewer, larger minibatches than SPEC's defaults (10 epochs x 64) keep the test short.
     let mut lc = low::LowConfig::default();
-    lc.ppo.total_frames = 81_920;
+    lc.ppo.total_frames = 163_840;
+    lc.ppo.epochs = 4;
+    lc.ppo.n_minibatches = 8;
     let s = low::train(&lc, "doorkey", &make, &low_dir, &common::opts(T)).unwrap();
     assert!(s.finished);
     let (policy, _) = low::GoalPolicy::load(&RunDir::open(&low_dir).unwrap()).unwrap();
