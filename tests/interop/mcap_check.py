@@ -50,6 +50,12 @@ def main():
         graph.stop()
     fails.check(sim_code == 0, "the sim finished its episodes")
     fails.check(rec_code == 0, "gmah-record finished and exited 0")
+    summary_line = next((l for l in reversed(graph.log_text("recorder").splitlines()) if l.startswith("{")), "{}")
+    try:
+        rec_summary = json.loads(summary_line)
+    except ValueError:
+        rec_summary = {}
+    fails.check(rec_summary.get("lost") == {}, f"gmah-record lost no sample (sequence gaps: {rec_summary.get('lost')})")
 
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory

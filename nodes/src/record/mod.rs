@@ -61,6 +61,10 @@ pub enum Verb {
         /// Print the summary as one JSON line.
         #[arg(long)]
         json: bool,
+        /// Run at this nice value (0..=19, 0 = unchanged): the recorder yields the CPU to the
+        /// lockstep nodes and catches up from its readers' history.
+        #[arg(long, default_value_t = 5)]
+        nice: i32,
     },
     /// Messages per topic of a recording.
     Info {
@@ -114,7 +118,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             robot_prefix,
             linger_ms,
             json,
+            nice,
         } => {
+            lower_priority(nice)?;
             let duration = match duration {
                 Some(d) if !(d.is_finite() && d > 0.0) => {
                     bail!("--duration {d} must be a positive number of seconds")
@@ -236,6 +242,26 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// Raises the nice value of this process by `nice` before any thread is started (threads
+/// inherit it; on Linux the nice value is per thread).
+fn lower_priority(nice: i32) -> anyhow::Result<()> {
+    if !(0..=19).contains(&nice) {
+        bail!("--nice {nice} must be in 0..=19");
+    }
+    if nice == 0 {
+        return Ok(());
+    }
+    // SAFETY: setpriority only reads its integer arguments; who = 0 is the calling thread.
+    let rc = unsafe { nix::libc::setpriority(nix::libc::PRIO_PROCESS, 0, nice) };
+    if rc != 0 {
+        log::warn!(
+            "cannot set nice {nice}: {}; recording at normal priority",
+            std::io::Error::last_os_error()
+        );
+    }
+    Ok(())
 }
 
 fn load_env_config(path: Option<&std::path::Path>) -> anyhow::Result<TrashGridConfig> {

@@ -9,18 +9,16 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::PathBuf;
-use std::time::{Duration, SystemTime};
+use std::time::Duration;
 
 use anyhow::Context as _;
-use futures::StreamExt as _;
 use gmah_nodes::node::Shutdown;
 use gmah_nodes::transport::{lockstep_qos, stats_qos, tools_qos, topics};
 use ros2_client::dds::rustdds::QosPolicies;
-use tokio::sync::mpsc;
 
 use super::bag::BagWriter;
 use crate::topic::discovery::snapshot;
-use crate::topic::raw::{adapted_qos, timestamp_ns};
+use crate::topic::raw::{reader_qos_with_depth, timestamp_ns, RawChange, RawReader};
 use crate::topic::registry::{lookup, MessageKind};
 use crate::topic::Tool;
 
@@ -45,23 +43,49 @@ pub struct RecordSummary {
     pub output: String,
     pub messages: BTreeMap<String, u32>,
     pub episodes: u32,
+    /// Per topic, samples its writers sent that the recorder never got (sequence gaps).
+    pub lost: BTreeMap<String, u64>,
     pub undecodable_types: Vec<String>,
 }
 
-struct Sample {
+/// One subscribed topic.
+struct Recorded {
     topic: String,
-    log_time_ns: u64,
-    publish_time_ns: u64,
-    bytes: Vec<u8>,
+    kind: &'static MessageKind,
+    reader: RawReader,
+    /// Last sequence number seen from each writer, to count samples that never arrived.
+    last_seq: std::cell::RefCell<BTreeMap<ros2_client::dds::rustdds::GUID, i64>>,
+    lost: std::cell::Cell<u64>,
 }
 
-/// The reader QoS of a graph topic, from the QoS its publisher uses (transport.rs): a reliable
-/// reader on reliable topics, best effort on `/coordinator/q_tot`, transient-local on
-/// `/sim/episode_stats`.
-fn graph_reader_qos(topic: &str) -> QosPolicies {
-    let offered: QosPolicies = (&graph_profile(topic)).into();
-    adapted_qos(&[offered])
+impl Recorded {
+    /// Notes `change`'s sequence number; a jump from the writer's previous one is a loss.
+    fn track(&self, change: &RawChange) {
+        let seq = i64::from(change.sequence_number);
+        let mut last = self.last_seq.borrow_mut();
+        if let Some(prev) = last.insert(change.writer_guid, seq) {
+            if seq > prev + 1 {
+                self.lost.set(self.lost.get() + (seq - prev - 1) as u64);
+            }
+        }
+    }
 }
+
+/// The recorder's reader QoS: best effort (volatile, keep-last [`RECORD_DEPTH`]) on every
+/// topic. A reliable reader would make each writer of the lockstep track the recorder's
+/// acknowledgements and answer its repair requests on the critical path: measured with
+/// scripts/bench_record.py, reliable readers slowed the graph about twice as much as best-effort
+/// ones (and a lagging reliable reader still loses samples once they leave the writer's 64-deep
+/// history). On loopback a best-effort sample is lost only if the recorder cannot keep up; the
+/// recorder counts such losses from the writers' sequence numbers and reports them.
+fn recorder_qos() -> QosPolicies {
+    reader_qos_with_depth(false, false, RECORD_DEPTH)
+}
+
+/// Reader history of the recorder: a recorder that falls behind for a while (it runs at a
+/// lower priority than the graph, see `--nice`) catches up from its readers' history instead
+/// of losing samples; ~4000 steps of one topic.
+const RECORD_DEPTH: i32 = 4096;
 
 /// The QoS the graph's publisher of `topic` uses.
 fn graph_profile(topic: &str) -> ros2_client::QosProfile {
@@ -72,11 +96,11 @@ fn graph_profile(topic: &str) -> ros2_client::QosProfile {
     }
 }
 
-fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(SystemTime::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
-}
+/// How often the readers are drained. Polling all readers on a tick instead of waking a task
+/// per sample keeps the recorder's CPU use (which competes with the lockstep on 2 cores) low;
+/// log times come from the DDS receive timestamps, so they stay exact. At the graph's ~1500
+/// steps/s a 5 ms tick finds ~8 samples per topic, far below the readers' history depth.
+const POLL: Duration = Duration::from_millis(5);
 
 /// Records until a stop condition; returns what was written.
 pub async fn record(cfg: RecordConfig) -> anyhow::Result<RecordSummary> {
@@ -84,58 +108,34 @@ pub async fn record(cfg: RecordConfig) -> anyhow::Result<RecordSummary> {
     let tool = Tool::join()?;
     let file =
         File::create(&cfg.output).with_context(|| format!("creating {}", cfg.output.display()))?;
-    let mut bag = BagWriter::new(BufWriter::new(file))?;
-    let (tx, mut rx) = mpsc::unbounded_channel::<Sample>();
-    let mut subscribed: BTreeMap<String, &'static MessageKind> = BTreeMap::new();
-    let mut readers = Vec::new();
-    let mut subscribe = |topic: &str,
-                         kind: &'static MessageKind,
-                         qos: QosPolicies,
-                         subscribed: &mut BTreeMap<String, &'static MessageKind>|
-     -> anyhow::Result<()> {
+    let mut bag = BagWriter::new(BufWriter::with_capacity(1 << 20, file))?;
+    let mut recorded: Vec<Recorded> = Vec::new();
+    let subscribe = |topic: &str, kind: &'static MessageKind, qos: QosPolicies| {
         let reader = tool.reader(topic, kind, &qos)?;
-        let tx = tx.clone();
-        let name = topic.to_string();
-        readers.push(tokio::spawn(async move {
-            let stream = reader.as_async_stream();
-            futures::pin_mut!(stream);
-            while let Some(change) = stream.next().await {
-                match change {
-                    Ok(c) => {
-                        let sample = Sample {
-                            topic: name.clone(),
-                            log_time_ns: now_ns(),
-                            publish_time_ns: c
-                                .write_options
-                                .source_timestamp()
-                                .map_or(0, timestamp_ns),
-                            bytes: c.sample.bytes,
-                        };
-                        if tx.send(sample).is_err() {
-                            break;
-                        }
-                    }
-                    Err(e) => log::warn!("reading {name}: {e:?}"),
-                }
-            }
-        }));
-        subscribed.insert(topic.to_string(), kind);
         log::debug!("recording {topic} ({})", kind.ros_type_name());
-        Ok(())
+        anyhow::Ok(Recorded {
+            topic: topic.to_string(),
+            kind,
+            reader,
+            last_seq: Default::default(),
+            lost: Default::default(),
+        })
     };
     for (topic, ty) in topics::all(&cfg.robot_prefix, cfg.robots) {
         let kind = lookup(&format!("gmah_msgs/msg/{ty}"))
             .with_context(|| format!("the topic table names an unknown type {ty}"))?;
-        subscribe(&topic, kind, graph_reader_qos(&topic), &mut subscribed)?;
+        recorded.push(subscribe(&topic, kind, recorder_qos())?);
     }
     log::info!(
         "recording {} topics on ROS_DOMAIN_ID {} into {}",
-        subscribed.len(),
+        recorded.len(),
         tool.domain,
         cfg.output.display()
     );
 
     let started = tokio::time::Instant::now();
+    let mut poll = tokio::time::interval(POLL);
+    poll.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut discover = tokio::time::interval(Duration::from_millis(200));
     let mut undecodable: BTreeSet<String> = BTreeSet::new();
     let mut episodes = 0u32;
@@ -155,16 +155,12 @@ pub async fn record(cfg: RecordConfig) -> anyhow::Result<RecordSummary> {
             _ = stop => break,
             _ = discover.tick() => {
                 for (name, info) in snapshot(&tool.participant) {
-                    if subscribed.contains_key(&name) || info.publishers.is_empty() {
+                    if recorded.iter().any(|r| r.topic == name) || info.publishers.is_empty() {
                         continue;
                     }
                     let ty = info.dds_types.first().cloned().unwrap_or_default();
                     match lookup(&ty) {
-                        Some(kind) => {
-                            let offered: Vec<QosPolicies> =
-                                info.publishers.iter().map(|p| p.qos.clone()).collect();
-                            subscribe(&name, kind, adapted_qos(&offered), &mut subscribed)?;
-                        }
+                        Some(kind) => recorded.push(subscribe(&name, kind, recorder_qos())?),
                         None => {
                             if undecodable.insert(format!("{name} [{}]", info.ros_types().join(", "))) {
                                 log::info!("not recording {name}: {} is not a gmah_msgs type", info.ros_types().join(", "));
@@ -173,34 +169,68 @@ pub async fn record(cfg: RecordConfig) -> anyhow::Result<RecordSummary> {
                     }
                 }
             }
-            sample = rx.recv() => {
-                let Some(sample) = sample else { break };
-                store(&mut bag, &tool, &subscribed, &sample)?;
-                if sample.topic == topics::EPISODE_STATS {
-                    episodes += 1;
-                    if cfg.episodes.is_some_and(|n| episodes >= n) && stop_at.is_none_or(|t| t > tokio::time::Instant::now() + cfg.linger) {
-                        stop_at = Some(tokio::time::Instant::now() + cfg.linger);
+            _ = poll.tick() => {
+                let stats = drain(&mut bag, &tool, &recorded)?;
+                if stats > 0 {
+                    episodes += stats;
+                    if cfg.episodes.is_some_and(|n| episodes >= n) {
+                        let linger = tokio::time::Instant::now() + cfg.linger;
+                        if stop_at.is_none_or(|t| t > linger) {
+                            stop_at = Some(linger);
+                        }
                     }
                 }
             }
         }
     }
-    for reader in readers {
-        reader.abort();
-    }
     // Samples already received are written too.
-    while let Ok(sample) = rx.try_recv() {
-        store(&mut bag, &tool, &subscribed, &sample)?;
-    }
+    episodes += drain(&mut bag, &tool, &recorded)?;
     let messages = bag.counts();
     bag.finish()?;
+    let lost: BTreeMap<String, u64> = recorded
+        .iter()
+        .filter(|r| r.lost.get() > 0)
+        .map(|r| (r.topic.clone(), r.lost.get()))
+        .collect();
+    if !lost.is_empty() {
+        log::warn!("samples published but not recorded (the recorder fell behind): {lost:?}");
+    }
+    drop(recorded);
     drop(tool);
     Ok(RecordSummary {
         output: cfg.output.display().to_string(),
         messages,
         episodes,
+        lost,
         undecodable_types: undecodable.into_iter().collect(),
     })
+}
+
+/// Takes every sample the readers hold and writes it; returns how many were episode stats.
+fn drain<W: std::io::Write + std::io::Seek>(
+    bag: &mut BagWriter<W>,
+    tool: &Tool,
+    recorded: &[Recorded],
+) -> anyhow::Result<u32> {
+    let mut stats = 0;
+    for r in recorded {
+        r.reader.drain_read_notifications();
+        loop {
+            match r.reader.try_take_one() {
+                Ok(Some(change)) => {
+                    r.track(&change);
+                    store(bag, tool, r, &change)?;
+                    stats += u32::from(r.topic == topics::EPISODE_STATS);
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    log::warn!("reading {}: {e:?}", r.topic);
+                    break;
+                }
+            }
+        }
+    }
+    Ok(stats)
 }
 
 /// Writes one sample, adding its topic's channel first if this is the topic's first sample
@@ -208,27 +238,27 @@ pub async fn record(cfg: RecordConfig) -> anyhow::Result<RecordSummary> {
 fn store<W: std::io::Write + std::io::Seek>(
     bag: &mut BagWriter<W>,
     tool: &Tool,
-    subscribed: &BTreeMap<String, &'static MessageKind>,
-    sample: &Sample,
+    r: &Recorded,
+    change: &RawChange,
 ) -> anyhow::Result<()> {
-    if !bag.has_channel(&sample.topic) {
-        let kind = subscribed
-            .get(&sample.topic)
-            .with_context(|| format!("a sample on {} which is not subscribed", sample.topic))?;
+    if !bag.has_channel(&r.topic) {
         let mut offered: Vec<QosPolicies> = snapshot(&tool.participant)
-            .get(&sample.topic)
+            .get(&r.topic)
             .map(|t| t.publishers.iter().map(|p| p.qos.clone()).collect())
             .unwrap_or_default();
         if offered.is_empty() {
-            offered.push((&graph_profile(&sample.topic)).into());
+            offered.push((&graph_profile(&r.topic)).into());
         }
-        bag.add_channel(&sample.topic, kind, &offered)?;
+        bag.add_channel(&r.topic, r.kind, &offered)?;
     }
     bag.write(
-        &sample.topic,
-        sample.log_time_ns,
-        sample.publish_time_ns,
-        &sample.bytes,
+        &r.topic,
+        timestamp_ns(change.receive_instant),
+        change
+            .write_options
+            .source_timestamp()
+            .map_or(0, timestamp_ns),
+        &change.sample.bytes,
     )
 }
 
@@ -238,16 +268,20 @@ mod tests {
     use ros2_client::dds::rustdds::policy::{Durability, Reliability};
 
     #[test]
-    fn reader_qos_follows_the_topic_table() {
-        let q = graph_reader_qos(topics::Q_TOT);
+    fn recorder_reads_best_effort_and_deep() {
+        let q = recorder_qos();
         assert_eq!(q.reliability(), Some(Reliability::BestEffort));
-        let q = graph_reader_qos(topics::EPISODE_STATS);
-        assert_eq!(q.durability(), Some(Durability::TransientLocal));
-        let q = graph_reader_qos("/robot_0/action");
-        assert!(matches!(
-            q.reliability(),
-            Some(Reliability::Reliable { .. })
-        ));
         assert_eq!(q.durability(), Some(Durability::Volatile));
+        assert_eq!(
+            q.history(),
+            Some(ros2_client::dds::rustdds::policy::History::KeepLast {
+                depth: RECORD_DEPTH
+            })
+        );
+        // The graph's topics all have a publisher QoS the recorder can match.
+        for topic in [topics::STATE, topics::EPISODE_STATS, topics::Q_TOT] {
+            let offered: QosPolicies = (&graph_profile(topic)).into();
+            assert_eq!(offered.compliance_failure_wrt(&q), None, "{topic}");
+        }
     }
 }

@@ -102,6 +102,11 @@ pub const TOOL_DEPTH: i32 = 256;
 /// only if every writer is, keep-last [`TOOL_DEPTH`]. With no writer known yet: reliable,
 /// volatile, which matches every reliable writer.
 pub fn adapted_qos(offered: &[QosPolicies]) -> QosPolicies {
+    adapted_qos_with_depth(offered, TOOL_DEPTH)
+}
+
+/// [`adapted_qos`] with keep-last `depth`.
+pub fn adapted_qos_with_depth(offered: &[QosPolicies], depth: i32) -> QosPolicies {
     let reliable = offered
         .iter()
         .all(|q| !matches!(q.reliability(), Some(Reliability::BestEffort)));
@@ -112,11 +117,16 @@ pub fn adapted_qos(offered: &[QosPolicies]) -> QosPolicies {
                 Some(Durability::TransientLocal | Durability::Transient | Durability::Persistent)
             )
         });
-    reader_qos(reliable, transient)
+    reader_qos_with_depth(reliable, transient, depth)
 }
 
-/// A tool reader's QoS.
+/// A tool reader's QoS (keep-last [`TOOL_DEPTH`]).
 pub fn reader_qos(reliable: bool, transient_local: bool) -> QosPolicies {
+    reader_qos_with_depth(reliable, transient_local, TOOL_DEPTH)
+}
+
+/// A tool reader's QoS with keep-last `depth`.
+pub fn reader_qos_with_depth(reliable: bool, transient_local: bool, depth: i32) -> QosPolicies {
     let reliability = if reliable {
         Reliability::Reliable {
             max_blocking_time: ros2_client::dds::rustdds::Duration::from_frac_seconds(0.1),
@@ -132,7 +142,7 @@ pub fn reader_qos(reliable: bool, transient_local: bool) -> QosPolicies {
     QosPolicyBuilder::new()
         .reliability(reliability)
         .durability(durability)
-        .history(History::KeepLast { depth: TOOL_DEPTH })
+        .history(History::KeepLast { depth })
         .build()
 }
 
