@@ -60,6 +60,8 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// GMAH on Trash-Grid: train a stage (or `all`) into a pipeline folder (see `trash::cli`).
+    Trash(crate::trash::cli::TrashArgs),
     /// The paper's comparison: GMAH-adapt, GMAH-no, PPO and A2C with one budget and seeds.
     Experiment {
         /// Only `doorkey` for now.
@@ -211,6 +213,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             println!("{}", serde_json::to_string_pretty(&summary)?);
             Ok(())
         }
+        Command::Trash(args) => crate::trash::cli::run(args),
         Command::Experiment {
             env,
             frames,
@@ -288,8 +291,16 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             json,
         } => {
-            if policy.is_some() || env.is_some() {
-                bail!("--policy/--env: reference policies are not available in this build");
+            if policy.is_some() || run.as_deref().is_some_and(crate::trash::cli::is_trash_run) {
+                return crate::trash::cli::eval(
+                    run.as_deref(),
+                    policy.as_deref(),
+                    env.as_deref(),
+                    episodes,
+                    greedy,
+                    seed,
+                    json,
+                );
             }
             let run = run.context("--run is required")?;
             let rep = eval_run(&run, episodes, greedy, seed)?;

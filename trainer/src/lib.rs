@@ -20,5 +20,6 @@ pub mod logger;
 pub mod plot;
 pub mod pool;
 pub mod rollout;
+pub mod trash;
 
 pub use error::{Result, TrainerError};

@@ -1,0 +1,157 @@
+//! The Trash-Grid part of the `gmah-train` command line: `gmah-train trash low|high|mix|all
+//! [--config FILE] [--steps N] [--seed S] [--quiet] --out DIR`, and `gmah-train eval` on a
+//! Trash-Grid pipeline folder or a reference policy (`--policy scripted|random --env trash`).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context};
+use clap::{Args, ValueEnum};
+
+use crate::trash::pipeline::{self, Stage, TrashConfig};
+
+/// Stages of `gmah-train trash`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TrashStage {
+    /// Goal-conditioned low level (PPO, intrinsic reward, HER).
+    Low,
+    /// High level over the subgoals with the low level frozen (needs `low/`).
+    High,
+    /// Goal-mixing fine-tuning (needs `low/` and `high/`).
+    Mix,
+    /// The three stages in order (each resumes if its folder holds a checkpoint).
+    All,
+    /// Baseline: MAPPO (shared actor, centralised critic V(s); see `marl::mappo`).
+    Mappo,
+    /// Baseline: QMIX (GRU agents, monotonic mixer; see `marl::qmix`).
+    Qmix,
+    /// Baseline: COMA (counterfactual baseline; see `marl::coma`).
+    Coma,
+    /// Baseline: IPPO (independent PPO; see `marl::ippo`).
+    Ippo,
+}
+
+/// Arguments of `gmah-train trash`.
+#[derive(Debug, Clone, Args)]
+pub struct TrashArgs {
+    pub stage: TrashStage,
+    /// JSON file with (some of) the pipeline's config fields (`env`, `low`, `high`, `mix`).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Budget in joint env steps of the stage (for `all`: split in proportion to the config).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Seed of every stage.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    #[arg(long)]
+    pub quiet: bool,
+    /// Pipeline folder (stages go to `<out>/low`, `<out>/high`, `<out>/mix`).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Reads a pipeline config file (missing fields take their defaults).
+pub fn load_config(path: Option<&Path>) -> anyhow::Result<TrashConfig> {
+    match path {
+        None => Ok(TrashConfig::default()),
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            serde_json::from_str(&text).with_context(|| format!("parsing config {}", p.display()))
+        }
+    }
+}
+
+/// Runs `gmah-train trash ...`.
+pub fn run(args: TrashArgs) -> anyhow::Result<()> {
+    let stage = match args.stage {
+        TrashStage::Low => Stage::Low,
+        TrashStage::High => Stage::High,
+        TrashStage::Mix => Stage::Mix,
+        TrashStage::All => Stage::All,
+        TrashStage::Mappo | TrashStage::Qmix | TrashStage::Coma | TrashStage::Ippo => {
+            let algo =
+                crate::marl::cli::MarlAlgo::from_name(&format!("{:?}", args.stage).to_lowercase())
+                    .context("unknown MARL baseline")?;
+            return crate::marl::cli::run(
+                algo,
+                args.config.as_deref(),
+                args.steps,
+                args.seed,
+                args.quiet,
+                &args.out,
+            );
+        }
+    };
+    let mut cfg = load_config(args.config.as_deref())?;
+    if let Some(s) = args.seed {
+        cfg = cfg.with_seed(s);
+    }
+    if let Some(n) = args.steps {
+        cfg = cfg.with_steps(stage, n);
+    }
+    let done = pipeline::run(&cfg, stage, &args.out, args.quiet)
+        .with_context(|| format!("training into {}", args.out.display()))?;
+    println!("{}", serde_json::to_string_pretty(&done)?);
+    Ok(())
+}
+
+/// Whether `path` is a Trash-Grid pipeline folder (or one of its stage folders).
+pub fn is_trash_run(path: &Path) -> bool {
+    crate::trash::deploy::find_pipeline(path).is_some()
+}
+
+/// `gmah-train eval` for Trash-Grid. `--greedy` makes every choice an argmax; without it the
+/// pipeline's default mode is used (greedy high level, low level as trained; see
+/// [`crate::trash::deploy`]). `--run DIR/high` evaluates the high level before fine-tuning.
+#[allow(clippy::too_many_arguments)]
+pub fn eval(
+    run: Option<&Path>,
+    policy: Option<&str>,
+    env: Option<&str>,
+    episodes: usize,
+    greedy: bool,
+    seed: u64,
+    json: bool,
+) -> anyhow::Result<()> {
+    let rep = match (run, policy) {
+        (Some(_), Some(_)) => bail!("give either --run or --policy, not both"),
+        (None, Some(p)) => {
+            match env {
+                Some("trash") | Some("trash-grid") => {}
+                Some(other) => bail!("--env {other}: reference policies exist for `trash` only"),
+                None => bail!("--policy needs --env trash"),
+            }
+            let cfg = gmah_env::trash_grid::TrashGridConfig::default();
+            match p {
+                "scripted" => crate::trash::eval::eval_scripted(&cfg, episodes, seed)?,
+                "random" => crate::trash::eval::eval_random(&cfg, episodes, seed)?,
+                other => bail!("--policy {other}: expected `scripted` or `random`"),
+            }
+        }
+        (Some(dir), None) => {
+            let pipe = crate::trash::deploy::Pipeline::load(dir)
+                .with_context(|| format!("loading {}", dir.display()))?;
+            let mode = if greedy {
+                crate::trash::deploy::ActMode::greedy()
+            } else {
+                pipe.default_mode(seed)
+            };
+            let ev = crate::trash::deploy::TeamEvaluator::new(&pipe, mode);
+            let eps = ev.evaluate(episodes, seed)?;
+            let label = format!(
+                "gmah-{} ({})",
+                pipe.stage,
+                if greedy { "greedy" } else { "default" }
+            );
+            crate::trash::eval::report(&label, seed, &eps)
+        }
+        (None, None) => bail!("give --run DIR or --policy scripted|random --env trash"),
+    };
+    if json {
+        println!("{}", serde_json::to_string_pretty(&rep)?);
+    } else {
+        println!("{}", rep.line());
+    }
+    Ok(())
+}

@@ -1,0 +1,431 @@
+//! Inference API for a trained Trash-Grid GMAH pipeline folder, for the ROS nodes and for
+//! evaluation: [`LowLevelPolicy`] (robot node), [`HighLevelPolicy`], [`Trigger`] and
+//! [`GoalMixer`] (coordinator node), and [`TeamEvaluator`], the in-process team that composes
+//! exactly these pieces with the shared [`SubgoalScheduler`].
+//!
+//! Every call is batch-1 on the host, so a node that feeds the same observations in the same
+//! order gets bit-identical outputs.
+//!
+//! ## Determinism contract
+//! An episode is fully determined by the layout seed, the pipeline folder, and the [`ActMode`]:
+//! - `Greedy`: every choice is an argmax (high level over its goal values, low level over its
+//!   logits; ties go to the lowest index). No random numbers are drawn.
+//! - `Sampled { seed }`: agent i of episode k draws from two ChaCha8 streams,
+//!   high `rng_for(seed, derive(k, [i, 0]))` and low `rng_for(seed, derive(k, [i, 1]))`
+//!   ([`agent_rngs`]); the high stream is drawn once per subgoal decision (only when a decision
+//!   is due), the low stream once per step, in step order. Nothing else consumes them.
+//! - The low level may be greedy while the high level samples, or the reverse
+//!   ([`ActMode::high_sampled`] / [`ActMode::low_sampled`]); the pipeline's default
+//!   ([`Pipeline::default_mode`]) is the one its figures are measured with.
+//!
+//! Per step t the order is: (1) each agent whose scheduler has no subgoal gets one from the
+//! high level on `o_t` (reason `initial` at the episode start, else the reason recorded at the
+//! end of the previous step); (2) each agent acts `LowLevelPolicy::act(agent, o_t, g)`; (3) the
+//! env steps (agents in id order); (4) per agent, `SubgoalScheduler::after_step` with the
+//! step's achieved bitmask and the trigger's verdict on `(o_t, o_{t+1})`; a reported switch
+//! clears the subgoal so (1) decides again at t + 1.
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use gmah_env::trash_grid::{TrashGrid, TrashGridConfig, N_SUBGOALS};
+use gmah_env::{Action, ParallelEnv, StepInfo};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{RunDir, META_FILE};
+use crate::core::dist::{argmax_row, kl_rows, sample_row};
+use crate::core::rng::{derive, rng_for};
+use crate::error::{Result, TrainerError};
+use crate::gmah::scheduler::{
+    adaptive_fires, AdaptiveThresholds, SchedulerConfig, SubgoalScheduler, SwitchReason,
+};
+use crate::gmah::trigger::Autoencoder;
+use crate::trash::eval::TeamEpisode;
+pub use crate::trash::mixer::GoalMixer;
+use crate::trash::nets::AgentNets;
+use crate::trash::{HIGH_DIR, LOW_DIR, MIX_DIR};
+
+/// The pipeline folder `path` belongs to (the folder itself or its parent, for a stage folder).
+pub fn find_pipeline(path: &Path) -> Option<PathBuf> {
+    let cands = [path.to_path_buf(), path.parent()?.to_path_buf()];
+    cands
+        .into_iter()
+        .find(|p| p.join(LOW_DIR).join(META_FILE).is_file())
+}
+
+fn check_agent(agent: usize, n: usize) -> Result<()> {
+    if agent >= n {
+        return Err(TrainerError::Config(format!(
+            "agent id {agent} out of range (the policy has {n} agents)"
+        )));
+    }
+    Ok(())
+}
+
+fn check_obs(obs: &[f32], n: usize) -> Result<()> {
+    if obs.len() != n {
+        return Err(TrainerError::Config(format!(
+            "observation has {} values, the policy expects {n}",
+            obs.len()
+        )));
+    }
+    Ok(())
+}
+
+fn logits_of(nets: &AgentNets, agent: usize, obs: &[f32], goal: Option<usize>) -> Result<Vec<f32>> {
+    check_agent(agent, nets.spec.n_agents)?;
+    check_obs(obs, nets.spec.raw_obs_dim)?;
+    let mut row = vec![0.0; nets.input_dim()];
+    nets.write_row(obs, goal, agent, &mut row, &mut []);
+    let x = Tensor::from_slice(&row, (1, row.len()), &Device::Cpu)?;
+    Ok(nets.nets[nets.net_of(agent)]
+        .logits(&x)?
+        .flatten_all()?
+        .to_vec1::<f32>()?)
+}
+
+/// The frozen low level `pi_l(a | o, g, agent)`.
+pub struct LowLevelPolicy {
+    pub nets: AgentNets,
+}
+
+impl LowLevelPolicy {
+    /// Action logits for agent `agent`'s raw observation and subgoal.
+    pub fn logits(&self, agent: usize, obs: &[f32], subgoal: usize) -> Result<Vec<f32>> {
+        if subgoal >= N_SUBGOALS {
+            return Err(TrainerError::Config(format!(
+                "subgoal {subgoal} out of range 0..{N_SUBGOALS}"
+            )));
+        }
+        logits_of(&self.nets, agent, obs, Some(subgoal))
+    }
+
+    /// The greedy (deterministic) action.
+    pub fn act(&self, agent: usize, obs: &[f32], subgoal: usize) -> Result<Action> {
+        Ok(argmax_row(&self.logits(agent, obs, subgoal)?) as Action)
+    }
+
+    /// A sampled action from the agent's low stream.
+    pub fn sample(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        subgoal: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Action> {
+        let l = self.logits(agent, obs, subgoal)?;
+        let mut s = vec![0.0; l.len()];
+        Ok(sample_row(&l, &mut s, rng).0 as Action)
+    }
+}
+
+/// The high level, whose outputs are the per-agent goal values `Q_i(o_i, g)`.
+pub struct HighLevelPolicy {
+    pub nets: AgentNets,
+}
+
+impl HighLevelPolicy {
+    /// `Q_i(o_i, g) = log pi_h(g | o_i)` for the 4 subgoals: the log-softmax of the actor's
+    /// outputs, the values the goal mixer mixes (see [`crate::trash::mixer`]).
+    pub fn goal_values(&self, agent: usize, obs: &[f32]) -> Result<[f32; N_SUBGOALS]> {
+        let l = logits_of(&self.nets, agent, obs, None)?;
+        let mut out = [0.0; N_SUBGOALS];
+        crate::core::dist::log_softmax_row(&l[..N_SUBGOALS], &mut out);
+        Ok(out)
+    }
+
+    /// The greedy subgoal.
+    pub fn choose(&self, agent: usize, obs: &[f32]) -> Result<usize> {
+        Ok(argmax_row(&self.goal_values(agent, obs)?))
+    }
+
+    /// A subgoal sampled from `softmax(goal values)` with the agent's high stream.
+    pub fn sample(&self, agent: usize, obs: &[f32], rng: &mut ChaCha8Rng) -> Result<usize> {
+        let q = self.goal_values(agent, obs)?;
+        let mut s = [0.0; N_SUBGOALS];
+        Ok(sample_row(&q, &mut s, rng).0)
+    }
+}
+
+/// The adaptive trigger: the autoencoder on the low level's normalised features and the two
+/// thresholds of Algorithm 1.
+pub struct Trigger {
+    pub ae: Autoencoder,
+    pub thresholds: AdaptiveThresholds,
+}
+
+impl Trigger {
+    /// `phi(o)` for a raw observation (normalised by the low level's frozen normaliser).
+    pub fn features(&self, low: &LowLevelPolicy, obs: &[f32]) -> Result<Vec<f32>> {
+        check_obs(obs, low.nets.spec.raw_obs_dim)?;
+        let mut f = vec![0.0; low.nets.spec.obs_dim];
+        low.nets.normalized_features(obs, &mut f);
+        self.ae.encode_host(&f, 1)
+    }
+
+    /// Algorithm 1's verdict from the features and goal values of `o_t` and `o_{t+1}`.
+    pub fn fires(&self, phi_t: &[f32], phi_next: &[f32], q_t: &[f32], q_next: &[f32]) -> bool {
+        adaptive_fires(&self.thresholds, phi_t, phi_next, || kl_rows(q_t, q_next))
+    }
+}
+
+/// How a deployed team chooses (see the determinism contract).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ActMode {
+    pub high_sampled: bool,
+    pub low_sampled: bool,
+    /// Seed of the per-agent streams (unused when nothing is sampled).
+    pub seed: u64,
+}
+
+impl ActMode {
+    pub fn greedy() -> Self {
+        ActMode {
+            high_sampled: false,
+            low_sampled: false,
+            seed: 0,
+        }
+    }
+}
+
+/// The (high, low) streams of agent `agent` in episode `episode`.
+pub fn agent_rngs(seed: u64, episode: u64, agent: usize) -> (ChaCha8Rng, ChaCha8Rng) {
+    (
+        rng_for(seed, derive(episode, &[agent as u64, 0])),
+        rng_for(seed, derive(episode, &[agent as u64, 1])),
+    )
+}
+
+/// A loaded pipeline: everything a team needs.
+pub struct Pipeline {
+    pub path: PathBuf,
+    pub env: TrashGridConfig,
+    pub low: LowLevelPolicy,
+    pub high: HighLevelPolicy,
+    pub trigger: Option<Trigger>,
+    /// Present when the pipeline was fine-tuned (the high level is then the fine-tuned one).
+    pub mixer: Option<GoalMixer>,
+    pub sched: SchedulerConfig,
+    /// Whether the low level was trained to be run greedily by the high level.
+    pub low_greedy: bool,
+    /// Which stage's high level is loaded: `high` or `mix`.
+    pub stage: &'static str,
+}
+
+impl Pipeline {
+    /// Loads `path` (a pipeline folder, or one of its stage folders). The `mix/` stage is used
+    /// when it has finished, unless `path` names the `high/` folder itself.
+    pub fn load(path: &Path) -> Result<Self> {
+        let root = find_pipeline(path).ok_or_else(|| TrainerError::BadRun {
+            path: path.to_path_buf(),
+            msg: format!("not a Trash-Grid GMAH pipeline folder (no {LOW_DIR}/{META_FILE})"),
+        })?;
+        let (low, low_meta) = crate::trash::low::load(&RunDir::open(&root.join(LOW_DIR))?)?;
+        let env: TrashGridConfig = serde_json::from_value(low_meta.extra["env_config"].clone())
+            .map_err(|e| TrainerError::BadRun {
+                path: root.join(LOW_DIR).join(META_FILE),
+                msg: format!("extra.env_config: {e}"),
+            })?;
+        let hl = crate::trash::high::load(&RunDir::open(&root.join(HIGH_DIR))?)?;
+        let want_high = path.file_name().is_some_and(|n| n == HIGH_DIR);
+        let mix_dir = root.join(MIX_DIR);
+        let (high, mixer, stage) = if !want_high && mix_dir.join(META_FILE).is_file() {
+            let (h, m, meta) = crate::trash::mixer::load(&RunDir::open(&mix_dir)?)?;
+            if !meta.finished {
+                return Err(TrainerError::BadRun {
+                    path: mix_dir,
+                    msg: "the mix stage has not finished (evaluate `<dir>/high` for the high \
+                          level alone)"
+                        .into(),
+                });
+            }
+            (h, Some(m), "mix")
+        } else {
+            (hl.nets, None, "high")
+        };
+        let trigger = if hl.cfg.scheduler.adaptive {
+            hl.trigger.map(|ae| Trigger {
+                ae,
+                thresholds: hl.cfg.trigger.thresholds,
+            })
+        } else {
+            None
+        };
+        Ok(Pipeline {
+            path: root,
+            env,
+            low: LowLevelPolicy { nets: low },
+            high: HighLevelPolicy { nets: high },
+            trigger,
+            mixer,
+            sched: hl.cfg.scheduler,
+            low_greedy: hl.cfg.low_greedy,
+            stage,
+        })
+    }
+
+    /// The mode the pipeline's figures are measured with: greedy high level (it acts on its
+    /// goal values), the low level as it was during high-level training.
+    pub fn default_mode(&self, seed: u64) -> ActMode {
+        ActMode {
+            high_sampled: false,
+            low_sampled: !self.low_greedy,
+            seed,
+        }
+    }
+}
+
+/// One step of a traced episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepTrace {
+    /// 1-based step index.
+    pub t: u32,
+    /// Subgoal per agent during the step.
+    pub goals: Vec<usize>,
+    /// Why each agent got a new subgoal at the start of this step (`None`: kept).
+    pub reasons: Vec<Option<SwitchReason>>,
+    pub actions: Vec<Action>,
+    /// `Q_tot` of the active subgoals on the state before the step (fine-tuned pipelines).
+    pub q_tot: Option<f32>,
+    pub rewards: Vec<f32>,
+}
+
+/// The in-process team: the same pieces the ROS graph runs, composed with the scheduler.
+pub struct TeamEvaluator<'a> {
+    pub pipeline: &'a Pipeline,
+    pub mode: ActMode,
+}
+
+impl<'a> TeamEvaluator<'a> {
+    pub fn new(pipeline: &'a Pipeline, mode: ActMode) -> Self {
+        TeamEvaluator { pipeline, mode }
+    }
+
+    /// Plays episode `episode` from `env`'s current (freshly reset) state. With `trace`, every
+    /// step is recorded.
+    pub fn run_episode(
+        &self,
+        env: &mut TrashGrid,
+        episode: u64,
+        mut trace: Option<&mut Vec<StepTrace>>,
+    ) -> Result<TeamEpisode> {
+        let p = self.pipeline;
+        let n = env.n_agents();
+        if n != p.low.nets.spec.n_agents {
+            return Err(TrainerError::Config(format!(
+                "the env has {n} agents, the pipeline {}",
+                p.low.nets.spec.n_agents
+            )));
+        }
+        let mut rngs: Vec<(ChaCha8Rng, ChaCha8Rng)> = (0..n)
+            .map(|i| agent_rngs(self.mode.seed, episode, i))
+            .collect();
+        let mut scheds = vec![SubgoalScheduler::new(); n];
+        let mut pending: Vec<Option<SwitchReason>> = vec![Some(SwitchReason::Initial); n];
+        let mut obs: Vec<Vec<f32>> = env.observations();
+        let mut q: Vec<[f32; N_SUBGOALS]> = (0..n)
+            .map(|i| p.high.goal_values(i, &obs[i]))
+            .collect::<Result<_>>()?;
+        let mut phi: Vec<Vec<f32>> = match (&p.trigger, p.sched.adaptive) {
+            (Some(tr), true) => (0..n)
+                .map(|i| tr.features(&p.low, &obs[i]))
+                .collect::<Result<_>>()?,
+            _ => Vec::new(),
+        };
+        let mut ep = TeamEpisode::default();
+        let mut rewards = vec![0.0f32; n];
+        let mut infos = vec![Default::default(); n];
+        let mut actions: Vec<Action> = vec![0; n];
+        while env.is_running() {
+            let mut reasons = vec![None; n];
+            for i in 0..n {
+                if scheds[i].goal.is_none() {
+                    let g = if self.mode.high_sampled {
+                        let mut s = [0.0; N_SUBGOALS];
+                        sample_row(&q[i], &mut s, &mut rngs[i].0).0
+                    } else {
+                        argmax_row(&q[i])
+                    };
+                    scheds[i].assign(g);
+                    reasons[i] = pending[i].take().or(Some(SwitchReason::Initial));
+                }
+            }
+            let goals: Vec<usize> = scheds
+                .iter()
+                .map(|s| s.goal.expect("assigned above"))
+                .collect();
+            for i in 0..n {
+                actions[i] = if self.mode.low_sampled {
+                    p.low.sample(i, &obs[i], goals[i], &mut rngs[i].1)?
+                } else {
+                    p.low.act(i, &obs[i], goals[i])?
+                };
+            }
+            let q_tot = match (&p.mixer, trace.is_some()) {
+                (Some(m), true) => {
+                    let qs: Vec<f32> = (0..n).map(|i| q[i][goals[i]]).collect();
+                    Some(m.q_tot(&env.state(), &qs)?)
+                }
+                _ => None,
+            };
+            let st = env.step_in_place(&actions, &mut rewards, &mut infos)?;
+            ep.length += 1;
+            ep.team_return += rewards.iter().sum::<f32>() as f64;
+            for inf in &infos[..n] {
+                let inf: &gmah_env::trash_grid::TrashInfo = inf;
+                ep.delivered += u32::from(inf.delivered);
+                ep.collisions += u32::from(inf.collided);
+            }
+            ep.cleared = st.terminated;
+            if let Some(tr) = trace.as_deref_mut() {
+                tr.push(StepTrace {
+                    t: env.step_count(),
+                    goals: goals.clone(),
+                    reasons,
+                    actions: actions.clone(),
+                    q_tot,
+                    rewards: rewards.clone(),
+                });
+            }
+            if st.done() {
+                break;
+            }
+            let next_obs = env.observations();
+            let next_q: Vec<[f32; N_SUBGOALS]> = (0..n)
+                .map(|i| p.high.goal_values(i, &next_obs[i]))
+                .collect::<Result<_>>()?;
+            let next_phi: Vec<Vec<f32>> = match (&p.trigger, p.sched.adaptive) {
+                (Some(tr), true) => (0..n)
+                    .map(|i| tr.features(&p.low, &next_obs[i]))
+                    .collect::<Result<_>>()?,
+                _ => Vec::new(),
+            };
+            for i in 0..n {
+                let fired = match (&p.trigger, p.sched.adaptive) {
+                    (Some(tr), true) => tr.fires(&phi[i], &next_phi[i], &q[i], &next_q[i]),
+                    _ => false,
+                };
+                if let Some(r) = scheds[i].after_step(&p.sched, infos[i].achieved(), fired) {
+                    scheds[i].reset();
+                    pending[i] = Some(r);
+                }
+            }
+            obs = next_obs;
+            q = next_q;
+            phi = next_phi;
+        }
+        Ok(ep)
+    }
+
+    /// Evaluates `episodes` episodes; episode k is seeded `derive(seed, [k])`.
+    pub fn evaluate(&self, episodes: usize, seed: u64) -> Result<Vec<TeamEpisode>> {
+        let mut env = TrashGrid::new(self.pipeline.env.clone())?;
+        (0..episodes)
+            .map(|k| {
+                env.reset_in_place(derive(seed, &[k as u64]));
+                self.run_episode(&mut env, k as u64, None)
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,747 @@
+//! Stage 3, the goal mixing network and its fine-tuning (SPEC §3.4; paper "Fine-Tuning of Goal
+//! Mixing Network"), read top to bottom: the network, the TD loss, config, replay, training.
+//!
+//! Network ([`GoalMixer`]): ONE hypernetwork trunk on the global state,
+//! `h = relu(W_t s' + b_t)` with `s' = state / 4` (cell codes 0..4, load and direction 0..3),
+//! and separate linear heads on `h`: `|W1|` (`[N, E]`), `b1` (`[E]`), `|W2|` (`[E]`), and the
+//! final bias `b2 = V(h)`, a ReLU head (`Linear -> ReLU -> Linear`, QMIX's `V(s)`). Then
+//! `Q_tot = elu(q . |W1| + b1) . |W2| + b2` for the agents' goal values `q = (Q_1, .., Q_N)`.
+//! Every path from `q` to `Q_tot` multiplies non-negative weights and the increasing ELU, so
+//! `dQ_tot / dQ_i >= 0` (tested).
+//!
+//! Goal values: the high level's actor outputs are read as `Q_i(o_i, g)` (the paper replaces
+//! QMIX's per-agent DRQN by the high-level network), in the form `Q_i(o_i, g) = log pi_h(g |
+//! o_i)`, the log-softmax of the actor's logits (ours). Raw PPO logits carry an arbitrary
+//! per-observation offset, and a TD update moves only the chosen subgoal's logit, so stale
+//! logits of rarely chosen subgoals soon win the argmax: measured here, fine-tuning on raw
+//! logits dropped the greedy team from 4.58 to -6.39 team return. The log-softmax couples the
+//! subgoals (raising one lowers the others), keeps the greedy choice and the sampling
+//! distribution of the PPO policy at the start, and leaves the scale to the mixer. Fine-tuning collects joint per-step
+//! transitions `<o_t, g_t, s_t, sum_i r_i, o_{t+1}, s_{t+1}>` with the team acting
+//! epsilon-greedily on `Q_i` at its decision points (the scheduler unchanged), stores them in a
+//! replay buffer, and minimises `(sum_i r_i + gamma * max_g' Q_tot^target(o', g' | s') -
+//! Q_tot(o, g | s))^2` (no bootstrap after termination; truncation bootstraps) over the mixer and
+//! the high-level actor; target copies of both are refreshed every `target_interval` updates.
+//! Because the mixer is monotonic, `max_g'` of `Q_tot` is every agent's own `max_g' Q_i`.
+//! The first `mixer_only_updates` updates train the mixer alone (the high level frozen) so it
+//! learns the scale of the PPO outputs before they are moved (ours).
+//!
+//! Run folder `mix/`: `model.safetensors` holds `mixer.*` and the fine-tuned high level under
+//! `high/` (`high/actor.0.weight`, ...); `meta.json` records greedy evaluations of the team
+//! before and after fine-tuning (`extra.eval_before`, `extra.eval_after`). A resumed run restores
+//! weights, targets, optimisers and counters; the replay buffer is refilled from new episodes.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::time::Instant;
+
+use candle_core::{DType, Device, Module, Tensor, D};
+use candle_nn::{VarBuilder, VarMap};
+use gmah_env::trash_grid::{TrashGridConfig, N_SUBGOALS};
+use gmah_env::ParallelEnv;
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{
+    load_into_varmap, varmap_tensors, Meta, RunDir, META_FILE, MODEL_FILE, OPTIM_FILE,
+};
+use crate::core::nn::Mlp;
+use crate::core::optim::{hard_update, named_vars, Adam, AdamParams};
+use crate::core::rng::{derive, rng_for, RngState};
+use crate::error::{Result, TrainerError};
+use crate::harness::{open_run, RunOpts, RunSummary};
+use crate::logger::{EpisodeWindow, Row};
+use crate::pool::Episode;
+use crate::rollout::Timing;
+use crate::trash::eval::TrashReport;
+use crate::trash::nets::AgentNets;
+use crate::trash::team::{DecisionMode, StepRecord, Team};
+use crate::trash::{make_env, ENV_NAME, HIGH_DIR, LOW_DIR};
+
+/// Algorithm name in `meta.json`.
+pub const ALGORITHM: &str = "gmah-trash-mix";
+/// Scale applied to the global state before the trunk.
+pub const STATE_SCALE: f64 = 0.25;
+
+// ------------------------------------------------------------------------------------------
+// Network
+// ------------------------------------------------------------------------------------------
+
+/// Shapes of the mixer (in `meta.json` as `extra.mixer`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MixerSpec {
+    pub state_dim: usize,
+    pub n_agents: usize,
+    /// Trunk width (QMIX `hypernet_embed`: 64).
+    pub hyper_hidden: usize,
+    /// Mixing width E (QMIX `mixing_embed_dim`: 32).
+    pub embed: usize,
+}
+
+/// The monotonic goal mixing network (see the module docs).
+pub struct GoalMixer {
+    pub spec: MixerSpec,
+    pub varmap: VarMap,
+    trunk: Mlp,
+    w1: Mlp,
+    b1: Mlp,
+    w2: Mlp,
+    v: Mlp,
+}
+
+impl GoalMixer {
+    /// Declares the mixer under `mixer.*` and initialises it from `seed` (orthogonal, ReLU
+    /// gains; heads gain 1).
+    pub fn new(spec: &MixerSpec, seed: u64) -> Result<Self> {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu).pp("mixer");
+        let (h, e, n) = (spec.hyper_hidden, spec.embed, spec.n_agents);
+        let trunk = Mlp::new(vb.pp("trunk"), &[spec.state_dim, h])?;
+        let w1 = Mlp::new(vb.pp("w1"), &[h, n * e])?;
+        let b1 = Mlp::new(vb.pp("b1"), &[h, e])?;
+        let w2 = Mlp::new(vb.pp("w2"), &[h, e])?;
+        let v = Mlp::new(vb.pp("v"), &[h, e, 1])?;
+        let mut rng = rng_for(seed, 40);
+        let g = 2f64.sqrt();
+        trunk.init_orthogonal(&varmap, g, g, &mut rng)?;
+        for m in [&w1, &b1, &w2] {
+            m.init_orthogonal(&varmap, 1.0, 1.0, &mut rng)?;
+        }
+        v.init_orthogonal(&varmap, g, 1.0, &mut rng)?;
+        Ok(GoalMixer {
+            spec: spec.clone(),
+            varmap,
+            trunk,
+            w1,
+            b1,
+            w2,
+            v,
+        })
+    }
+
+    /// `Q_tot` for `qs [batch, N]` and `states [batch, state_dim]` -> `[batch]`.
+    pub fn forward(&self, qs: &Tensor, states: &Tensor) -> Result<Tensor> {
+        let (b, n) = qs.dims2()?;
+        let e = self.spec.embed;
+        let h = self.trunk.forward(&(states * STATE_SCALE)?)?.relu()?; // [b, H]
+        let w1 = self.w1.forward(&h)?.abs()?.reshape((b, n, e))?; // [b, N, E]
+        let b1 = self.b1.forward(&h)?.reshape((b, 1, e))?; // [b, 1, E]
+        let w2 = self.w2.forward(&h)?.abs()?.reshape((b, e, 1))?; // [b, E, 1]
+        let b2 = self.v.forward(&h)?.reshape((b, 1, 1))?; // [b, 1, 1]
+        let hidden = (qs.reshape((b, 1, n))?.matmul(&w1)? + b1)?.elu(1.0)?; // [b, 1, E]
+        Ok((hidden.matmul(&w2)? + b2)?.reshape(b)?)
+    }
+
+    /// `Q_tot` of one joint step (host values).
+    pub fn q_tot(&self, state: &[f32], qs: &[f32]) -> Result<f32> {
+        let s = Tensor::from_slice(state, (1, state.len()), &Device::Cpu)?;
+        let q = Tensor::from_slice(qs, (1, qs.len()), &Device::Cpu)?;
+        Ok(self.forward(&q, &s)?.to_vec1::<f32>()?[0])
+    }
+
+    /// A copy with the same weights (separate variables).
+    pub fn deep_clone(&self) -> Result<Self> {
+        let c = GoalMixer::new(&self.spec, 0)?;
+        hard_update(&named_vars(&c.varmap), &named_vars(&self.varmap))?;
+        Ok(c)
+    }
+
+    /// Loads `mixer.*` tensors (others are ignored).
+    pub fn load(&self, tensors: &HashMap<String, Tensor>, path: &Path) -> Result<()> {
+        load_into_varmap(&self.varmap, tensors, path, true)
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// TD loss
+// ------------------------------------------------------------------------------------------
+
+/// A batch of joint transitions as tensors.
+pub struct TdBatch {
+    /// High-level input rows `[B * N, w]` on `o_t`, agent-major within a transition.
+    pub rows: Tensor,
+    pub next_rows: Tensor,
+    /// Chosen subgoals `[B * N]` u32.
+    pub goals: Tensor,
+    pub states: Tensor,
+    pub next_states: Tensor,
+    /// Team rewards `[B]`.
+    pub rewards: Tensor,
+    /// 1 where the episode terminated at this step, else 0 `[B]`.
+    pub terminal: Tensor,
+    /// Agent of each row (for one network per agent).
+    pub agents: Vec<usize>,
+}
+
+/// `Q_i(o_i, .) = log pi_h(. | o_i)` `[rows, 4]`: the log-softmax of the high level's actor
+/// outputs (see the module docs for why not the raw logits).
+pub fn goal_values(high: &AgentNets, rows: &Tensor, agents: &[usize]) -> Result<Tensor> {
+    Ok(candle_nn::ops::log_softmax(
+        &actor_outputs(high, rows, agents)?,
+        D::Minus1,
+    )?)
+}
+
+fn actor_outputs(high: &AgentNets, rows: &Tensor, agents: &[usize]) -> Result<Tensor> {
+    if high.spec.shared {
+        return high.nets[0].logits(rows);
+    }
+    // One network per agent: rows are agent-major per transition, so gather by agent.
+    let n = rows.dim(0)?;
+    let mut parts: Vec<Tensor> = Vec::with_capacity(n);
+    for (i, &a) in agents.iter().enumerate() {
+        parts.push(high.nets[a].logits(&rows.narrow(0, i, 1)?)?);
+    }
+    Ok(Tensor::cat(&parts, 0)?)
+}
+
+/// The TD target `r + gamma * (1 - terminal) * Q_tot^target(max_g' Q_i^target(o', g'), s')`,
+/// `[B]`, with no gradient.
+pub fn td_target(
+    target_high: &AgentNets,
+    target_mixer: &GoalMixer,
+    b: &TdBatch,
+    gamma: f64,
+) -> Result<Tensor> {
+    let n_agents = target_mixer.spec.n_agents;
+    let q_next = goal_values(target_high, &b.next_rows, &b.agents)?.max(D::Minus1)?; // [B*N]
+    let bsz = b.rewards.dim(0)?;
+    let q_next = q_next.reshape((bsz, n_agents))?;
+    let tot_next = target_mixer.forward(&q_next, &b.next_states)?; // [B]
+    let not_done = (1.0 - &b.terminal)?;
+    Ok((&b.rewards + ((tot_next * not_done)? * gamma)?)?.detach())
+}
+
+/// `Q_tot(o, g | s)` `[B]` of the chosen subgoals.
+pub fn q_tot_chosen(high: &AgentNets, mixer: &GoalMixer, b: &TdBatch) -> Result<Tensor> {
+    let n_agents = mixer.spec.n_agents;
+    let q = goal_values(high, &b.rows, &b.agents)?; // [B*N, 4]
+    let chosen = q.gather(&b.goals.unsqueeze(1)?, 1)?.squeeze(1)?; // [B*N]
+    let bsz = b.rewards.dim(0)?;
+    mixer.forward(&chosen.reshape((bsz, n_agents))?, &b.states)
+}
+
+// ------------------------------------------------------------------------------------------
+// Config and replay
+// ------------------------------------------------------------------------------------------
+
+/// Fine-tuning hyper-parameters (QMIX's defaults from PyMARL where they apply).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MixConfig {
+    /// Joint env steps to collect (the paper fine-tunes for 100k steps).
+    pub total_frames: u64,
+    /// Episodes per collection round.
+    pub n_envs: usize,
+    /// Exploration at decision points (ours; PyMARL anneals 1 -> 0.05, we start from a
+    /// trained policy).
+    pub epsilon: f32,
+    /// Replay capacity in joint transitions.
+    pub buffer_size: usize,
+    /// Transitions per TD minibatch (PyMARL: 32 episodes; we sample steps).
+    pub batch_size: usize,
+    /// Gradient updates per collected joint step.
+    pub updates_per_step: f64,
+    /// Mixer learning rate (PyMARL: 5e-4).
+    pub lr: f64,
+    /// High-level learning rate during fine-tuning (ours: small, it starts from PPO).
+    pub high_lr: f64,
+    /// Updates that train the mixer alone before the high level is unfrozen.
+    pub mixer_only_updates: u64,
+    pub gamma: f32,
+    /// Hard target refresh every this many updates (PyMARL: 200 episodes).
+    pub target_interval: u64,
+    /// Grad-norm clip (PyMARL: 10).
+    pub max_grad_norm: f64,
+    pub hyper_hidden: usize,
+    pub embed: usize,
+    /// Episodes of the greedy evaluations before and after fine-tuning.
+    pub eval_episodes: usize,
+    pub checkpoint_every: u64,
+    pub seed: u64,
+}
+
+impl Default for MixConfig {
+    fn default() -> Self {
+        MixConfig {
+            total_frames: 60_000,
+            n_envs: 8,
+            epsilon: 0.05,
+            buffer_size: 50_000,
+            batch_size: 128,
+            updates_per_step: 0.125,
+            lr: 5e-4,
+            high_lr: 1e-5,
+            mixer_only_updates: 4_000,
+            gamma: 0.99,
+            target_interval: 200,
+            max_grad_norm: 10.0,
+            hyper_hidden: 64,
+            embed: 32,
+            eval_episodes: 50,
+            checkpoint_every: 10,
+            seed: 1,
+        }
+    }
+}
+
+/// One stored joint transition.
+#[derive(Debug, Clone)]
+struct Transition {
+    rows: Vec<f32>,
+    next_rows: Vec<f32>,
+    goals: Vec<u32>,
+    state: Vec<f32>,
+    next_state: Vec<f32>,
+    reward: f32,
+    terminal: bool,
+}
+
+/// A ring buffer of joint transitions.
+struct Replay {
+    cap: usize,
+    items: Vec<Transition>,
+    next: usize,
+}
+
+impl Replay {
+    fn push(&mut self, t: Transition) {
+        if self.items.len() < self.cap {
+            self.items.push(t);
+        } else {
+            self.items[self.next] = t;
+        }
+        self.next = (self.next + 1) % self.cap;
+    }
+
+    fn sample(&self, n: usize, n_agents: usize, rng: &mut ChaCha8Rng) -> Result<TdBatch> {
+        let dev = Device::Cpu;
+        let pick: Vec<&Transition> = (0..n)
+            .map(|_| &self.items[rng.gen_range(0..self.items.len())])
+            .collect();
+        let w = pick[0].rows.len() / n_agents;
+        let sd = pick[0].state.len();
+        let cat = |f: &dyn Fn(&Transition) -> &[f32]| -> Vec<f32> {
+            pick.iter().flat_map(|t| f(t).iter().copied()).collect()
+        };
+        Ok(TdBatch {
+            rows: Tensor::from_vec(cat(&|t| &t.rows), (n * n_agents, w), &dev)?,
+            next_rows: Tensor::from_vec(cat(&|t| &t.next_rows), (n * n_agents, w), &dev)?,
+            goals: Tensor::from_vec(
+                pick.iter()
+                    .flat_map(|t| t.goals.iter().copied())
+                    .collect::<Vec<u32>>(),
+                n * n_agents,
+                &dev,
+            )?,
+            states: Tensor::from_vec(cat(&|t| &t.state), (n, sd), &dev)?,
+            next_states: Tensor::from_vec(cat(&|t| &t.next_state), (n, sd), &dev)?,
+            rewards: Tensor::from_vec(pick.iter().map(|t| t.reward).collect::<Vec<_>>(), n, &dev)?,
+            terminal: Tensor::from_vec(
+                pick.iter()
+                    .map(|t| if t.terminal { 1.0f32 } else { 0.0 })
+                    .collect::<Vec<_>>(),
+                n,
+                &dev,
+            )?,
+            agents: (0..n * n_agents).map(|i| i % n_agents).collect(),
+        })
+    }
+}
+
+fn transition(r: &StepRecord) -> Transition {
+    Transition {
+        rows: r.rows.clone(),
+        next_rows: r.next_rows.clone(),
+        goals: r.goals.iter().map(|&g| g as u32).collect(),
+        state: r.state.clone(),
+        next_state: r.next_state.clone(),
+        reward: r.rewards.iter().sum(),
+        terminal: r.status.terminated,
+    }
+}
+
+// ------------------------------------------------------------------------------------------
+// Training
+// ------------------------------------------------------------------------------------------
+
+/// Greedy team evaluation (high level argmax on its outputs) on `episodes` fixed seeds.
+pub fn evaluate_team(
+    team: &Team,
+    env_cfg: &TrashGridConfig,
+    episodes: usize,
+    seed: u64,
+    label: &str,
+) -> Result<TrashReport> {
+    let batch = 10usize;
+    let mut envs = (0..batch.min(episodes.max(1)))
+        .map(|_| make_env(env_cfg))
+        .collect::<Result<Vec<_>>>()?;
+    let mut all = Vec::new();
+    let mut rng = rng_for(seed, 50);
+    let mut k = 0;
+    let mut timing = Timing::default();
+    while k < episodes {
+        let m = envs.len().min(episodes - k);
+        let seeds: Vec<u64> = (k..k + m).map(|i| derive(seed, &[i as u64])).collect();
+        let (_, eps, _) = team.run(
+            &mut envs[..m],
+            &seeds,
+            DecisionMode::Greedy,
+            &mut rng,
+            &mut timing,
+        )?;
+        all.extend(eps);
+        k += m;
+    }
+    Ok(crate::trash::eval::report(label, seed, &all))
+}
+
+/// Fine-tunes the goal mixer and the high level of the pipeline folder `pipeline` into `out`.
+pub fn train(
+    cfg: &MixConfig,
+    env_cfg: &TrashGridConfig,
+    pipeline: &Path,
+    out: &Path,
+    opts: &RunOpts,
+) -> Result<RunSummary> {
+    if cfg.n_envs == 0 || cfg.batch_size == 0 || cfg.buffer_size == 0 {
+        return Err(TrainerError::Config(
+            "mix: n_envs, batch_size and buffer_size must be at least 1".into(),
+        ));
+    }
+    let (low, _) = crate::trash::low::load(&RunDir::open(&pipeline.join(LOW_DIR))?)?;
+    let high_run = RunDir::open(&pipeline.join(HIGH_DIR))?;
+    let loaded = crate::trash::high::load(&high_run)?;
+    if !loaded.meta.finished {
+        return Err(TrainerError::BadRun {
+            path: high_run.path.clone(),
+            msg: "the high level has not finished training (run `trash high` first)".into(),
+        });
+    }
+    let hcfg = loaded.cfg.clone();
+    let high = loaded.nets;
+    let trigger = loaded.trigger;
+    let label = if opts.label.is_empty() {
+        "trash-mix"
+    } else {
+        &opts.label
+    };
+    let (run, meta, mut log, progress) =
+        open_run(out, cfg, ALGORITHM, opts.quiet, cfg.total_frames, label)?;
+    let mut envs = (0..cfg.n_envs)
+        .map(|_| make_env(env_cfg))
+        .collect::<Result<Vec<_>>>()?;
+    let spec = envs[0].spec();
+    let mspec = MixerSpec {
+        state_dim: spec.state_dim,
+        n_agents: spec.n_agents,
+        hyper_hidden: cfg.hyper_hidden,
+        embed: cfg.embed,
+    };
+    let mixer = GoalMixer::new(&mspec, cfg.seed)?;
+    let target_mixer = mixer.deep_clone()?;
+    let target_high = high.deep_clone()?;
+    let adam = |vm: &VarMap| {
+        Adam::new(
+            vm,
+            AdamParams {
+                max_grad_norm: Some(cfg.max_grad_norm),
+                eps: 1e-8,
+                ..Default::default()
+            },
+        )
+    };
+    let mut opt_mix = adam(&mixer.varmap)?;
+    let mut opt_high: Vec<Adam> = high.varmaps.iter().map(adam).collect::<Result<_>>()?;
+    let mut rng = rng_for(cfg.seed, 2);
+    let mut window = EpisodeWindow::new(100);
+    let (mut global_step, mut update, mut grad_steps, mut wall_before) = (0u64, 0u64, 0u64, 0.0);
+    let mut timing = Timing::default();
+    let n_agents = spec.n_agents;
+    let team = Team {
+        low: &low,
+        low_greedy: hcfg.low_greedy,
+        high: &high,
+        trigger: trigger.as_ref(),
+        thresholds: hcfg.trigger.thresholds,
+        sched: hcfg.scheduler,
+        record: true,
+    };
+    let eval_seed = derive(cfg.seed, &[60]);
+    let eval_before = if let Some(meta) = &meta {
+        let model = run.load_checked(MODEL_FILE, meta)?;
+        mixer.load(&model, &run.file(MODEL_FILE))?;
+        high.load(&model, "high/", &run.file(MODEL_FILE))?;
+        let om = run.load_checked(OPTIM_FILE, meta)?;
+        let sub = |p: &str| -> HashMap<String, Tensor> {
+            om.iter()
+                .filter_map(|(k, v)| k.strip_prefix(p).map(|s| (s.to_string(), v.clone())))
+                .collect()
+        };
+        opt_mix.load_state(&sub("opt_mix/"), &run.file(OPTIM_FILE))?;
+        high.load_optimizers(&mut opt_high, &sub("opt_high/"), &run.file(OPTIM_FILE))?;
+        target_mixer.load(&sub("target/"), &run.file(OPTIM_FILE))?;
+        target_high.load(&sub("target/"), "high/", &run.file(OPTIM_FILE))?;
+        rng = meta.rng.restore().ok_or_else(|| TrainerError::BadRun {
+            path: run.file(META_FILE),
+            msg: "unreadable rng.word_pos".into(),
+        })?;
+        window.extend(&meta.recent);
+        global_step = meta.global_step;
+        update = meta.update;
+        grad_steps = meta.optimizer_step;
+        opt_mix.step_t = meta.extra["opt_mix_step"].as_u64().unwrap_or(grad_steps);
+        let hs: Vec<u64> =
+            serde_json::from_value(meta.extra["opt_high_steps"].clone()).unwrap_or_default();
+        for (o, s) in opt_high.iter_mut().zip(hs) {
+            o.step_t = s;
+        }
+        wall_before = meta.wall_time_s;
+        timing = serde_json::from_value(meta.extra["timing"].clone()).unwrap_or_default();
+        meta.extra["eval_before"].clone()
+    } else {
+        let rep = evaluate_team(
+            &team,
+            env_cfg,
+            cfg.eval_episodes,
+            eval_seed,
+            "gmah-before-mix",
+        )?;
+        log::info!("mix: before fine-tuning: {}", rep.line());
+        serde_json::to_value(&rep).unwrap_or_default()
+    };
+    let mut replay = Replay {
+        cap: cfg.buffer_size,
+        items: Vec::new(),
+        next: 0,
+    };
+    let start = Instant::now();
+    let mut last_loss = f64::NAN;
+    let save = |update: u64,
+                global_step: u64,
+                grad_steps: u64,
+                finished: bool,
+                rng: &ChaCha8Rng,
+                opt_mix: &Adam,
+                opt_high: &[Adam],
+                target_mixer: &GoalMixer,
+                target_high: &AgentNets,
+                window: &EpisodeWindow,
+                timing: &Timing,
+                eval_after: serde_json::Value|
+     -> Result<()> {
+        let mut tensors = varmap_tensors(&[&mixer.varmap]);
+        for (k, v) in high.tensors() {
+            tensors.insert(format!("high/{k}"), v);
+        }
+        let mut ot = HashMap::new();
+        for (k, v) in opt_mix.state_tensors()? {
+            ot.insert(format!("opt_mix/{k}"), v);
+        }
+        for (k, v) in high.optimizer_tensors(opt_high)? {
+            ot.insert(format!("opt_high/{k}"), v);
+        }
+        for (k, v) in varmap_tensors(&[&target_mixer.varmap]) {
+            ot.insert(format!("target/{k}"), v);
+        }
+        for (k, v) in target_high.tensors() {
+            ot.insert(format!("target/high/{k}"), v);
+        }
+        let meta = Meta {
+            algorithm: ALGORITHM.into(),
+            env: ENV_NAME.into(),
+            global_step,
+            update,
+            seed: cfg.seed,
+            obs_norm: high.norm.clone(),
+            optimizer_step: grad_steps,
+            rng: RngState::of(rng),
+            pool: None,
+            wall_time_s: wall_before + start.elapsed().as_secs_f64(),
+            finished,
+            recent: window.episodes(),
+            extra: serde_json::json!({
+                "timing": timing,
+                "mixer": mixer.spec,
+                "nets": high.spec,
+                "high_config": hcfg,
+                "env_config": env_cfg,
+                "opt_mix_step": opt_mix.step_t,
+                "opt_high_steps": opt_high.iter().map(|o| o.step_t).collect::<Vec<_>>(),
+                "eval_before": eval_before,
+                "eval_after": eval_after,
+            }),
+        };
+        run.save(&tensors, Some(&ot), &meta)
+    };
+    let mut owed = 0.0f64;
+    while global_step < cfg.total_frames {
+        if opts.stop_after_updates.is_some_and(|s| update >= s) {
+            break;
+        }
+        let t_round = Instant::now();
+        let seeds: Vec<u64> = (0..envs.len())
+            .map(|e| derive(cfg.seed, &[70, update, e as u64]))
+            .collect();
+        let (recs, eps, _) = team.run(
+            &mut envs,
+            &seeds,
+            DecisionMode::EpsGreedy(cfg.epsilon),
+            &mut rng,
+            &mut timing,
+        )?;
+        for (e, ep) in eps.iter().enumerate() {
+            window.push(Episode {
+                env: e,
+                ret: ep.team_return as f32,
+                len: ep.length,
+                success: ep.cleared,
+            });
+        }
+        let frames = recs.len() as u64;
+        for r in &recs {
+            replay.push(transition(r));
+        }
+        owed += frames as f64 * cfg.updates_per_step;
+        let t0 = Instant::now();
+        let mut loss_sum = 0.0;
+        let mut k = 0.0;
+        while owed >= 1.0 {
+            owed -= 1.0;
+            let b = replay.sample(cfg.batch_size, n_agents, &mut rng)?;
+            let y = td_target(&target_high, &target_mixer, &b, cfg.gamma as f64)?;
+            let q = q_tot_chosen(&high, &mixer, &b)?;
+            let loss = (q - y)?.sqr()?.mean_all()?;
+            let grads = loss.backward()?;
+            opt_mix.step(&grads, cfg.lr)?;
+            if grad_steps >= cfg.mixer_only_updates {
+                for o in opt_high.iter_mut() {
+                    o.step(&grads, cfg.high_lr)?;
+                }
+            }
+            grad_steps += 1;
+            if grad_steps % cfg.target_interval.max(1) == 0 {
+                hard_update(
+                    &named_vars(&target_mixer.varmap),
+                    &named_vars(&mixer.varmap),
+                )?;
+                for (d, s) in target_high.varmaps.iter().zip(&high.varmaps) {
+                    hard_update(&named_vars(d), &named_vars(s))?;
+                }
+            }
+            loss_sum += loss.to_scalar::<f32>()? as f64;
+            k += 1.0;
+        }
+        if k > 0.0 {
+            last_loss = loss_sum / k;
+        }
+        timing.update += t0.elapsed().as_secs_f64();
+        update += 1;
+        global_step += frames;
+        let (ret, len, succ) = window.stats();
+        let row = Row {
+            global_step,
+            episodic_return: ret,
+            episodic_length: len,
+            success_rate: succ,
+            value_loss: last_loss,
+            learning_rate: cfg.lr,
+            steps_per_s: frames as f64 / t_round.elapsed().as_secs_f64(),
+            ..Default::default()
+        };
+        log.write(&row)?;
+        progress.update(&row);
+        if opts.quiet && update % 5 == 0 {
+            log::info!("mix round {update} step {global_step} grad {grad_steps}: td loss {last_loss:.4}, return {ret:.3}, clear {succ:.2}, len {len:.1}");
+        }
+        let done = global_step >= cfg.total_frames;
+        if done {
+            let rep = evaluate_team(
+                &team,
+                env_cfg,
+                cfg.eval_episodes,
+                eval_seed,
+                "gmah-after-mix",
+            )?;
+            log::info!("mix: after fine-tuning: {}", rep.line());
+            let ea = serde_json::to_value(&rep).unwrap_or_default();
+            save(
+                update,
+                global_step,
+                grad_steps,
+                true,
+                &rng,
+                &opt_mix,
+                &opt_high,
+                &target_mixer,
+                &target_high,
+                &window,
+                &timing,
+                ea,
+            )?;
+        } else if update % cfg.checkpoint_every.max(1) == 0
+            || opts.stop_after_updates.is_some_and(|s| update >= s)
+        {
+            save(
+                update,
+                global_step,
+                grad_steps,
+                false,
+                &rng,
+                &opt_mix,
+                &opt_high,
+                &target_mixer,
+                &target_high,
+                &window,
+                &timing,
+                serde_json::Value::Null,
+            )?;
+        }
+    }
+    progress.finish();
+    let _ = N_SUBGOALS;
+    let wall = wall_before + start.elapsed().as_secs_f64();
+    let (ret, _, succ) = window.stats();
+    Ok(RunSummary {
+        global_step,
+        updates: update,
+        final_return: ret,
+        final_success_rate: succ,
+        wall_time_s: wall,
+        frames_per_s: global_step as f64 / wall.max(1e-9),
+        timing,
+        finished: global_step >= cfg.total_frames,
+    })
+}
+
+/// Loads the fine-tuned high level and the mixer of a `mix/` run folder. The high level's
+/// spec comes from `meta.json`.
+pub fn load(run: &RunDir) -> Result<(AgentNets, GoalMixer, Meta)> {
+    let meta = run.meta()?;
+    if meta.algorithm != ALGORITHM {
+        return Err(TrainerError::BadRun {
+            path: run.path.clone(),
+            msg: format!(
+                "holds a `{}` run, not a Trash-Grid goal mixer",
+                meta.algorithm
+            ),
+        });
+    }
+    let bad = |m: String| TrainerError::BadRun {
+        path: run.file(META_FILE),
+        msg: m,
+    };
+    let ms: MixerSpec = serde_json::from_value(meta.extra["mixer"].clone())
+        .map_err(|e| bad(format!("extra.mixer: {e}")))?;
+    let hs: crate::trash::nets::NetsSpec = serde_json::from_value(meta.extra["nets"].clone())
+        .map_err(|e| bad(format!("extra.nets: {e}")))?;
+    let model = run.load_checked(MODEL_FILE, &meta)?;
+    let mixer = GoalMixer::new(&ms, 0)?;
+    mixer.load(&model, &run.file(MODEL_FILE))?;
+    let mut high = AgentNets::new(&hs, 0)?;
+    high.load(&model, "high/", &run.file(MODEL_FILE))?;
+    high.norm = meta.obs_norm.clone();
+    Ok((high, mixer, meta))
+}

@@ -1,0 +1,84 @@
+//! GMAH on the multi-agent Trash-Grid (SPEC §2.1, §3; paper "Trash-Grid: Multi Agents").
+//!
+//! Three stages, each its own resumable run folder under the pipeline's `--out`:
+//!
+//! | stage | folder | module | what is trained |
+//! |---|---|---|---|
+//! | low | `low/` | [`low`] | goal-conditioned PPO `pi_l(a | o, g, agent)` over the 4 subgoals, intrinsic reward, HER |
+//! | high | `high/` | [`high`] | the adaptive trigger's autoencoder, then PPO `pi_h(g | o, agent)` on SMDP transitions, low level frozen |
+//! | mix | `mix/` | [`mixer`] | the goal mixing network and the high-level values, by the TD loss of SPEC §3.4 |
+//!
+//! [`deploy`] loads a pipeline folder for inference (the ROS nodes use it) and holds the
+//! in-process team evaluator; [`eval`] reports the Trash-Grid metrics; [`her`] holds the pure
+//! relabelling / SMDP bookkeeping the stages share; [`nets`] the per-agent network bundle
+//! (shared weights with an agent-id one-hot, or one network per agent).
+//!
+//! Frame counting: a "frame" here is one joint environment step (all N agents act), so
+//! `total_frames` and `perf/steps_per_s` are env steps; each frame yields N agent samples.
+
+pub mod cli;
+pub mod deploy;
+pub mod eval;
+pub mod her;
+pub mod high;
+pub mod low;
+pub mod mixer;
+pub mod nets;
+pub mod pipeline;
+pub mod team;
+
+use gmah_env::trash_grid::{TrashGrid, TrashGridConfig, TrashKind, TrashState};
+
+use crate::error::{Result, TrainerError};
+
+/// `meta.json` `env` value of every Trash-Grid run.
+pub const ENV_NAME: &str = "trash-grid";
+/// Run-folder names of the three stages inside a pipeline folder.
+pub const LOW_DIR: &str = "low";
+pub const HIGH_DIR: &str = "high";
+pub const MIX_DIR: &str = "mix";
+
+/// Builds an environment, refusing configurations whose sizes the stages cannot handle.
+pub fn make_env(cfg: &TrashGridConfig) -> Result<TrashGrid> {
+    let env = TrashGrid::new(cfg.clone())?;
+    if cfg.n_agents() == 0 {
+        return Err(TrainerError::Config(
+            "Trash-Grid needs at least one agent".into(),
+        ));
+    }
+    Ok(env)
+}
+
+/// Which subgoals an agent can still achieve now (bit g = subgoal g), from the true env state:
+/// FindTrash while trash lies on the grid; PickupSTrash while the agent has room and a
+/// never-big small trash lies on the grid; PickupBTrash while it has room and a big trash or a
+/// split piece lies on the grid; PutTrash while it carries something.
+pub fn feasible_goals(env: &TrashGrid, agent: usize) -> u8 {
+    let a = env.agents()[agent];
+    let cap = env.config().capacity;
+    let (mut any, mut small, mut big) = (false, false, false);
+    for s in env.trash() {
+        if s.state != TrashState::OnGrid {
+            continue;
+        }
+        any = true;
+        match (s.kind, s.was_big) {
+            (TrashKind::Small, false) => small = true,
+            _ => big = true,
+        }
+    }
+    let mut m = 0u8;
+    if any {
+        m |= 1;
+    }
+    if small && a.load < cap {
+        m |= 2;
+    }
+    if big && a.load < cap {
+        m |= 4;
+    }
+    if a.load > 0 {
+        m |= 8;
+    }
+    m
+}

@@ -1,0 +1,431 @@
+//! The per-agent network bundle both Trash-Grid levels use: one actor-critic shared by all
+//! agents with an agent-id one-hot in its input (SPEC §3.1's default), or one actor-critic per
+//! agent (the option), each with its own optimiser.
+//!
+//! Input row: `[normalised features | one_hot(goal) (low level only) | one_hot(agent) (shared
+//! only)]`, where the features are the raw observation or its egocentric transform
+//! ([`egocentric`], the default; a documented deviation: the paper feeds the normalised
+//! observation). Checkpoint names: shared `actor.*` / `critic.*`; per agent `agent<i>/actor.*`.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::Tensor;
+use candle_nn::VarMap;
+
+use crate::checkpoint::{load_into_varmap, varmap_tensors};
+use crate::core::nn::{write_input_row, ActorCritic, PolicySpec};
+use crate::core::normalize::RunningMeanStd;
+use crate::core::optim::{Adam, AdamParams};
+use crate::core::rng::rng_for;
+use crate::error::{Result, TrainerError};
+
+/// Shapes of a bundle (stored in `meta.json` as `extra.nets`).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct NetsSpec {
+    /// Width of the features the network sees (after the transform).
+    pub obs_dim: usize,
+    /// Width of the environment's raw observation.
+    pub raw_obs_dim: usize,
+    /// Number of agents and trash slots of the environment (its observation layout).
+    pub env_agents: usize,
+    pub env_trash: usize,
+    /// K1: the first `env_small` slots start small.
+    pub env_small: usize,
+    /// Apply [`egocentric`] to the raw observation.
+    pub egocentric: bool,
+
+    /// 4 for the low level (goal one-hot), 0 for the high level.
+    pub n_goals: usize,
+    pub n_actions: usize,
+    pub n_agents: usize,
+    pub hidden: Vec<usize>,
+    /// One network for all agents (with agent id) or one per agent.
+    pub shared: bool,
+}
+
+/// Largest feature width [`AgentNets`] handles.
+pub const MAX_FEATURES: usize = 512;
+
+/// Width of [`egocentric`]'s output for an observation of `n_agents` agents, `n_trash` slots
+/// and `n_station` station cells.
+pub fn egocentric_dim(n_agents: usize, n_trash: usize, n_station: usize) -> usize {
+    7 + 4 * n_agents.saturating_sub(1) + 5 * n_trash + 2 * n_station
+}
+
+/// Rotates `(drow, dcol)` into the frame of an agent heading `dir` (0 east, 1 south, 2 west,
+/// 3 north): `(ahead, right)`.
+pub fn rotate(dr: f32, dc: f32, dir: u8) -> (f32, f32) {
+    match dir & 3 {
+        0 => (dc, dr),
+        1 => (dr, -dc),
+        2 => (-dc, -dr),
+        _ => (-dr, dc),
+    }
+}
+
+/// The egocentric, sorted features of a raw Trash-Grid observation (SPEC §2.1 layout:
+/// `n_agents` agents, `n_trash` slots of which the first `n_small` start small, then station
+/// cells):
+/// - self `[row, col, load, one_hot(dir) (4)]`;
+/// - each other agent in id order `(ahead, right, load, (dir_other - dir) mod 4)`;
+/// - the trash still on the grid, nearest first (Manhattan distance, ties by slot), each
+///   `(ahead, right, small, big, split_piece)`, then zeros for the slots that are gone (a slot
+///   `>= n_small` reading type 1 is a split piece: seeded layouts put the K1 small trash first);
+/// - each station cell `(ahead, right)`.
+///
+/// Relative vectors are turned into the agent's frame (`ahead` along its heading, `right` to its
+/// right), so one behaviour serves all headings, and the sorting puts "the nearest trash" in a
+/// fixed place. `out` is [`egocentric_dim`] long.
+pub fn egocentric(raw: &[f32], n_agents: usize, n_trash: usize, n_small: usize, out: &mut [f32]) {
+    let dir = raw[3].clamp(0.0, 3.0) as u8;
+    out[..3].copy_from_slice(&raw[..3]);
+    for k in 0..4 {
+        out[3 + k] = if usize::from(dir) == k { 1.0 } else { 0.0 };
+    }
+    let mut o = 7;
+    let mut i = 4;
+    for _ in 1..n_agents {
+        let (a, r) = rotate(raw[i], raw[i + 1], dir);
+        out[o] = a;
+        out[o + 1] = r;
+        out[o + 2] = raw[i + 2];
+        out[o + 3] = ((raw[i + 3] as i32 - i32::from(dir)).rem_euclid(4)) as f32;
+        o += 4;
+        i += 4;
+    }
+    let mut order = [(0u32, 0usize); 64];
+    let mut m = 0;
+    for s in 0..n_trash.min(64) {
+        let t = raw[i + 3 * s + 2];
+        if t > 0.0 {
+            let d = (raw[i + 3 * s].abs() + raw[i + 3 * s + 1].abs()) as u32;
+            order[m] = (d, s);
+            m += 1;
+        }
+    }
+    order[..m].sort_unstable();
+    for &(_, s) in &order[..m] {
+        let (dr, dc, t) = (raw[i + 3 * s], raw[i + 3 * s + 1], raw[i + 3 * s + 2]);
+        let (a, r) = rotate(dr, dc, dir);
+        out[o] = a;
+        out[o + 1] = r;
+        out[o + 2] = if t == 1.0 && s < n_small { 1.0 } else { 0.0 };
+        out[o + 3] = if t == 2.0 { 1.0 } else { 0.0 };
+        out[o + 4] = if t == 1.0 && s >= n_small { 1.0 } else { 0.0 };
+        o += 5;
+    }
+    for _ in m..n_trash {
+        out[o..o + 5].fill(0.0);
+        o += 5;
+    }
+    i += 3 * n_trash;
+    while i + 1 < raw.len() {
+        let (a, r) = rotate(raw[i], raw[i + 1], dir);
+        out[o] = a;
+        out[o + 1] = r;
+        o += 2;
+        i += 2;
+    }
+}
+
+/// The networks and the (frozen at use) observation normaliser.
+pub struct AgentNets {
+    pub spec: NetsSpec,
+    pub varmaps: Vec<VarMap>,
+    pub nets: Vec<ActorCritic>,
+    pub norm: Option<RunningMeanStd>,
+}
+
+impl AgentNets {
+    /// Declares and orthogonally initialises the networks from `seed`.
+    pub fn new(spec: &NetsSpec, seed: u64) -> Result<Self> {
+        if spec.n_agents == 0 {
+            return Err(TrainerError::Config(
+                "a bundle needs at least one agent".into(),
+            ));
+        }
+        let count = if spec.shared { 1 } else { spec.n_agents };
+        let mut varmaps = Vec::new();
+        let mut nets = Vec::new();
+        for i in 0..count {
+            let vm = VarMap::new();
+            if spec.obs_dim > MAX_FEATURES {
+                return Err(TrainerError::Config(format!(
+                    "observation features {} exceed {MAX_FEATURES}",
+                    spec.obs_dim
+                )));
+            }
+            let ps = PolicySpec {
+                obs_dim: spec.obs_dim,
+                n_goals: spec.n_goals,
+                n_agent_ids: if spec.shared { spec.n_agents } else { 0 },
+                n_actions: spec.n_actions,
+                hidden: spec.hidden.clone(),
+            };
+            nets.push(ActorCritic::new(
+                &ps,
+                &vm,
+                &mut rng_for(seed, 100 + i as u64),
+            )?);
+            varmaps.push(vm);
+        }
+        Ok(AgentNets {
+            spec: spec.clone(),
+            varmaps,
+            nets,
+            norm: None,
+        })
+    }
+
+    /// Index of the network agent `agent` uses.
+    pub fn net_of(&self, agent: usize) -> usize {
+        if self.spec.shared {
+            0
+        } else {
+            agent
+        }
+    }
+
+    pub fn input_dim(&self) -> usize {
+        self.nets[0].input_dim()
+    }
+
+    /// The features of a raw observation (`obs_dim` values into `out`).
+    pub fn features(&self, raw: &[f32], out: &mut [f32]) {
+        if self.spec.egocentric {
+            egocentric(
+                raw,
+                self.spec.env_agents,
+                self.spec.env_trash,
+                self.spec.env_small,
+                out,
+            );
+        } else {
+            out[..raw.len()].copy_from_slice(raw);
+        }
+    }
+
+    /// The normalised features of a raw observation (what the network and the trigger see).
+    pub fn normalized_features(&self, raw: &[f32], out: &mut [f32]) {
+        let mut f = [0.0f32; MAX_FEATURES];
+        let d = self.spec.obs_dim;
+        self.features(raw, &mut f[..d]);
+        match &self.norm {
+            Some(n) => n.normalize(&f[..d], &mut out[..d]),
+            None => out[..d].copy_from_slice(&f[..d]),
+        }
+    }
+
+    /// Writes agent `agent`'s input row for the raw observation `obs` (transformed, then
+    /// normalised with the frozen normaliser) into `row`. `_scratch` is unused (kept for call
+    /// sites that pass a buffer).
+    pub fn write_row(
+        &self,
+        obs: &[f32],
+        goal: Option<usize>,
+        agent: usize,
+        row: &mut [f32],
+        _scratch: &mut [f32],
+    ) {
+        let mut f = [0.0f32; MAX_FEATURES];
+        let d = self.spec.obs_dim;
+        self.normalized_features(obs, &mut f[..d]);
+        let src = &f[..d];
+        let (ids, id) = if self.spec.shared {
+            (self.spec.n_agents, Some(agent))
+        } else {
+            (0, None)
+        };
+        write_input_row(row, src, goal, self.spec.n_goals, id, ids);
+    }
+
+    /// Forward of rows whose agents are `agents` (one per row): `(logits, values)` in row order.
+    pub fn forward(&self, rows: &[f32], agents: &[usize]) -> Result<(Vec<f32>, Vec<f32>)> {
+        let w = self.input_dim();
+        let na = self.spec.n_actions;
+        if self.spec.shared {
+            return crate::rollout::forward_host(&self.nets[0], rows, agents.len());
+        }
+        let mut logits = vec![0.0; agents.len() * na];
+        let mut values = vec![0.0; agents.len()];
+        for (k, net) in self.nets.iter().enumerate() {
+            let idx: Vec<usize> = (0..agents.len()).filter(|&i| agents[i] == k).collect();
+            if idx.is_empty() {
+                continue;
+            }
+            let mut sub = Vec::with_capacity(idx.len() * w);
+            for &i in &idx {
+                sub.extend_from_slice(&rows[i * w..(i + 1) * w]);
+            }
+            let (l, v) = crate::rollout::forward_host(net, &sub, idx.len())?;
+            for (j, &i) in idx.iter().enumerate() {
+                logits[i * na..(i + 1) * na].copy_from_slice(&l[j * na..(j + 1) * na]);
+                values[i] = v[j];
+            }
+        }
+        Ok((logits, values))
+    }
+
+    /// One Adam per network.
+    pub fn optimizers(&self, max_grad_norm: f64) -> Result<Vec<Adam>> {
+        self.varmaps
+            .iter()
+            .map(|vm| {
+                Adam::new(
+                    vm,
+                    AdamParams {
+                        max_grad_norm: Some(max_grad_norm),
+                        ..Default::default()
+                    },
+                )
+            })
+            .collect()
+    }
+
+    fn prefix(&self, i: usize) -> String {
+        if self.spec.shared {
+            String::new()
+        } else {
+            format!("agent{i}/")
+        }
+    }
+
+    /// Every parameter under its checkpoint name.
+    pub fn tensors(&self) -> HashMap<String, Tensor> {
+        let mut out = HashMap::new();
+        for (i, vm) in self.varmaps.iter().enumerate() {
+            let p = self.prefix(i);
+            for (k, v) in varmap_tensors(&[vm]) {
+                out.insert(format!("{p}{k}"), v);
+            }
+        }
+        out
+    }
+
+    /// Optimiser moments under the same prefixes.
+    pub fn optimizer_tensors(&self, opts: &[Adam]) -> Result<HashMap<String, Tensor>> {
+        let mut out = HashMap::new();
+        for (i, o) in opts.iter().enumerate() {
+            let p = self.prefix(i);
+            for (k, v) in o.state_tensors()? {
+                out.insert(format!("{p}{k}"), v);
+            }
+        }
+        Ok(out)
+    }
+
+    /// Loads parameters saved by [`AgentNets::tensors`] (under `outer` + the usual names), e.g.
+    /// `outer = "high/"` for the fine-tuned copy in the mixer's folder. Tensors not starting with
+    /// `outer` are ignored; among those that do, every one must belong to the bundle.
+    pub fn load(&self, tensors: &HashMap<String, Tensor>, outer: &str, path: &Path) -> Result<()> {
+        for (i, vm) in self.varmaps.iter().enumerate() {
+            let p = format!("{outer}{}", self.prefix(i));
+            let sub: HashMap<String, Tensor> = tensors
+                .iter()
+                .filter_map(|(k, v)| k.strip_prefix(&p).map(|s| (s.to_string(), v.clone())))
+                .filter(|(k, _)| self.spec.shared || !k.starts_with("agent"))
+                .collect();
+            load_into_varmap(vm, &sub, path, true)?;
+        }
+        let mine = self.tensors();
+        if let Some(extra) = tensors
+            .keys()
+            .filter_map(|k| k.strip_prefix(outer))
+            .filter(|k| !k.starts_with("trigger.") && !k.starts_with("mixer."))
+            .find(|k| !mine.contains_key(*k))
+        {
+            return Err(TrainerError::UnexpectedTensor {
+                path: path.to_path_buf(),
+                tensor: format!("{outer}{extra}"),
+            });
+        }
+        Ok(())
+    }
+
+    /// Restores optimiser moments saved by [`AgentNets::optimizer_tensors`].
+    pub fn load_optimizers(
+        &self,
+        opts: &mut [Adam],
+        tensors: &HashMap<String, Tensor>,
+        path: &Path,
+    ) -> Result<()> {
+        for (i, o) in opts.iter_mut().enumerate() {
+            let p = self.prefix(i);
+            let sub: HashMap<String, Tensor> = tensors
+                .iter()
+                .filter_map(|(k, v)| k.strip_prefix(&p).map(|s| (s.to_string(), v.clone())))
+                .collect();
+            o.load_state(&sub, path)?;
+        }
+        Ok(())
+    }
+
+    /// A deep copy (same weights, separate variables), e.g. a target network.
+    pub fn deep_clone(&self) -> Result<Self> {
+        let c = AgentNets::new(&self.spec, 0)?;
+        for (dst, src) in c.varmaps.iter().zip(&self.varmaps) {
+            crate::core::optim::hard_update(
+                &crate::core::optim::named_vars(dst),
+                &crate::core::optim::named_vars(src),
+            )?;
+        }
+        Ok(AgentNets {
+            norm: self.norm.clone(),
+            ..c
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A raw observation for 2 agents, 3 trash slots (first 1 small), 1 station cell.
+    fn raw(dir: f32, trash: [[f32; 3]; 3]) -> Vec<f32> {
+        let mut v = vec![4.0, 4.0, 1.0, dir, 1.0, -1.0, 0.0, 2.0];
+        for t in trash {
+            v.extend(t);
+        }
+        v.extend([4.0, 5.0]);
+        v
+    }
+
+    #[test]
+    fn egocentric_rotates_sorts_and_types() {
+        assert_eq!(egocentric_dim(2, 3, 1), 7 + 4 + 15 + 2);
+        let mut out = vec![0.0; egocentric_dim(2, 3, 1)];
+        // Facing east: trash 2 cols east is 2 ahead; facing south, 2 rows south is 2 ahead.
+        let trash = [[0.0, 2.0, 1.0], [0.0, 0.0, 0.0], [1.0, 0.0, 2.0]];
+        egocentric(&raw(0.0, trash), 2, 3, 1, &mut out);
+        assert_eq!(&out[..7], &[4.0, 4.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
+        // Other agent at (+1, -1) facing north: for an east-facing agent that is 1 behind-left
+        // -> ahead -1, right +1; relative heading (3 - 0) mod 4 = 3.
+        assert_eq!(&out[7..11], &[-1.0, 1.0, 0.0, 2.0]);
+        // Nearest first: the big trash at (+1, 0) (distance 1: right 1), then the small (ahead 2),
+        // then the gone slot as zeros.
+        assert_eq!(&out[11..16], &[0.0, 1.0, 0.0, 1.0, 0.0]);
+        assert_eq!(&out[16..21], &[2.0, 0.0, 1.0, 0.0, 0.0]);
+        assert_eq!(&out[21..26], &[0.0; 5]);
+        // Station (+4, +5) facing east: ahead 5, right 4.
+        assert_eq!(&out[26..28], &[5.0, 4.0]);
+        egocentric(
+            &raw(1.0, [[2.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
+            2,
+            3,
+            1,
+            &mut out,
+        );
+        assert_eq!(&out[11..13], &[2.0, 0.0]);
+        // A split piece (slot >= n_small reading type 1).
+        egocentric(
+            &raw(3.0, [[0.0, 0.0, 0.0], [0.0, 1.0, 1.0], [0.0, 0.0, 0.0]]),
+            2,
+            3,
+            1,
+            &mut out,
+        );
+        // Facing north, (0, +1) is to the right.
+        assert_eq!(&out[11..16], &[0.0, 1.0, 0.0, 0.0, 1.0]);
+    }
+}
