@@ -235,6 +235,8 @@ fn collect_high<E: ParallelEnv>(
         let need: Vec<usize> = (0..n)
             .filter(|&e| state.scheds[e].pending().is_some())
             .collect();
+        // A decision at an episode's first step is the `initial` one.
+        counts.initial += need.iter().filter(|&&e| pool.episode_len(e) == 0).count() as u64;
         if !need.is_empty() {
             let mut rows = Vec::with_capacity(need.len() * wh);
             let obs: Vec<f32> = need
@@ -344,7 +346,8 @@ fn collect_high<E: ParallelEnv>(
                 Some(SwitchReason::Achieved) => counts.achieved += 1,
                 Some(SwitchReason::Interval) => counts.interval += 1,
                 Some(SwitchReason::Adaptive) => counts.adaptive += 1,
-                Some(SwitchReason::Initial) | None => counts.initial += 1,
+                // `after_step` never returns `Initial`; initial decisions are counted above.
+                Some(SwitchReason::Initial) | None => {}
             }
             state.scheds[e].reset();
             if let Some(seg) = state.open[e].take() {
