@@ -291,6 +291,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             json,
         } => {
+            if let Some(dir) = run.as_deref().filter(|d| crate::marl::cli::is_marl_run(d)) {
+                return crate::marl::cli::eval(dir, episodes, greedy, seed, json);
+            }
             if policy.is_some() || run.as_deref().is_some_and(crate::trash::cli::is_trash_run) {
                 return crate::trash::cli::eval(
                     run.as_deref(),

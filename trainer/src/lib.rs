@@ -17,6 +17,7 @@ pub mod experiment;
 pub mod gmah;
 pub mod harness;
 pub mod logger;
+pub mod marl;
 pub mod plot;
 pub mod pool;
 pub mod rollout;
