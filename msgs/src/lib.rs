@@ -22,7 +22,7 @@ pub use messages::{
     Action, EpisodeStats, GridState, JointGoalValue, Observation, SubgoalCommand, SubgoalReason,
     SubgoalStatus,
 };
-pub use validate::{Limits, Rejection, Stamp};
+pub use validate::{Freshness, Limits, Rejection, Stamp};
 
 /// The ROS 2 package name of these interfaces.
 pub const PACKAGE: &str = "gmah_msgs";

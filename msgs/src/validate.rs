@@ -44,6 +44,61 @@ impl std::fmt::Display for Stamp {
     }
 }
 
+/// Step freshness of one input stream (observations from the sim, statuses from a robot):
+/// accepts only stamps newer than the last accepted one. A single bogus sample stamped far in
+/// the future would otherwise make every real sample after it stale forever; so after
+/// [`Freshness::RESYNC_AFTER`] consecutive stale samples that are themselves in increasing
+/// order, the stream is taken to be the real one and the last stamp is reset to it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Freshness {
+    last: Option<Stamp>,
+    stale_run: u32,
+    stale_last: Option<Stamp>,
+}
+
+impl Freshness {
+    /// Consecutive, increasing stale samples after which the stream resynchronises.
+    pub const RESYNC_AFTER: u32 = 3;
+
+    /// The last accepted stamp.
+    pub fn last(&self) -> Option<Stamp> {
+        self.last
+    }
+
+    /// Accepts `got` (and remembers it) or says why not.
+    pub fn check(&mut self, got: Stamp) -> Result<(), Rejection> {
+        match Stamp::check_newer(self.last, got) {
+            Ok(()) => {
+                self.accept(got);
+                Ok(())
+            }
+            Err(Rejection::StaleStep { .. }) if !matches!(self.stale_last, Some(s) if got <= s) => {
+                self.stale_run += 1;
+                self.stale_last = Some(got);
+                if self.stale_run >= Self::RESYNC_AFTER {
+                    self.accept(got);
+                    return Ok(());
+                }
+                Stamp::check_newer(self.last, got)
+            }
+            Err(other) => {
+                if matches!(other, Rejection::StaleStep { .. }) {
+                    // Stale but not increasing: not a coherent stream, start counting again.
+                    self.stale_run = 1;
+                    self.stale_last = Some(got);
+                }
+                Err(other)
+            }
+        }
+    }
+
+    fn accept(&mut self, got: Stamp) {
+        self.last = Some(got);
+        self.stale_run = 0;
+        self.stale_last = None;
+    }
+}
+
 /// Why a sample was dropped.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum Rejection {
@@ -243,6 +298,32 @@ mod tests {
             "future"
         );
         assert!(Stamp::check_current(Stamp::new(2, 5), Stamp::new(2, 5)).is_ok());
+    }
+
+    #[test]
+    fn freshness_resyncs_after_a_bogus_future_stamp() {
+        let mut f = Freshness::default();
+        assert!(f.check(Stamp::new(0, 0)).is_ok());
+        assert!(f.check(Stamp::new(0, 1)).is_ok());
+        assert_eq!(f.check(Stamp::new(0, 1)).unwrap_err().kind(), "duplicate");
+        // A bogus sample from the far future is accepted (it is newer) ...
+        assert!(f.check(Stamp::new(1_000_000, 0)).is_ok());
+        // ... then the real stream is stale twice, and on the third sample in order it wins.
+        assert_eq!(f.check(Stamp::new(0, 2)).unwrap_err().kind(), "stale");
+        assert_eq!(f.check(Stamp::new(0, 3)).unwrap_err().kind(), "stale");
+        assert!(f.check(Stamp::new(0, 4)).is_ok());
+        assert_eq!(f.last(), Some(Stamp::new(0, 4)));
+        assert!(f.check(Stamp::new(0, 5)).is_ok());
+        // Old samples replayed out of order never resync.
+        let mut g = Freshness::default();
+        g.check(Stamp::new(3, 0)).expect("first");
+        for step in [5, 2, 7, 1, 6, 0] {
+            assert!(
+                g.check(Stamp::new(1, step)).is_err(),
+                "step {step} accepted"
+            );
+        }
+        assert_eq!(g.last(), Some(Stamp::new(3, 0)));
     }
 
     #[test]

@@ -10,8 +10,8 @@
 //! [`Rejection`] that the caller logs and counts, and the sample changes nothing.
 
 use gmah_msgs::{
-    Action, GridState, JointGoalValue, Limits, Observation, Rejection, Stamp, SubgoalCommand,
-    SubgoalReason, SubgoalStatus,
+    Action, Freshness, GridState, JointGoalValue, Limits, Observation, Rejection, Stamp,
+    SubgoalCommand, SubgoalReason, SubgoalStatus,
 };
 
 use crate::policy::{decide, GoalMixer, RobotPolicy, Schedule, SubgoalPolicy};
@@ -114,7 +114,7 @@ struct PendingStep {
 pub struct RobotCore {
     agent: u8,
     limits: Limits,
-    last_obs: Option<Stamp>,
+    obs_fresh: Freshness,
     episode: Option<u32>,
     subgoal: Option<u8>,
     steps_active: u32,
@@ -138,7 +138,7 @@ impl RobotCore {
         RobotCore {
             agent,
             limits,
-            last_obs: None,
+            obs_fresh: Freshness::default(),
             episode: None,
             subgoal: None,
             steps_active: 0,
@@ -166,8 +166,7 @@ impl RobotCore {
     ) -> Result<(RobotStep, Option<Stamp>), Rejection> {
         self.limits.check_observation(msg, Some(self.agent))?;
         let stamp = stamp_of_obs(msg);
-        Stamp::check_newer(self.last_obs, stamp)?;
-        self.last_obs = Some(stamp);
+        self.obs_fresh.check(stamp)?;
         let abandoned = self.pending.take().map(|p| p.stamp);
         if self.episode != Some(msg.episode) {
             self.episode = Some(msg.episode);
@@ -202,7 +201,7 @@ impl RobotCore {
             Some(p) => Stamp::check_current(p.stamp, got)?,
             // Nothing pending: a repeat of a command already applied, a late one for a step
             // the robot already acted on after its subgoal timeout (stale), or one ahead.
-            None => match self.last_obs {
+            None => match self.obs_fresh.last() {
                 _ if self.last_command == Some(got) => {
                     return Err(Rejection::DuplicateStep { got })
                 }
@@ -249,8 +248,8 @@ impl RobotCore {
 #[derive(Debug, Clone, Default)]
 struct RobotSlot {
     episode: Option<u32>,
-    last_obs: Option<Stamp>,
-    last_status: Option<Stamp>,
+    obs_fresh: Freshness,
+    status_fresh: Freshness,
     obs: Option<(Stamp, Vec<f32>)>,
     prev_obs: Option<(Stamp, Vec<f32>)>,
     status: Option<SubgoalStatus>,
@@ -263,7 +262,7 @@ pub struct CoordinatorCore {
     schedule: Schedule,
     robots: Vec<RobotSlot>,
     state: Option<(Stamp, Vec<f32>)>,
-    last_state: Option<Stamp>,
+    state_fresh: Freshness,
     last_joint: Option<Stamp>,
     values: Vec<f32>,
 }
@@ -275,7 +274,7 @@ impl CoordinatorCore {
             schedule,
             robots: vec![RobotSlot::default(); usize::from(limits.n_agents)],
             state: None,
-            last_state: None,
+            state_fresh: Freshness::default(),
             last_joint: None,
             values: vec![0.0; usize::from(limits.n_subgoals)],
         }
@@ -291,8 +290,7 @@ impl CoordinatorCore {
         self.limits.check_observation(msg, Some(topic_agent))?;
         let stamp = stamp_of_obs(msg);
         let slot = &mut self.robots[usize::from(topic_agent)];
-        Stamp::check_newer(slot.last_obs, stamp)?;
-        slot.last_obs = Some(stamp);
+        slot.obs_fresh.check(stamp)?;
         if slot.episode != Some(msg.episode) {
             slot.episode = Some(msg.episode);
             slot.prev_obs = None;
@@ -319,8 +317,7 @@ impl CoordinatorCore {
         self.limits.check_status(msg, Some(topic_agent))?;
         let stamp = Stamp::new(msg.episode, msg.step);
         let slot = &mut self.robots[usize::from(topic_agent)];
-        Stamp::check_newer(slot.last_status, stamp)?;
-        slot.last_status = Some(stamp);
+        slot.status_fresh.check(stamp)?;
         slot.status = Some(msg.clone());
         Ok(self.try_decide(topic_agent, policy))
     }
@@ -329,8 +326,7 @@ impl CoordinatorCore {
     pub fn on_state(&mut self, msg: &GridState) -> Result<(), Rejection> {
         self.limits.check_state(msg)?;
         let stamp = Stamp::new(msg.episode, msg.step);
-        Stamp::check_newer(self.last_state, stamp)?;
-        self.last_state = Some(stamp);
+        self.state_fresh.check(stamp)?;
         self.state = Some((stamp, state_vector(msg)));
         Ok(())
     }
@@ -602,6 +598,40 @@ mod tests {
             panic!("expected a report")
         };
         assert_eq!(status.subgoal, SubgoalStatus::NO_SUBGOAL);
+    }
+
+    #[test]
+    fn robot_survives_a_forged_future_observation() {
+        let mut policy = RandomRobot::new(0, 0, 6);
+        let mut robot = RobotCore::new(0, LIMITS);
+        robot
+            .on_observation(&obs(0, 2, 10), &mut policy)
+            .expect("real");
+        robot.act(&mut policy).expect("acts");
+        // Well-formed but stamped far ahead: indistinguishable from a real one, so accepted.
+        robot
+            .on_observation(&obs(0, 1_000_000, 0), &mut policy)
+            .expect("forged");
+        // The real stream goes on: stale twice, then the robot resynchronises to it.
+        assert_eq!(
+            robot
+                .on_observation(&obs(0, 2, 11), &mut policy)
+                .unwrap_err()
+                .kind(),
+            "stale"
+        );
+        assert_eq!(
+            robot
+                .on_observation(&obs(0, 2, 12), &mut policy)
+                .unwrap_err()
+                .kind(),
+            "stale"
+        );
+        let (step, _) = robot
+            .on_observation(&obs(0, 2, 13), &mut policy)
+            .expect("resynced");
+        assert!(matches!(step, RobotStep::Report(s) if (s.episode, s.step) == (2, 13)));
+        assert_eq!(robot.pending(), Some(Stamp::new(2, 13)));
     }
 
     #[test]
