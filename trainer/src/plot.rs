@@ -257,6 +257,7 @@ pub fn line_chart(
     let mut enc = png::Encoder::new(std::io::BufWriter::new(file), W as u32, H as u32);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);
+    enc.set_compression(png::Compression::Best);
     let mut wr = enc
         .write_header()
         .map_err(|e| TrainerError::io(path, std::io::Error::other(e)))?;

@@ -31,6 +31,7 @@ use crate::rollout::{collect, Rollout, Timing};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct A2cConfig {
+    /// Environment frames to train for (the budget: 1M).
     pub total_frames: u64,
     /// Parallel environments (ours: 16, as PPO).
     pub n_envs: usize,
@@ -40,18 +41,27 @@ pub struct A2cConfig {
     pub lr: f64,
     /// Linear decay to 0 (SB3: constant; ours: decayed like PPO).
     pub anneal_lr: bool,
+    /// Discount (SB3: 0.99).
     pub gamma: f32,
     /// GAE lambda (SB3: 1.0, i.e. n-step returns).
     pub gae_lambda: f32,
+    /// Entropy bonus (SB3: 0.0; ours 0.01, PPO's value, as the paper uses one set for all).
     pub ent_coef: f32,
+    /// Value-loss weight (SB3: 0.5).
     pub vf_coef: f32,
+    /// Global grad-norm clip (SB3: 0.5).
     pub max_grad_norm: f64,
     /// Normalise advantages per batch (SB3: false).
     pub norm_adv: bool,
+    /// Hidden layer sizes (PPO's 2 x 64, the paper's "same network").
     pub hidden: Vec<usize>,
+    /// Running observation normalisation (ours, as PPO).
     pub norm_obs: bool,
+    /// Checkpoint every this many updates (and at the end).
     pub checkpoint_every: u64,
+    /// Episodes averaged in each log row.
     pub log_window: usize,
+    /// Run seed (network init, env layouts, sampling).
     pub seed: u64,
 }
 

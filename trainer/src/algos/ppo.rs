@@ -79,6 +79,7 @@ pub struct PpoConfig {
     pub checkpoint_every: u64,
     /// Episodes averaged in each log row.
     pub log_window: usize,
+    /// Run seed (network init, env layouts, sampling).
     pub seed: u64,
 }
 
