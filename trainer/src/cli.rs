@@ -291,10 +291,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             json,
         } => {
-            if let Some(dir) = run.as_deref().filter(|d| crate::marl::cli::is_marl_run(d)) {
+            // DoorKey runs first: their folders (and the experiment's seed folders) also hold a
+            // `low/` run, which the Trash-Grid pipeline detection would otherwise claim.
+            let doorkey = run.as_deref().is_some_and(is_doorkey_run);
+            if let Some(dir) = run
+                .as_deref()
+                .filter(|d| !doorkey && crate::marl::cli::is_marl_run(d))
+            {
                 return crate::marl::cli::eval(dir, episodes, greedy, seed, json);
             }
-            if policy.is_some() || run.as_deref().is_some_and(crate::trash::cli::is_trash_run) {
+            if policy.is_some()
+                || (!doorkey && run.as_deref().is_some_and(crate::trash::cli::is_trash_run))
+            {
                 return crate::trash::cli::eval(
                     run.as_deref(),
                     policy.as_deref(),
@@ -319,6 +327,13 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// Whether `path` is a run folder whose checkpoint was trained on DoorKey.
+pub fn is_doorkey_run(path: &Path) -> bool {
+    RunDir::open(path)
+        .and_then(|d| d.meta())
+        .is_ok_and(|m| m.env == "doorkey")
 }
 
 /// Evaluates the policy of a run folder.
