@@ -4,6 +4,7 @@
 
 use std::path::PathBuf;
 
+use gmah_trainer::checkpoint::load_tensors;
 use gmah_trainer::harness::RunOpts;
 use gmah_trainer::trash::deploy::{Pipeline, TeamEvaluator};
 use gmah_trainer::trash::eval::{eval_random, report};
@@ -68,12 +69,21 @@ fn low_level_resume_is_exact() {
     gmah_trainer::trash::low::train(&cfg.low, &cfg.env, &b, &opts(1)).unwrap();
     let s = gmah_trainer::trash::low::train(&cfg.low, &cfg.env, &b, &opts(3)).unwrap();
     assert_eq!(s.updates, 3);
-    let ma = std::fs::read(a.join("model.safetensors")).unwrap();
-    let mb = std::fs::read(b.join("model.safetensors")).unwrap();
-    assert!(
-        ma == mb,
-        "resumed weights differ from the uninterrupted run"
-    );
+    // Compare tensors, not bytes: the safetensors metadata map has no fixed key order.
+    let (ta, _) = load_tensors(&a.join("model.safetensors")).unwrap();
+    let (tb, _) = load_tensors(&b.join("model.safetensors")).unwrap();
+    assert_eq!(ta.len(), tb.len());
+    for (name, x) in &ta {
+        let y = &tb[name];
+        let (x, y) = (
+            x.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            y.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+        );
+        assert!(
+            x == y,
+            "tensor {name}: resumed weights differ from the uninterrupted run"
+        );
+    }
     let (ja, jb): (serde_json::Value, serde_json::Value) = (
         serde_json::from_slice(&std::fs::read(a.join("meta.json")).unwrap()).unwrap(),
         serde_json::from_slice(&std::fs::read(b.join("meta.json")).unwrap()).unwrap(),

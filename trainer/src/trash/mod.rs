@@ -15,6 +15,25 @@
 //!
 //! Frame counting: a "frame" here is one joint environment step (all N agents act), so
 //! `total_frames` and `perf/steps_per_s` are env steps; each frame yields N agent samples.
+//!
+//! Reproduce the committed pipeline: `gmah-train trash all --seed 1 --out DIR` (see
+//! `checkpoints/gmah_trash/RECIPE.md` for the figures and timings).
+//!
+//! Deviations from SPEC §3 / the paper, each measured or argued where it is made:
+//! - Network input: the egocentric, distance-sorted features of [`nets::egocentric`] instead of
+//!   the normalised raw observation (both levels and the trigger; still normalised). Measured: with the raw
+//!   observation the low level still needed 5.2 / 12.8 / 15.0 / 12.7 steps to achieve FindTrash /
+//!   PickupSTrash / PickupBTrash / PutTrash after 2M frames (successes only); with these features
+//!   3.6 / 6.8 / 8.1 / 13.1 after 1.5M, and the team clears the grid.
+//! - Low-level PPO: 4 epochs, 256-row minibatches, lr 5e-4, clip 0.2, 2 x 128 (SPEC: 10, 64,
+//!   1e-3, 0.1, 2 x 64), see [`low::LowConfig`]'s `Default`.
+//! - Low-level subgoal draws are uniform over the *achievable* subgoals (SPEC: uniform over all
+//!   4); an agent with none achievable idles and its rows are left out of the batch; a
+//!   sub-episode is cut after 48 steps (bootstrapped) or when its subgoal becomes impossible.
+//! - Goal values for the mixer are `log pi_h(g | o)` (log-softmax of the actor's outputs), and
+//!   the mixer trains alone for its first updates ([`mixer`]).
+//! - The trigger thresholds are DoorKey's defaults (an evaluation-time sweep on Trash-Grid found
+//!   no better setting; RECIPE.md).
 
 pub mod cli;
 pub mod deploy;
