@@ -80,6 +80,10 @@ fn ppo_resume_after_kill_is_identical() {
     let s = ppo::train(&cfg, "doorkey", &make, &b, &common::opts(T)).unwrap();
     assert!(s.finished && s.updates == 6);
     assert_same_run(&a, &b);
+    // The finished folder evaluates through the CLI's entry point.
+    assert!(gmah_trainer::cli::is_doorkey_run(&b));
+    let rep = gmah_trainer::cli::eval_run(&b, 3, false, 1).unwrap();
+    assert_eq!((rep.algorithm.as_str(), rep.episodes), ("ppo", 3));
 }
 
 #[test]
