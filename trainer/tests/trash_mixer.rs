@@ -128,6 +128,7 @@ fn td_target_and_chosen_q_tot_match_hand_computation() {
         rewards: Tensor::from_slice(&[0.5f32, 0.5], 2, &dev).unwrap(),
         terminal: Tensor::from_slice(&[0.0f32, 1.0], 2, &dev).unwrap(),
         agents: vec![0, 1, 0, 1],
+        continuing: None,
     };
     // max_g' log pi = ln 0.5 for both agents:
     // Q_tot(ln .5, ln .5) = -1.4719299043827634 (python: elu(-1.6328675) + 3 elu(-1.0664340) + 1.3),
@@ -138,10 +139,36 @@ fn td_target_and_chosen_q_tot_match_hand_computation() {
         .unwrap();
     assert!((y[0] - (-0.824_736_9)).abs() < 1e-5, "{y:?}");
     assert!((y[1] - 0.5).abs() < 1e-6, "{y:?}");
+    // `persist`: agent 1 keeps goal 0 (ln 1/8) while agent 0's segment closed (max = ln 0.5):
+    // target = 0.5 + 0.9 * Q_tot(ln 0.5, ln 0.125) = 0.5 + 0.9 * -1.9575591434613855.
+    let persist = TdBatch {
+        continuing: Some(Tensor::from_slice(&[0.0f32, 1.0, 1.0, 1.0], 4, &dev).unwrap()),
+        ..batch_clone(&batch)
+    };
+    let yp = td_target(&high, &mixer, &persist, 0.9)
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    assert!((yp[0] - (-1.261_803_2)).abs() < 1e-5, "{yp:?}");
+    assert!((yp[1] - 0.5).abs() < 1e-6, "{yp:?}");
     // Chosen goals (3, 0): Q = (ln 0.5, ln 0.125) -> Q_tot = -1.9575591434613855.
     let q = q_tot_chosen(&high, &mixer, &batch)
         .unwrap()
         .to_vec1::<f32>()
         .unwrap();
     assert!((q[0] - (-1.957_559_1)).abs() < 1e-5, "{q:?}");
+}
+
+fn batch_clone(b: &TdBatch) -> TdBatch {
+    TdBatch {
+        rows: b.rows.clone(),
+        next_rows: b.next_rows.clone(),
+        goals: b.goals.clone(),
+        states: b.states.clone(),
+        next_states: b.next_states.clone(),
+        rewards: b.rewards.clone(),
+        terminal: b.terminal.clone(),
+        agents: b.agents.clone(),
+        continuing: b.continuing.clone(),
+    }
 }

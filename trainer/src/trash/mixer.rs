@@ -172,6 +172,9 @@ pub struct TdBatch {
     pub terminal: Tensor,
     /// Agent of each row (for one network per agent).
     pub agents: Vec<usize>,
+    /// For [`MixTarget::Persist`]: `[B * N]`, 1 where the agent keeps its subgoal at the next
+    /// step (its segment did not close), else 0. `None`: SPEC's target (max for every agent).
+    pub continuing: Option<Tensor>,
 }
 
 /// `Q_i(o_i, .) = log pi_h(. | o_i)` `[rows, 4]`: the log-softmax of the high level's actor
@@ -197,7 +200,8 @@ fn actor_outputs(high: &AgentNets, rows: &Tensor, agents: &[usize]) -> Result<Te
 }
 
 /// The TD target `r + gamma * (1 - terminal) * Q_tot^target(max_g' Q_i^target(o', g'), s')`,
-/// `[B]`, with no gradient.
+/// `[B]`, with no gradient (SPEC §3.4). With `b.continuing` ([`MixTarget::Persist`]), an agent
+/// that keeps its subgoal contributes `Q_i^target(o', g_i)` instead of the max.
 pub fn td_target(
     target_high: &AgentNets,
     target_mixer: &GoalMixer,
@@ -205,7 +209,15 @@ pub fn td_target(
     gamma: f64,
 ) -> Result<Tensor> {
     let n_agents = target_mixer.spec.n_agents;
-    let q_next = goal_values(target_high, &b.next_rows, &b.agents)?.max(D::Minus1)?; // [B*N]
+    let q_all = goal_values(target_high, &b.next_rows, &b.agents)?; // [B*N, 4]
+    let q_max = q_all.max(D::Minus1)?; // [B*N]
+    let q_next = match &b.continuing {
+        None => q_max,
+        Some(c) => {
+            let q_cur = q_all.gather(&b.goals.unsqueeze(1)?, 1)?.squeeze(1)?;
+            (&q_max + (c * (q_cur - &q_max)?)?)?
+        }
+    };
     let bsz = b.rewards.dim(0)?;
     let q_next = q_next.reshape((bsz, n_agents))?;
     let tot_next = target_mixer.forward(&q_next, &b.next_states)?; // [B]
@@ -225,6 +237,16 @@ pub fn q_tot_chosen(high: &AgentNets, mixer: &GoalMixer, b: &TdBatch) -> Result<
 // ------------------------------------------------------------------------------------------
 // Config and replay
 // ------------------------------------------------------------------------------------------
+
+/// Which next-step value the TD target uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MixTarget {
+    /// `max_g' Q_tot^target(o', g' | s')` (SPEC §3.4, the paper's Eq. for `l(theta)`).
+    Max,
+    /// The kept subgoal's value for agents whose subgoal continues, the max for the others.
+    Persist,
+}
 
 /// Fine-tuning hyper-parameters (QMIX's defaults from PyMARL where they apply).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -252,6 +274,9 @@ pub struct MixConfig {
     pub gamma: f32,
     /// Hard target refresh every this many updates (PyMARL: 200 episodes).
     pub target_interval: u64,
+    /// TD target: `max` (SPEC §3.4) or `persist` (ours, an option: agents that keep their
+    /// subgoal bootstrap from it, the options framework's "U(s', g)").
+    pub target: MixTarget,
     /// Grad-norm clip (PyMARL: 10).
     pub max_grad_norm: f64,
     pub hyper_hidden: usize,
@@ -276,6 +301,7 @@ impl Default for MixConfig {
             mixer_only_updates: 4_000,
             gamma: 0.99,
             target_interval: 200,
+            target: MixTarget::Max,
             max_grad_norm: 10.0,
             hyper_hidden: 64,
             embed: 32,
@@ -296,6 +322,7 @@ struct Transition {
     next_state: Vec<f32>,
     reward: f32,
     terminal: bool,
+    continuing: Vec<f32>,
 }
 
 /// A ring buffer of joint transitions.
@@ -315,7 +342,13 @@ impl Replay {
         self.next = (self.next + 1) % self.cap;
     }
 
-    fn sample(&self, n: usize, n_agents: usize, rng: &mut ChaCha8Rng) -> Result<TdBatch> {
+    fn sample(
+        &self,
+        n: usize,
+        n_agents: usize,
+        persist: bool,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<TdBatch> {
         let dev = Device::Cpu;
         let pick: Vec<&Transition> = (0..n)
             .map(|_| &self.items[rng.gen_range(0..self.items.len())])
@@ -346,6 +379,15 @@ impl Replay {
                 &dev,
             )?,
             agents: (0..n * n_agents).map(|i| i % n_agents).collect(),
+            continuing: if persist {
+                Some(Tensor::from_vec(
+                    cat(&|t| &t.continuing),
+                    n * n_agents,
+                    &dev,
+                )?)
+            } else {
+                None
+            },
         })
     }
 }
@@ -359,6 +401,11 @@ fn transition(r: &StepRecord) -> Transition {
         next_state: r.next_state.clone(),
         reward: r.rewards.iter().sum(),
         terminal: r.status.terminated,
+        continuing: r
+            .closed
+            .iter()
+            .map(|&c| if c { 0.0 } else { 1.0 })
+            .collect(),
     }
 }
 
@@ -610,7 +657,12 @@ pub fn train(
         let mut k = 0.0;
         while owed >= 1.0 {
             owed -= 1.0;
-            let b = replay.sample(cfg.batch_size, n_agents, &mut rng)?;
+            let b = replay.sample(
+                cfg.batch_size,
+                n_agents,
+                cfg.target == MixTarget::Persist,
+                &mut rng,
+            )?;
             let y = td_target(&target_high, &target_mixer, &b, cfg.gamma as f64)?;
             let q = q_tot_chosen(&high, &mixer, &b)?;
             let loss = (q - y)?.sqr()?.mean_all()?;
