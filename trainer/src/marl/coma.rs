@@ -21,6 +21,7 @@ use candle_core::{DType, Device, Module, Tensor, D};
 use candle_nn::{VarBuilder, VarMap};
 use gmah_env::trash_grid::TrashGridConfig;
 use gmah_env::Action;
+use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 
 use crate::core::dist::log_prob_and_entropy;
@@ -62,10 +63,15 @@ pub struct ComaConfig {
     pub ent_coef: f32,
     /// Gradient-norm clip (EPyMARL `grad_norm_clip` 10).
     pub max_grad_norm: f64,
-    /// Critic gradient steps per batch (EPyMARL: one pass over the batch).
+    /// Critic gradient steps per batch, each on a random share of the batch's rows (EPyMARL's
+    /// `_train_critic` takes one step per time step of the episode batch: T = 128 steps).
     pub critic_steps: usize,
     /// Mask unavailable actions (EPyMARL uses the env's available actions).
     pub use_action_mask: bool,
+    /// Normalise the advantages over the batch (ours, not EPyMARL's: Trash-Grid's advantages
+    /// are ~0.01-0.1, and without it 5e-4 barely moves the actors in 1M steps; see the module
+    /// docs).
+    pub normalize_advantages: bool,
     /// Checkpoint every this many updates (and at the end).
     pub save_every: u64,
 }
@@ -86,8 +92,9 @@ impl Default for ComaConfig {
             target_update_episodes: 200,
             ent_coef: 0.01,
             max_grad_norm: 10.0,
-            critic_steps: 1,
+            critic_steps: 128,
             use_action_mask: true,
+            normalize_advantages: true,
             save_every: 50,
         }
     }
@@ -286,23 +293,35 @@ pub fn train(cfg: &ComaConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
             ..Default::default()
         };
         // ---- critic ----
-        for _ in 0..cfg.critic_steps {
+        let mut order: Vec<u32> = (0..m as u32).collect();
+        order.shuffle(&mut rng);
+        let mb = m.div_ceil(cfg.critic_steps);
+        let mut vloss = 0.0;
+        for chunk in order.chunks(mb) {
+            let idx = Tensor::from_slice(chunk, chunk.len(), &dev)?;
             let q = critic
                 .net
-                .forward(&cx)?
-                .gather(&acts.unsqueeze(1)?, 1)?
+                .forward(&cx.index_select(&idx, 0)?)?
+                .gather(&acts.index_select(&idx, 0)?.unsqueeze(1)?, 1)?
                 .squeeze(1)?;
-            let loss = (q - &tgt)?.sqr()?.mean_all()?;
+            let loss = (q - tgt.index_select(&idx, 0)?)?.sqr()?.mean_all()?;
             critic_opt.step(&loss.backward()?, cfg.critic_lr)?;
-            stats.value_loss = loss.to_scalar::<f32>()? as f64;
+            vloss += loss.to_scalar::<f32>()? as f64 * chunk.len() as f64;
         }
+        stats.value_loss = vloss / m as f64;
         // ---- actors with the counterfactual advantage of the updated critic ----
         let q = critic.net.forward(&cx)?.detach(); // [m, n_actions]
         let ax = Tensor::from_vec(s_actor, (m, aw), &dev)?;
         let mask = mask_tensor(&s_avail, m, na, cfg.use_action_mask)?;
         let logits = (actor.net.forward(&ax)? + mask)?;
         let pi = candle_nn::ops::softmax(&logits, D::Minus1)?.detach();
-        let advantage = counterfactual_advantages(&q, &pi, &acts)?;
+        let mut advantage = counterfactual_advantages(&q, &pi, &acts)?;
+        if cfg.normalize_advantages {
+            let mean = advantage.mean_all()?;
+            let centred = advantage.broadcast_sub(&mean)?;
+            let std = (centred.sqr()?.mean_all()?.sqrt()? + 1e-8)?;
+            advantage = centred.broadcast_div(&std)?;
+        }
         let (logp, ent) = log_prob_and_entropy(&logits, &acts)?;
         let pg = (advantage * &logp)?.mean_all()?.neg()?;
         let ent_m = ent.mean_all()?;

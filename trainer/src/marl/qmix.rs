@@ -41,7 +41,8 @@ pub struct QmixConfig {
     pub seed: u64,
     /// Episodes collected in parallel per iteration (EPyMARL parallel runner; ours 8).
     pub n_envs: usize,
-    /// Gradient steps per iteration (EPyMARL: one per collected batch).
+    /// Gradient steps per iteration of `n_envs` episodes (8: one per collected episode, the
+    /// ratio of EPyMARL's episode runner; 1 would be its parallel runner's).
     pub train_steps: usize,
     /// Agent network width (EPyMARL `hidden_dim` 64).
     pub hidden: usize,
@@ -80,7 +81,7 @@ impl Default for QmixConfig {
             total_steps: 1_000_000,
             seed: 1,
             n_envs: 8,
-            train_steps: 1,
+            train_steps: 8,
             hidden: 64,
             mixing_embed: 32,
             hypernet_embed: 64,
