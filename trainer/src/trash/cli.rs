@@ -92,8 +92,16 @@ pub fn run(args: TrashArgs) -> anyhow::Result<()> {
     }
     let done = pipeline::run(&cfg, stage, &args.out, args.quiet)
         .with_context(|| format!("training into {}", args.out.display()))?;
-    println!("{}", serde_json::to_string_pretty(&done)?);
-    Ok(())
+    print_out(&serde_json::to_string_pretty(&done)?)
+}
+
+/// Prints a line to stdout; a closed pipe (`| head`) ends quietly instead of panicking.
+fn print_out(text: &str) -> anyhow::Result<()> {
+    use std::io::Write;
+    match writeln!(std::io::stdout(), "{text}") {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
 }
 
 /// Whether `path` is a Trash-Grid pipeline folder (or one of its stage folders).
@@ -149,9 +157,8 @@ pub fn eval(
         (None, None) => bail!("give --run DIR or --policy scripted|random --env trash"),
     };
     if json {
-        println!("{}", serde_json::to_string_pretty(&rep)?);
+        print_out(&serde_json::to_string_pretty(&rep)?)
     } else {
-        println!("{}", rep.line());
+        print_out(&rep.line())
     }
-    Ok(())
 }
