@@ -50,15 +50,39 @@ pub struct TrashArgs {
     pub out: PathBuf,
 }
 
-/// Reads a pipeline config file (missing fields take their defaults).
+/// Reads a pipeline config file. The file is merged key by key onto the defaults, so
+/// `{"low": {"ppo": {"total_frames": 3000000}}}` changes only that field (a plain serde read
+/// would reset the rest of the nested `ppo` block to `PpoConfig`'s own defaults). Unknown keys
+/// are refused.
 pub fn load_config(path: Option<&Path>) -> anyhow::Result<TrashConfig> {
     match path {
         None => Ok(TrashConfig::default()),
         Some(p) => {
             let text =
                 std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            serde_json::from_str(&text).with_context(|| format!("parsing config {}", p.display()))
+            let user: serde_json::Value = serde_json::from_str(&text)
+                .with_context(|| format!("parsing config {}", p.display()))?;
+            let mut base = serde_json::to_value(TrashConfig::default())?;
+            merge(&mut base, user);
+            serde_json::from_value(base).with_context(|| format!("parsing config {}", p.display()))
         }
+    }
+}
+
+/// Overlays `top` onto `base`: objects merge recursively, anything else replaces.
+pub fn merge(base: &mut serde_json::Value, top: serde_json::Value) {
+    match (base, top) {
+        (serde_json::Value::Object(b), serde_json::Value::Object(t)) => {
+            for (k, v) in t {
+                match b.get_mut(&k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, t) => *b = t,
     }
 }
 
