@@ -6,7 +6,8 @@
 <launch>
   <arg name="episodes" default="10" description="episodes the sim runs before it exits (0 = until stopped)"/>
   <arg name="seed" default="0" description="episode e uses layout seed + e; the policies' random streams derive from it too"/>
-  <arg name="policy" default="random" description="policy of the robots and the coordinator"/>
+  <arg name="policy" default="random" description="policy of the robots and the coordinator: random, or gmah (the trained pipeline in `checkpoint`)"/>
+  <arg name="checkpoint" default="$(dirname)/../checkpoints/gmah_trash" description="GMAH pipeline folder (low/, high/, mix/) for policy gmah"/>
   <arg name="action_timeout_ms" default="250" description="sim: how long to wait for a step's actions"/>
   <arg name="subgoal_timeout_ms" default="50" description="robots: how long to wait for a step's subgoal command"/>
 
@@ -21,6 +22,7 @@
     <param from="$(dirname)/params/default.yaml"/>
     <param name="seed" value="$(var seed)"/>
     <param name="policy" value="$(var policy)"/>
+    <param name="checkpoint" value="$(var checkpoint)"/>
   </node>
 
   <node pkg="gmah_nodes" exec="robot_node" name="robot" namespace="/robot_0" respawn="true" respawn_delay="1.0" output="screen">
@@ -28,6 +30,7 @@
     <param name="agent_id" value="0"/>
     <param name="seed" value="$(var seed)"/>
     <param name="policy" value="$(var policy)"/>
+    <param name="checkpoint" value="$(var checkpoint)"/>
     <param name="subgoal_timeout_ms" value="$(var subgoal_timeout_ms)"/>
   </node>
 
@@ -36,6 +39,7 @@
     <param name="agent_id" value="1"/>
     <param name="seed" value="$(var seed)"/>
     <param name="policy" value="$(var policy)"/>
+    <param name="checkpoint" value="$(var checkpoint)"/>
     <param name="subgoal_timeout_ms" value="$(var subgoal_timeout_ms)"/>
   </node>
 
@@ -44,6 +48,7 @@
     <param name="agent_id" value="2"/>
     <param name="seed" value="$(var seed)"/>
     <param name="policy" value="$(var policy)"/>
+    <param name="checkpoint" value="$(var checkpoint)"/>
     <param name="subgoal_timeout_ms" value="$(var subgoal_timeout_ms)"/>
   </node>
 </launch>

@@ -5,7 +5,8 @@
 launch:
 - arg: {name: episodes, default: "10", description: "episodes the sim runs before it exits (0 = until stopped)"}
 - arg: {name: seed, default: "0", description: "episode e uses layout seed + e; the policies' random streams derive from it too"}
-- arg: {name: policy, default: random, description: "policy of the robots and the coordinator"}
+- arg: {name: policy, default: random, description: "policy of the robots and the coordinator: random, or gmah (the trained pipeline in `checkpoint`)"}
+- arg: {name: checkpoint, default: $(dirname)/../checkpoints/gmah_trash, description: "GMAH pipeline folder (low/, high/, mix/) for policy gmah"}
 - arg: {name: action_timeout_ms, default: "250", description: "sim: how long to wait for a step's actions"}
 - arg: {name: subgoal_timeout_ms, default: "50", description: "robots: how long to wait for a step's subgoal command"}
 
@@ -32,6 +33,7 @@ launch:
     - from: $(dirname)/params/default.yaml
     - {name: seed, value: $(var seed)}
     - {name: policy, value: $(var policy)}
+    - {name: checkpoint, value: $(var checkpoint)}
 
 - node:
     pkg: gmah_nodes
@@ -46,6 +48,7 @@ launch:
     - {name: agent_id, value: 0}
     - {name: seed, value: $(var seed)}
     - {name: policy, value: $(var policy)}
+    - {name: checkpoint, value: $(var checkpoint)}
     - {name: subgoal_timeout_ms, value: $(var subgoal_timeout_ms)}
 
 - node:
@@ -61,6 +64,7 @@ launch:
     - {name: agent_id, value: 1}
     - {name: seed, value: $(var seed)}
     - {name: policy, value: $(var policy)}
+    - {name: checkpoint, value: $(var checkpoint)}
     - {name: subgoal_timeout_ms, value: $(var subgoal_timeout_ms)}
 
 - node:
@@ -76,4 +80,5 @@ launch:
     - {name: agent_id, value: 2}
     - {name: seed, value: $(var seed)}
     - {name: policy, value: $(var policy)}
+    - {name: checkpoint, value: $(var checkpoint)}
     - {name: subgoal_timeout_ms, value: $(var subgoal_timeout_ms)}

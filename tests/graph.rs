@@ -840,3 +840,85 @@ fn failing_required_node_fails_the_launch() {
     assert!(log.iter().any(|l| l.contains("a required node failed")));
     assert_no_panics(&log);
 }
+
+/// The committed GMAH pipeline the default launch runs with `policy:=gmah`.
+fn gmah_checkpoint() -> PathBuf {
+    let path = repo().join("checkpoints/gmah_trash");
+    assert!(
+        path.join("low/meta.json").is_file(),
+        "{} is missing: the GMAH-on-Trash-Grid checkpoints (gmah-train trash pipeline) must be committed",
+        path.display()
+    );
+    path
+}
+
+#[test]
+fn gmah_graph_reproduces_the_in_process_team_evaluator() {
+    let checkpoint = gmah_checkpoint();
+    if !in_netns(
+        "gmah_graph_reproduces_the_in_process_team_evaluator",
+        37,
+        Duration::from_secs(120),
+    ) {
+        return;
+    }
+    use gmah_env::ParallelEnv;
+    use gmah_nodes::lockstep::ActionDigest;
+    use gmah_trainer::trash::deploy::{Pipeline, TeamEvaluator};
+    let seed = 3u64;
+    let cp = format!("checkpoint:={}", checkpoint.display());
+    let mut launch = Launch::start(&[
+        "--episodes",
+        "3",
+        "--seed",
+        "3",
+        "--timeout",
+        "90",
+        "policy:=gmah",
+        &cp,
+        "action_timeout_ms:=10000",
+        "subgoal_timeout_ms:=5000",
+    ]);
+    let episodes: Vec<Value> = (0..3)
+        .map(|_| launch.next_episode(Duration::from_secs(60)))
+        .collect();
+    let code = launch.wait(Duration::from_secs(30));
+    assert_eq!(code, 0, "log tail:\n{}", launch.log_tail(40));
+    assert_no_panics(&launch.log_lines());
+
+    let pipeline = Pipeline::load(&checkpoint).expect("load the pipeline");
+    let team = TeamEvaluator::new(&pipeline, pipeline.default_mode(seed));
+    let mut env = gmah_env::trash_grid::TrashGrid::new(pipeline.env.clone()).expect("env");
+    for ep in &episodes {
+        let e = ep["episode"].as_u64().expect("episode");
+        env.reset_in_place(seed + e);
+        let mut trace = Vec::new();
+        let want = team
+            .run_episode(&mut env, e, Some(&mut trace))
+            .expect("in-process episode");
+        let mut digest = ActionDigest::default();
+        for step in &trace {
+            digest.push(step.t - 1, &step.actions);
+        }
+        assert_eq!(
+            ep["action_hash"].as_str(),
+            Some(format!("{:016x}", digest.value()).as_str()),
+            "episode {e}: the graph took other actions than the in-process team"
+        );
+        assert_eq!(ep["steps"].as_u64(), Some(u64::from(want.length)));
+        assert_eq!(
+            ep["trash_delivered"].as_u64(),
+            Some(u64::from(want.delivered))
+        );
+        assert_eq!(ep["collisions"].as_u64(), Some(u64::from(want.collisions)));
+        assert_eq!(ep["full_clear"].as_bool(), Some(want.cleared));
+        let got = ep["team_return"].as_f64().expect("return");
+        // Same rewards, summed per agent (f32) in the graph and per step (f64) in-process.
+        assert!(
+            (got - want.team_return).abs() < 1e-3,
+            "episode {e}: {got} vs {}",
+            want.team_return
+        );
+        assert_eq!(ep["action_timeouts"], 0);
+    }
+}

@@ -109,13 +109,26 @@ impl LaunchFile {
         &self,
         overrides: &BTreeMap<String, String>,
     ) -> Result<Vec<ResolvedNode>, LaunchError> {
+        let dir = self
+            .path
+            .parent()
+            .map(|p| {
+                if p.as_os_str().is_empty() {
+                    Path::new(".")
+                } else {
+                    p
+                }
+            })
+            .unwrap_or(Path::new("."))
+            .to_path_buf();
         let mut vars = BTreeMap::new();
         for arg in &self.args {
-            let value = overrides
-                .get(&arg.name)
-                .cloned()
-                .or_else(|| arg.default.clone())
-                .ok_or_else(|| LaunchError::MissingArg(arg.name.clone()))?;
+            // A default may use substitutions itself (`$(dirname)/...`, earlier arguments).
+            let value = match (overrides.get(&arg.name), &arg.default) {
+                (Some(v), _) => v.clone(),
+                (None, Some(default)) => substitute(default, &vars, &dir)?,
+                (None, None) => return Err(LaunchError::MissingArg(arg.name.clone())),
+            };
             vars.insert(arg.name.clone(), value);
         }
         for name in overrides.keys() {
@@ -131,18 +144,6 @@ impl LaunchFile {
                 });
             }
         }
-        let dir = self
-            .path
-            .parent()
-            .map(|p| {
-                if p.as_os_str().is_empty() {
-                    Path::new(".")
-                } else {
-                    p
-                }
-            })
-            .unwrap_or(Path::new("."))
-            .to_path_buf();
         let sub = |s: &str| substitute(s, &vars, &dir);
         self.nodes
             .iter()

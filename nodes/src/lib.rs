@@ -3,12 +3,14 @@
 //! - [`ros_args`], [`params`]: ROS 2 command lines and params files.
 //! - [`transport`]: domain, loopback-only participant, topic names and per-topic QoS.
 //! - [`node`]: what every node process shares (logger, spinner, inbox, rosout, shutdown).
-//! - [`policy`]: the policies behind traits (`random` now), and the subgoal schedule.
+//! - [`policy`]: the policies behind traits (`random`), and the subgoal schedule; [`gmah`]:
+//!   the trained GMAH pipeline behind the same traits.
 //! - [`lockstep`]: the per-step protocol state of the sim, robot and coordinator nodes.
 //! - [`launch`]: launch files and the process supervisor of `gmah-launch`.
 //!
 //! Binaries: `sim_node`, `robot_node`, `coordinator_node`, `gmah-launch`.
 
+pub mod gmah;
 pub mod graph;
 pub mod launch;
 pub mod lockstep;

@@ -219,7 +219,9 @@ impl RobotCore {
             },
         }
         self.last_command = Some(got);
-        if self.subgoal != Some(msg.subgoal) {
+        // Any (re)assignment starts the subgoal's count again, also when the coordinator
+        // chose the same subgoal anew (as the trainer's `SubgoalScheduler::assign` does).
+        if reason != SubgoalReason::Continue || self.subgoal != Some(msg.subgoal) {
             self.subgoal = Some(msg.subgoal);
             self.steps_active = 0;
         }
@@ -598,6 +600,44 @@ mod tests {
             panic!("expected a report")
         };
         assert_eq!(status.subgoal, SubgoalStatus::NO_SUBGOAL);
+    }
+
+    #[test]
+    fn reassigning_the_same_subgoal_restarts_its_count() {
+        let mut policy = RandomRobot::new(0, 0, 6);
+        let mut robot = RobotCore::new(0, LIMITS);
+        let cmd = |step, reason: SubgoalReason| SubgoalCommand {
+            episode: 0,
+            step,
+            agent_id: 0,
+            subgoal: 1,
+            reason: reason.code(),
+        };
+        let status_at = |robot: &mut RobotCore, policy: &mut RandomRobot, step| match robot
+            .on_observation(&obs(0, 0, step), policy)
+            .expect("valid")
+            .0
+        {
+            RobotStep::Report(s) => s.steps_active,
+            RobotStep::EpisodeOver => panic!("not over"),
+        };
+        status_at(&mut robot, &mut policy, 0);
+        robot
+            .on_command(&cmd(0, SubgoalReason::Initial))
+            .expect("ok");
+        robot.act(&mut policy);
+        assert_eq!(status_at(&mut robot, &mut policy, 1), 1);
+        robot
+            .on_command(&cmd(1, SubgoalReason::Continue))
+            .expect("ok");
+        robot.act(&mut policy);
+        assert_eq!(status_at(&mut robot, &mut policy, 2), 2);
+        // Interval: the coordinator picks subgoal 1 again; the count starts over.
+        robot
+            .on_command(&cmd(2, SubgoalReason::Interval))
+            .expect("ok");
+        robot.act(&mut policy);
+        assert_eq!(status_at(&mut robot, &mut policy, 3), 1);
     }
 
     #[test]

@@ -356,6 +356,12 @@ where
     F: FnOnce(NodeSetup, Shutdown) -> Fut,
     Fut: std::future::Future<Output = anyhow::Result<()>>,
 {
+    // Batch-1 inference is overhead-bound: one thread beats a pool on these sizes (SPEC 4.5),
+    // and five processes share two cores. Set before any thread exists; RAYON_NUM_THREADS in
+    // the environment still wins.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
     let args: Vec<String> = std::env::args().skip(1).collect();
     let setup = match NodeSetup::from_args(default_namespace, default_name, args) {
         Ok(setup) => setup,

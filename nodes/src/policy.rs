@@ -192,6 +192,8 @@ pub fn decide(
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PolicyKind {
     Random,
+    /// A trained GMAH pipeline folder (the `checkpoint` parameter).
+    Gmah,
 }
 
 impl std::str::FromStr for PolicyKind {
@@ -199,7 +201,8 @@ impl std::str::FromStr for PolicyKind {
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
             "random" => Ok(PolicyKind::Random),
-            other => Err(format!("unknown policy `{other}` (known: random)")),
+            "gmah" => Ok(PolicyKind::Gmah),
+            other => Err(format!("unknown policy `{other}` (known: random, gmah)")),
         }
     }
 }

@@ -82,13 +82,15 @@ pub fn run_episode(
                 _ => false,
             };
             let g = match decide(schedule, &status, triggered) {
-                Some(_reason) => high.choose(i, &obs, &values),
+                Some(_reason) => {
+                    // A new decision restarts the count, even for the same subgoal.
+                    let g = high.choose(i, &obs, &values);
+                    subgoal[i] = Some(g);
+                    steps_active[i] = 0;
+                    g
+                }
                 None => status.subgoal,
             };
-            if subgoal[i] != Some(g) {
-                subgoal[i] = Some(g);
-                steps_active[i] = 0;
-            }
             actions[i] = robots[i].act(&obs, g);
             steps_active[i] += 1;
             prev_obs[i] = Some(obs);

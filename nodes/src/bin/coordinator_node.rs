@@ -4,7 +4,8 @@
 //! interval / adaptive / continue); mixes the chosen subgoals' values with the global state of
 //! `/sim/state` into `/coordinator/q_tot`.
 //!
-//! Parameters: `policy` (`random`), `seed`, `subgoal_interval` (C, 16), `adaptive` (false),
+//! Parameters: `policy` (`random`, or `gmah` with `checkpoint`: a trained pipeline folder, whose
+//! own C and adaptive setting then apply), `seed`, `subgoal_interval` (C, 16), `adaptive` (false),
 //! `env_config`, `robot_prefix`, `network_interfaces`.
 
 use std::process::ExitCode;
@@ -13,6 +14,7 @@ use anyhow::bail;
 use gmah_msgs::{
     GridState, JointGoalValue, Observation, Rejection, SubgoalCommand, SubgoalReason, SubgoalStatus,
 };
+use gmah_nodes::gmah;
 use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
 use gmah_nodes::lockstep::CoordinatorCore;
 use gmah_nodes::node::{node_main, publish, NodeSetup, Received, RosNode, Shutdown};
@@ -23,7 +25,7 @@ use gmah_nodes::transport::{lockstep_qos, tools_qos, topics};
 use ros2_client::Publisher;
 use tokio::sync::mpsc;
 
-const KNOWN: &[&str] = &["policy", "subgoal_interval", "adaptive"];
+const KNOWN: &[&str] = &["policy", "checkpoint", "subgoal_interval", "adaptive"];
 
 fn main() -> ExitCode {
     node_main("/", "coordinator", run)
@@ -52,17 +54,27 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
         .get_or("policy", "random".to_string())?
         .parse()
         .map_err(anyhow::Error::msg)?;
-    let schedule = Schedule {
+    let mut schedule = Schedule {
         interval: setup.params.get_or("subgoal_interval", 16u32)?,
         adaptive: setup.params.get_or("adaptive", false)?,
     };
-    anyhow::ensure!(schedule.interval >= 1, "subgoal_interval must be >= 1");
     let (mut policy, mut mixer): (Box<dyn SubgoalPolicy>, Box<dyn GoalMixer>) = match kind {
         PolicyKind::Random => (
             Box::new(RandomSubgoals::new(seed, n, graph.limits.n_subgoals)),
             Box::new(SumMixer),
         ),
+        PolicyKind::Gmah => {
+            let path: String = setup.params.require("checkpoint")?;
+            let pipeline = gmah::load_pipeline(std::path::Path::new(&path), &graph.limits)?;
+            // The schedule the high level was trained with, not the random policy's.
+            schedule = gmah::schedule_of(&pipeline);
+            (
+                Box::new(gmah::GmahSubgoals::new(pipeline.clone(), seed)),
+                Box::new(gmah::GmahMixer::new(pipeline)),
+            )
+        }
     };
+    anyhow::ensure!(schedule.interval >= 1, "subgoal_interval must be >= 1");
 
     let mut node = RosNode::start(setup)?;
     let (tx, mut inbox) = mpsc::unbounded_channel();

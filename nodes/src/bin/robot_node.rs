@@ -5,7 +5,7 @@
 //! acts with its low-level policy.
 //!
 //! Parameters: `agent_id` (default: the number at the end of the namespace, `/robot_2` -> 2),
-//! `policy` (`random`), `seed`, `subgoal_timeout_ms`, `env_config`, `robot_prefix`,
+//! `policy` (`random`, or `gmah` with `checkpoint`: a trained pipeline folder), `seed`, `subgoal_timeout_ms`, `env_config`, `robot_prefix`,
 //! `network_interfaces`. Start it under its namespace: `robot_node --ros-args -r __ns:=/robot_0`.
 
 use std::process::ExitCode;
@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context as _};
 use gmah_msgs::{Action, Observation, Rejection, SubgoalCommand, SubgoalStatus};
+use gmah_nodes::gmah;
 use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
 use gmah_nodes::lockstep::{RobotCore, RobotStep};
 use gmah_nodes::node::{median_p99, node_main, publish, NodeSetup, Received, RosNode, Shutdown};
@@ -20,7 +21,7 @@ use gmah_nodes::policy::{PolicyKind, RandomRobot, RobotPolicy};
 use gmah_nodes::transport::{lockstep_qos, topics};
 use tokio::sync::mpsc;
 
-const KNOWN: &[&str] = &["agent_id", "policy", "subgoal_timeout_ms"];
+const KNOWN: &[&str] = &["agent_id", "policy", "checkpoint", "subgoal_timeout_ms"];
 
 fn main() -> ExitCode {
     node_main("/robot_0", "robot", run)
@@ -103,6 +104,11 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
             usize::from(agent),
             graph.limits.n_actions,
         )),
+        PolicyKind::Gmah => {
+            let path: String = setup.params.require("checkpoint")?;
+            let pipeline = gmah::load_pipeline(std::path::Path::new(&path), &graph.limits)?;
+            Box::new(gmah::GmahRobot::new(pipeline, seed, usize::from(agent)))
+        }
     };
 
     let mut node = RosNode::start(setup)?;
