@@ -6,7 +6,7 @@
 <launch>
   <arg name="episodes" default="10" description="episodes the sim runs before it exits (0 = until stopped)"/>
   <arg name="seed" default="0" description="episode e uses layout seed + e; the policies' random streams derive from it too"/>
-  <arg name="policy" default="random" description="policy of the robots and the coordinator: random, or gmah (the trained pipeline in `checkpoint`)"/>
+  <arg name="policy" default="gmah" description="policy of the robots and the coordinator: gmah (the trained pipeline in `checkpoint`), or random"/>
   <arg name="checkpoint" default="$(dirname)/../checkpoints/gmah_trash" description="GMAH pipeline folder (low/, high/, mix/) for policy gmah"/>
   <arg name="action_timeout_ms" default="250" description="sim: how long to wait for a step's actions"/>
   <arg name="subgoal_timeout_ms" default="50" description="robots: how long to wait for a step's subgoal command"/>

@@ -264,6 +264,7 @@ fn full_launch_completes_episodes_and_matches_in_process() {
         "11",
         "--timeout",
         "60",
+        "policy:=random",
         // Generous timeouts: any timeout would change the actions and is itself a failure here.
         "action_timeout_ms:=10000",
         "subgoal_timeout_ms:=5000",
@@ -359,7 +360,7 @@ fn robots_subscribe_only_to_their_own_topics() {
     ) {
         return;
     }
-    let launch = Launch::start(&["--episodes", "0", "--timeout", "40"]);
+    let launch = Launch::start(&["--episodes", "0", "--timeout", "40", "policy:=random"]);
     launch.next_episode(Duration::from_secs(30));
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -526,6 +527,7 @@ fn killed_robot_times_out_and_rejoins_when_respawned() {
         "70",
         "action_timeout_ms:=40",
         "subgoal_timeout_ms:=15",
+        "policy:=random",
     ]);
     launch.next_episode(Duration::from_secs(30));
     // robot_node-4 is robot 1 (the launch file's 4th node).
@@ -586,6 +588,7 @@ fn killed_coordinator_robots_go_on_with_their_subgoals() {
         "70",
         "action_timeout_ms:=2000",
         "subgoal_timeout_ms:=5",
+        "policy:=random",
     ]);
     launch.next_episode(Duration::from_secs(30));
     let pid = launch.pid_of("coordinator_node-2", 1);
@@ -638,7 +641,7 @@ fn injected_malformed_and_out_of_range_samples_are_rejected() {
     ) {
         return;
     }
-    let launch = Launch::start(&["--episodes", "0", "--timeout", "60"]);
+    let launch = Launch::start(&["--episodes", "0", "--timeout", "60", "policy:=random"]);
     launch.next_episode(Duration::from_secs(30));
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()

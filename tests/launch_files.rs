@@ -105,7 +105,12 @@ fn default_launch_resolves_to_valid_node_command_lines() {
                 assert_eq!(ns, format!("/robot_{}", i - 2));
                 assert_eq!(
                     params.get::<String>("policy").expect("policy").as_deref(),
-                    Some("random")
+                    Some("gmah")
+                );
+                let checkpoint: String = params.require("checkpoint").expect("checkpoint");
+                assert!(
+                    PathBuf::from(&checkpoint).join("low/meta.json").is_file(),
+                    "the default launch's checkpoint {checkpoint} is not a pipeline folder"
                 );
                 assert_eq!(
                     params.get::<f64>("subgoal_timeout_ms").expect("ms"),
