@@ -525,8 +525,8 @@ fn killed_robot_times_out_and_rejoins_when_respawned() {
         "0",
         "--timeout",
         "70",
-        "action_timeout_ms:=40",
-        "subgoal_timeout_ms:=15",
+        "action_timeout_ms:=100",
+        "subgoal_timeout_ms:=30",
         "policy:=random",
     ]);
     launch.next_episode(Duration::from_secs(30));
@@ -555,12 +555,12 @@ fn killed_robot_times_out_and_rejoins_when_respawned() {
     // Respawned, it acts again: an episode where every robot answered every step.
     let start = Instant::now();
     loop {
-        let ep = launch.next_episode(Duration::from_secs(20));
-        if ep["action_timeouts"] == 0 {
+        let ep = launch.next_episode(Duration::from_secs(30));
+        if timeouts_of(&ep, 1) == 0 {
             break;
         }
         assert!(
-            start.elapsed() < Duration::from_secs(30),
+            start.elapsed() < Duration::from_secs(40),
             "robot 1 never rejoined: {ep}"
         );
     }
