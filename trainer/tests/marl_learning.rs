@@ -68,12 +68,14 @@ fn check(algo: MarlAlgo, steps: u64, config: Option<&str>) {
 
 #[test]
 fn mappo_learns_beyond_random() {
-    check(MarlAlgo::Mappo, 40_960, None);
+    // The paper's entropy bonus learns collision avoidance within 40k steps; the default (0.1)
+    // learns to deliver but needs ~300k steps (see `marl::mappo`).
+    check(MarlAlgo::Mappo, 40_960, Some(r#"{"ent_coef": 0.01}"#));
 }
 
 #[test]
 fn ippo_learns_beyond_random() {
-    check(MarlAlgo::Ippo, 40_960, None);
+    check(MarlAlgo::Ippo, 40_960, Some(r#"{"ent_coef": 0.01}"#));
 }
 
 #[test]

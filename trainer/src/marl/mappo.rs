@@ -9,6 +9,17 @@
 //! [`CriticInput::Local`] is IPPO (see [`crate::marl::ippo`]): the same code with a critic on
 //! each agent's own observation.
 //!
+//! Measured on Trash-Grid (seed 1, `gmah-train eval` 100 sampled episodes; random team -4.48,
+//! scripted 8.14): with the paper's entropy bonus 0.01, MAPPO and IPPO settle within ~40k steps
+//! on turning in place (team return -3.84, 0 collisions, 0 deliveries, entropy 1.11 -> 0.6): the
+//! collision penalty is frequent and immediate, while a random team delivers ~0.03 trash per
+//! episode, so the policy stops exploring before it sees the delivery reward. The standard
+//! remedy, a larger entropy bonus (0.1, now the default), keeps exploring: MAPPO reaches team
+//! return +0.64, 6.9 trash delivered per episode, 3% full clears after 1M steps; IPPO leaves the
+//! -3.84 plateau at ~250k steps (-1.81, 4.3 delivered at 300k). The greedy (argmax) policy is
+//! much worse than the sampled one (-4.80 at 1M: a deterministic agent walks into the same
+//! obstacle again and again), so evaluation samples unless `--greedy`.
+//!
 //! Deviations from the MAPPO code: MLP actor and critic (the paper's MLP variant, not rMAPPO's
 //! GRU; Trash-Grid's observation is nearly complete), no value clipping, no layer-norm on inputs
 //! (inputs are scaled to [-1, 1], see [`crate::marl`]), ReLU (SPEC §4.5).
@@ -84,7 +95,9 @@ pub struct MappoConfig {
     pub epochs: usize,
     /// Minibatches per epoch (MAPPO: 1).
     pub minibatches: usize,
-    /// Entropy bonus (MAPPO: 0.01).
+    /// Entropy bonus. Ours: 0.1 (the MAPPO paper's 0.01 converges on Trash-Grid within ~40k
+    /// steps to "never collide, never deliver", team return -3.84, like EPyMARL's MAPPO; see the
+    /// module docs for the measurements).
     pub ent_coef: f32,
     /// Value-loss weight (MAPPO: 1).
     pub vf_coef: f32,
@@ -121,7 +134,7 @@ impl Default for MappoConfig {
             clip: 0.2,
             epochs: 5,
             minibatches: 1,
-            ent_coef: 0.01,
+            ent_coef: 0.1,
             vf_coef: 1.0,
             huber_delta: 10.0,
             max_grad_norm: 10.0,
