@@ -93,7 +93,11 @@ fn qmix_curve_improves_over_random() {
     // (epsilon 1), before the first target update (episode 200).
     let d = tmp("qmix");
     let cfg = d.with_extension("json");
-    std::fs::write(&cfg, r#"{"epsilon_anneal_steps": 15000, "batch_size": 16}"#).unwrap();
+    std::fs::write(
+        &cfg,
+        r#"{"epsilon_anneal_steps": 15000, "batch_size": 16, "train_steps": 4}"#,
+    )
+    .unwrap();
     let s = train(MarlAlgo::Qmix, Some(&cfg), Some(22_528), Some(3), true, &d).unwrap();
     assert!(s.env_steps >= 22_528);
     let c = curve(&d);

@@ -41,8 +41,9 @@ pub struct QmixConfig {
     pub seed: u64,
     /// Episodes collected in parallel per iteration (EPyMARL parallel runner; ours 8).
     pub n_envs: usize,
-    /// Gradient steps per iteration of `n_envs` episodes (8: one per collected episode, the
-    /// ratio of EPyMARL's episode runner; 1 would be its parallel runner's).
+    /// Gradient steps per iteration of `n_envs` episodes (1: EPyMARL's parallel runner, one step
+    /// per batch of `batch_size_run` episodes; 8 would be its episode runner's one step per
+    /// episode, measured ~10x slower here for no better team at 150k steps: -4.01 vs -3.98).
     pub train_steps: usize,
     /// Agent network width (EPyMARL `hidden_dim` 64).
     pub hidden: usize,
@@ -81,7 +82,7 @@ impl Default for QmixConfig {
             total_steps: 1_000_000,
             seed: 1,
             n_envs: 8,
-            train_steps: 8,
+            train_steps: 1,
             hidden: 64,
             mixing_embed: 32,
             hypernet_embed: 64,
