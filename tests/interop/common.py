@@ -53,7 +53,8 @@ class Graph:
         self.logdir = pathlib.Path(logdir)
         self.logdir.mkdir(parents=True, exist_ok=True)
         self.procs = {}
-        self.env = dict(os.environ, RUST_LOG=os.environ.get("RUST_LOG", "warn,rustdds=off,gmah_nodes=info"))
+        # Fixed, not inherited: the checks parse the nodes' info lines.
+        self.env = dict(os.environ, RUST_LOG="warn,rustdds=off,ros2_client=error,gmah_nodes=info")
 
     def start(self, name, exe, *ros_args, extra_args=()):
         out = open(self.logdir / f"{name}.log", "w")

@@ -12,6 +12,9 @@ use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+/// The log filter of every node a harness run starts.
+const NODE_LOG_FILTER: &str = "warn,rustdds=off,ros2_client=error,gmah_nodes=info";
+
 /// Multi-process checks run one at a time (the machine has 2 cores).
 pub static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
@@ -71,10 +74,9 @@ pub fn run_check(script: &str, domain: u16, args: &[&str], timeout: Duration) ->
         .arg(&logdir)
         .env("ROS_DOMAIN_ID", domain.to_string())
         .env("GMAH_BIN_DIR", bin_dir())
-        .env(
-            "RUST_LOG",
-            std::env::var("RUST_LOG").unwrap_or_else(|_| "warn,rustdds=off,gmah_nodes=info".into()),
-        )
+        // Fixed, not inherited: the checks read the nodes' info lines, whatever the caller's
+        // RUST_LOG (scripts/test-all sets a quieter one).
+        .env("RUST_LOG", NODE_LOG_FILTER)
         .env("PYTHONUNBUFFERED", "1")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
