@@ -11,7 +11,15 @@
 //! episodes of `n_envs` parallel envs, the critic is updated first, then the actors with the
 //! advantages of the updated critic (EPyMARL's order).
 //!
-//! Deviations: MLP actors rather than EPyMARL's GRU agents (the observation is nearly complete),
+//! Measured on Trash-Grid (seed 1; random team -4.48): one actor step per 8 episodes is slow,
+//! and with EPyMARL's single critic step per batch the actors did not move in 200k steps
+//! (collisions ~10 per episode throughout); with the critic stepped once per time step (as
+//! EPyMARL's `_train_critic`) and normalised advantages, collisions fall from 11.5 to 0.5 per
+//! episode by ~120k steps and the team settles near "never collide, never deliver" (-3.89 to
+//! -4.04 at 200k, 0-0.05 trash delivered). A larger entropy bonus (0.1), which rescues MAPPO,
+//! did not make COMA deliver within 200k steps (-3.94, 0.03 delivered).
+//!
+//! Deviations: advantage normalisation (above), MLP actors rather than EPyMARL's GRU agents (the observation is nearly complete),
 //! no last-action input to the critic, truncation at T treated as terminal in the TD(lambda)
 //! targets (as EPyMARL does; the step penalty makes the bias small), masked unavailable actions.
 

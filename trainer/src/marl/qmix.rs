@@ -13,6 +13,14 @@
 //!   `target_update_episodes` episodes.
 //!
 //! Truncation at T bootstraps: every stored episode keeps its final observation and state.
+//!
+//! Measured on Trash-Grid (seed 1; random team -4.48, `gmah-train eval`, greedy, 100 episodes):
+//! the epsilon-greedy training curve improves (collisions per episode 10.5 -> 1.8 by 52k steps,
+//! team return -4.61 -> -3.93) but oscillates afterwards (3-9 collisions per episode up to 200k
+//! steps) and never delivers; the greedy team after 200k steps gets -3.94 (1.0 collisions, 0
+//! delivered). With a small budget the greedy team is worse than random: the TD error (~0.1) is
+//! as large as the collision penalty, and a deterministic agent repeats a wrong Forward into an
+//! obstacle every step.
 
 use std::path::Path;
 
