@@ -20,7 +20,8 @@
 //! steps) and never delivers; the greedy team after 200k steps gets -3.94 (1.0 collisions, 0
 //! delivered). With a small budget the greedy team is worse than random: the TD error (~0.1) is
 //! as large as the collision penalty, and a deterministic agent repeats a wrong Forward into an
-//! obstacle every step.
+//! obstacle every step. The standard exploration remedy, a longer epsilon anneal (200k steps),
+//! did not make it deliver either: -4.05 greedy after 300k steps (0.08 delivered, 2.8 collisions).
 
 use std::path::Path;
 
