@@ -82,7 +82,7 @@ impl Default for HighConfig {
     fn default() -> Self {
         HighConfig {
             ppo: PpoConfig {
-                total_frames: 200_000,
+                total_frames: 600_000,
                 n_envs: 16,
                 n_steps: 128,
                 lr: 5e-4,
@@ -95,8 +95,15 @@ impl Default for HighConfig {
             },
             minibatch_size: 64,
             scheduler: SchedulerConfig::default(),
+            // Thresholds pinned to the values the committed pipeline was trained with (the
+            // DoorKey sweep's eps1 = 0.5, eps2 = 0.3); see checkpoints/gmah_trash/RECIPE.md for
+            // the Trash-Grid evaluation sweep.
             trigger: TriggerConfig {
                 pretrain_frames: 8_192,
+                thresholds: crate::gmah::scheduler::AdaptiveThresholds {
+                    eps1: 0.5,
+                    eps2: 0.3,
+                },
                 ..TriggerConfig::default()
             },
             shared: true,

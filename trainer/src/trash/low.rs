@@ -96,7 +96,7 @@ impl Default for LowConfig {
     fn default() -> Self {
         LowConfig {
             ppo: PpoConfig {
-                total_frames: 1_500_000,
+                total_frames: 3_000_000,
                 n_envs: 16,
                 n_steps: 128,
                 lr: 5e-4,

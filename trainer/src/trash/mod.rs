@@ -32,8 +32,9 @@
 //!   sub-episode is cut after 48 steps (bootstrapped) or when its subgoal becomes impossible.
 //! - Goal values for the mixer are `log pi_h(g | o)` (log-softmax of the actor's outputs), and
 //!   the mixer trains alone for its first updates ([`mixer`]).
-//! - The trigger thresholds are DoorKey's defaults (an evaluation-time sweep on Trash-Grid found
-//!   no better setting; RECIPE.md).
+//! - The trigger thresholds are the DoorKey sweep's eps1 = 0.5, eps2 = 0.3, pinned; an
+//!   evaluation-time sweep on Trash-Grid (RECIPE.md) found the trigger's effect within the noise
+//!   to slightly negative, and clearly harmful when it fires more (eps1 >= 0.7).
 
 pub mod cli;
 pub mod deploy;
