@@ -40,7 +40,7 @@ fn python() -> PathBuf {
     python
 }
 
-fn bin_dir() -> PathBuf {
+pub fn bin_dir() -> PathBuf {
     let dir = std::env::var_os("GMAH_BIN_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| root().join("target/release"));

@@ -58,6 +58,10 @@ struct Cli {
     /// Seconds to wait after SIGINT before SIGTERM, and after SIGTERM before SIGKILL.
     #[arg(long, default_value_t = 5.0)]
     sigterm_timeout: f64,
+    /// Record every topic of the run to this MCAP file (starts `gmah-record record -o FILE`
+    /// before the other nodes; the launcher's SIGINT at the end makes it finish the file).
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
     /// Launch arguments `NAME:=VALUE`.
     #[arg(value_name = "NAME:=VALUE")]
     launch_args: Vec<String>,
@@ -366,9 +370,22 @@ async fn run(cli: Cli) -> anyhow::Result<u8> {
     if let Some(s) = cli.seed {
         overrides.insert("seed".into(), s.to_string());
     }
-    let nodes = file
+    let mut nodes = file
         .resolve(&overrides)
         .with_context(|| format!("resolving {}", cli.file.display()))?;
+    if let Some(path) = &cli.record {
+        nodes.insert(
+            0,
+            ResolvedNode {
+                exec: "gmah-record".into(),
+                argv: vec!["record".into(), "-o".into(), path.display().to_string()],
+                respawn: false,
+                respawn_delay: 0.0,
+                required: false,
+                env: Vec::new(),
+            },
+        );
+    }
     let json = cli.json;
 
     // The launcher's own participant: it only listens to the episode stats.
