@@ -40,10 +40,18 @@ fn python() -> PathBuf {
     python
 }
 
+/// Where the node binaries are: `GMAH_BIN_DIR`, else the profile folder this test runs from
+/// (`<target>/release/deps/<test>`), which follows `CARGO_TARGET_DIR`.
 pub fn bin_dir() -> PathBuf {
     let dir = std::env::var_os("GMAH_BIN_DIR")
         .map(PathBuf::from)
-        .unwrap_or_else(|| root().join("target/release"));
+        .unwrap_or_else(|| {
+            let exe = std::env::current_exe().expect("test executable path");
+            exe.parent()
+                .and_then(Path::parent)
+                .expect("the test runs from <target>/<profile>/deps")
+                .to_path_buf()
+        });
     for exe in [
         "sim_node",
         "robot_node",
