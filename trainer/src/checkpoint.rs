@@ -195,6 +195,17 @@ pub struct RunDir {
     pub path: PathBuf,
 }
 
+impl Meta {
+    /// The RNG a resumed run continues with; an unreadable state is an error naming the run's
+    /// `meta.json`.
+    pub fn resume_rng(&self, run: &RunDir) -> Result<rand_chacha::ChaCha8Rng> {
+        self.rng.restore().ok_or_else(|| TrainerError::BadRun {
+            path: run.file(META_FILE),
+            msg: "unreadable rng.word_pos".into(),
+        })
+    }
+}
+
 impl RunDir {
     /// Creates the folder if needed.
     pub fn create(path: &Path) -> Result<Self> {

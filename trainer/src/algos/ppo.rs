@@ -418,10 +418,7 @@ pub fn train<E: ParallelEnv>(
         opt.load_state(&optim, &run.file(OPTIM_FILE))?;
         opt.step_t = meta.optimizer_step;
         policy.norm = meta.obs_norm.clone();
-        rng = meta.rng.restore().ok_or_else(|| TrainerError::BadRun {
-            path: run.file(crate::checkpoint::META_FILE),
-            msg: "unreadable rng.word_pos".into(),
-        })?;
+        rng = meta.resume_rng(&run)?;
         if let Some(ps) = &meta.pool {
             pool.restore(ps)?;
         }

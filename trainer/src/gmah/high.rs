@@ -523,10 +523,7 @@ pub fn train<E: ParallelEnv>(
             path: run.file(META_FILE),
             msg: m,
         };
-        rng = meta
-            .rng
-            .restore()
-            .ok_or_else(|| bad("unreadable rng.word_pos".into()))?;
+        rng = meta.resume_rng(&run)?;
         if let Some(ps) = &meta.pool {
             pool.restore(ps)?;
         }

@@ -482,10 +482,7 @@ pub fn train<E: ParallelEnv>(
         opt.load_state(&run.load_checked(OPTIM_FILE, meta)?, &run.file(OPTIM_FILE))?;
         opt.step_t = meta.optimizer_step;
         policy.norm = meta.obs_norm.clone();
-        rng = meta.rng.restore().ok_or_else(|| TrainerError::BadRun {
-            path: run.file(META_FILE),
-            msg: "unreadable rng.word_pos".into(),
-        })?;
+        rng = meta.resume_rng(&run)?;
         if let Some(ps) = &meta.pool {
             pool.restore(ps)?;
         }

@@ -411,10 +411,7 @@ pub fn train(
         for (o, s) in optims.iter_mut().zip(steps) {
             o.step_t = s;
         }
-        rng = meta.rng.restore().ok_or_else(|| TrainerError::BadRun {
-            path: run.file(META_FILE),
-            msg: "unreadable rng.word_pos".into(),
-        })?;
+        rng = meta.resume_rng(&run)?;
         window.extend(&meta.recent);
         global_step = meta.global_step;
         update = meta.update;

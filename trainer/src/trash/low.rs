@@ -714,10 +714,7 @@ pub fn train(
             o.step_t = s;
         }
         nets.norm = meta.obs_norm.clone();
-        rng = meta.rng.restore().ok_or_else(|| TrainerError::BadRun {
-            path: run.file(META_FILE),
-            msg: "unreadable rng.word_pos".into(),
-        })?;
+        rng = meta.resume_rng(&run)?;
         window.extend(&meta.recent);
         if let Ok(g) = serde_json::from_value::<SubgoalStats>(meta.extra["subgoals"].clone()) {
             goal_stats = g;

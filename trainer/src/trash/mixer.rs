@@ -531,10 +531,7 @@ pub fn train(
         high.load_optimizers(&mut opt_high, &sub("opt_high/"), &run.file(OPTIM_FILE))?;
         target_mixer.load(&sub("target/"), &run.file(OPTIM_FILE))?;
         target_high.load(&sub("target/"), "high/", &run.file(OPTIM_FILE))?;
-        rng = meta.rng.restore().ok_or_else(|| TrainerError::BadRun {
-            path: run.file(META_FILE),
-            msg: "unreadable rng.word_pos".into(),
-        })?;
+        rng = meta.resume_rng(&run)?;
         window.extend(&meta.recent);
         global_step = meta.global_step;
         update = meta.update;
