@@ -62,26 +62,11 @@ pub enum Command {
     },
     /// GMAH on Trash-Grid: train a stage (or `all`) into a pipeline folder (see `trash::cli`).
     Trash(crate::trash::cli::TrashArgs),
-    /// The paper's comparison: GMAH-adapt, GMAH-no, PPO and A2C with one budget and seeds.
+    /// The paper's comparisons: `doorkey` (GMAH-adapt, GMAH-no, PPO, A2C) or `trash` (GMAH with
+    /// and without mixer fine-tuning, MAPPO, QMIX, COMA, IPPO, scripted, random).
     Experiment {
-        /// Only `doorkey` for now.
-        env: String,
-        /// Frames per method (GMAH: high-level frames).
-        #[arg(long, default_value_t = 1_000_000)]
-        frames: u64,
-        /// Low-level pre-training frames per seed (default: --frames).
-        #[arg(long)]
-        low_frames: Option<u64>,
-        #[arg(long, default_value_t = 3)]
-        seeds: u64,
-        #[arg(long, default_value_t = 256)]
-        max_steps: u32,
-        #[arg(long, default_value_t = 200)]
-        eval_episodes: usize,
-        #[arg(long)]
-        quiet: bool,
-        #[arg(long)]
-        out: PathBuf,
+        #[command(subcommand)]
+        env: ExperimentEnv,
     },
     /// Measure training speed: PPO (CleanRL defaults) on DoorKey for --frames frames in a
     /// temporary folder; prints JSON with frames/s and where the time went.
@@ -112,6 +97,32 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// The environments of `gmah-train experiment`.
+#[derive(Debug, Subcommand)]
+pub enum ExperimentEnv {
+    /// GMAH-adapt, GMAH-no, PPO and A2C on DoorKey with one frame budget and seeds.
+    Doorkey {
+        /// Frames per method (GMAH: high-level frames).
+        #[arg(long, default_value_t = 1_000_000)]
+        frames: u64,
+        /// Low-level pre-training frames per seed (default: --frames).
+        #[arg(long)]
+        low_frames: Option<u64>,
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        #[arg(long, default_value_t = 256)]
+        max_steps: u32,
+        #[arg(long, default_value_t = 200)]
+        eval_episodes: usize,
+        #[arg(long)]
+        quiet: bool,
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// GMAH and the MARL baselines on Trash-Grid (see `trash::experiment`).
+    Trash(crate::trash::experiment::TrashExperimentArgs),
 }
 
 fn load_config<C: DeserializeOwned + Default>(path: &Option<PathBuf>) -> anyhow::Result<C> {
@@ -215,18 +226,17 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Trash(args) => crate::trash::cli::run(args),
         Command::Experiment {
-            env,
-            frames,
-            low_frames,
-            seeds,
-            max_steps,
-            eval_episodes,
-            quiet,
-            out,
+            env:
+                ExperimentEnv::Doorkey {
+                    frames,
+                    low_frames,
+                    seeds,
+                    max_steps,
+                    eval_episodes,
+                    quiet,
+                    out,
+                },
         } => {
-            if env != "doorkey" {
-                bail!("experiment: only `doorkey` is supported here (got `{env}`)");
-            }
             let cfg = crate::experiment::ExperimentConfig {
                 frames,
                 low_frames: low_frames.unwrap_or(frames),
@@ -237,6 +247,18 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let s = crate::experiment::run_doorkey(&cfg, &out, quiet)
                 .with_context(|| format!("experiment into {}", out.display()))?;
             println!("{}", serde_json::to_string_pretty(&s)?);
+            Ok(())
+        }
+        Command::Experiment {
+            env: ExperimentEnv::Trash(args),
+        } => {
+            use crate::trash::experiment as te;
+            let command = command_line();
+            let cfg = te::TrashExperimentConfig::resolve(&args, command)?;
+            let exe = std::env::current_exe().context("locating the gmah-train binary")?;
+            let s = te::run(&cfg, &args.out, &exe, args.quiet)
+                .with_context(|| format!("experiment into {}", args.out.display()))?;
+            print!("{}", te::summary_md(&s));
             Ok(())
         }
         Command::Bench { frames, max_steps } => {
@@ -327,6 +349,23 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// This process's command line, arguments quoted where the shell would need it.
+fn command_line() -> String {
+    std::env::args()
+        .map(|a| {
+            if !a.is_empty()
+                && a.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || "-_./=,:".contains(c))
+            {
+                a
+            } else {
+                format!("'{}'", a.replace('\'', "'\\''"))
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// Whether `path` is a run folder whose checkpoint was trained on DoorKey.

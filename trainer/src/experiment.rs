@@ -24,8 +24,9 @@ use crate::checkpoint::{write_atomic, write_json, RunDir, METRICS_FILE};
 use crate::error::Result;
 use crate::gmah::{high, low};
 use crate::harness::{RunOpts, RunSummary};
-use crate::logger::read_csv;
 use crate::plot::{line_chart, Series, PALETTE};
+use crate::stats::{column, sample_curve};
+pub use crate::stats::{mean_ci, MeanCi};
 
 /// The methods compared, in plotting order.
 pub const METHODS: [&str; 4] = ["gmah-adapt", "gmah-no", "ppo", "a2c"];
@@ -41,48 +42,6 @@ pub struct ExperimentConfig {
     pub max_steps: u32,
     /// Episodes per final evaluation.
     pub eval_episodes: usize,
-}
-
-/// Mean and 95% confidence half-width (Student t over seeds; 0 for one seed).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct MeanCi {
-    pub mean: f64,
-    pub ci95: f64,
-}
-
-/// Two-sided 97.5% Student t quantiles for 1..=10 degrees of freedom, then the normal value.
-fn t975(dof: usize) -> f64 {
-    const T: [f64; 10] = [
-        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228,
-    ];
-    if dof == 0 {
-        0.0
-    } else if dof <= 10 {
-        T[dof - 1]
-    } else {
-        1.96
-    }
-}
-
-/// Mean and 95% CI of the finite values of `xs`.
-pub fn mean_ci(xs: &[f64]) -> MeanCi {
-    let v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
-    let n = v.len();
-    if n == 0 {
-        return MeanCi {
-            mean: f64::NAN,
-            ci95: f64::NAN,
-        };
-    }
-    let mean = v.iter().sum::<f64>() / n as f64;
-    if n == 1 {
-        return MeanCi { mean, ci95: 0.0 };
-    }
-    let sd = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
-    MeanCi {
-        mean,
-        ci95: t975(n - 1) * sd / (n as f64).sqrt(),
-    }
 }
 
 /// Per-method results.
@@ -114,32 +73,6 @@ pub struct Summary {
     pub low_level_wall_time_s: f64,
     /// Trigger (autoencoder) pre-training frames per seed, GMAH-adapt only.
     pub trigger_pretrain_frames: u64,
-}
-
-/// Value of a step-function curve (last logged value at or before `x`).
-fn sample_curve(steps: &[f64], vals: &[f64], x: f64) -> f64 {
-    let mut v = f64::NAN;
-    for (s, y) in steps.iter().zip(vals) {
-        if *s <= x {
-            if y.is_finite() {
-                v = *y;
-            }
-        } else {
-            break;
-        }
-    }
-    v
-}
-
-fn column(path: &Path, name: &str) -> Result<(Vec<f64>, Vec<f64>)> {
-    let (header, rows) = read_csv(path)?;
-    let c = header.iter().position(|h| h == name).unwrap_or(1);
-    Ok((
-        rows.iter().map(|r| r[0]).collect(),
-        rows.iter()
-            .map(|r| r.get(c).copied().unwrap_or(f64::NAN))
-            .collect(),
-    ))
 }
 
 /// Runs (or resumes) the whole DoorKey experiment into `out`.
@@ -373,21 +306,4 @@ fn summary_md(s: &Summary) -> String {
         c.eval_episodes
     ));
     md
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn confidence_interval_and_curve_sampling() {
-        // [1, 2, 3]: mean 2, sd 1, t(2) = 4.303 -> ci = 4.303 / sqrt 3 = 2.48434.
-        let m = mean_ci(&[1.0, 2.0, 3.0]);
-        assert!((m.mean - 2.0).abs() < 1e-12 && (m.ci95 - 2.484_34).abs() < 1e-4);
-        assert_eq!(mean_ci(&[5.0]).ci95, 0.0);
-        let (st, v) = (vec![10.0, 20.0], vec![0.1, 0.2]);
-        assert!(sample_curve(&st, &v, 5.0).is_nan());
-        assert_eq!(sample_curve(&st, &v, 15.0), 0.1);
-        assert_eq!(sample_curve(&st, &v, 25.0), 0.2);
-    }
 }

@@ -21,6 +21,7 @@ pub mod marl;
 pub mod plot;
 pub mod pool;
 pub mod rollout;
+pub mod stats;
 pub mod trash;
 
 pub use error::{Result, TrainerError};

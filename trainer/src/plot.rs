@@ -1,6 +1,7 @@
-//! Minimal PNG line charts (mean curve with a shaded 95% band), drawn pixel by pixel with the
-//! `png` crate and a built-in 5x7 bitmap font, so plotting needs no system fonts and nothing is
-//! downloaded at build time.
+//! Minimal PNG charts drawn pixel by pixel with the `png` crate and a built-in 5x7 bitmap font,
+//! so plotting needs no system fonts and nothing is downloaded at build time: line charts (mean
+//! curve with a shaded 95% band), grid heatmaps (visitation counts) and labelled image sheets
+//! (frames of an episode).
 
 use std::path::Path;
 
@@ -17,14 +18,16 @@ pub struct Series {
     pub hi: Vec<f64>,
 }
 
-/// Colours for up to six methods.
-pub const PALETTE: [[u8; 3]; 6] = [
+/// Colours for up to eight methods.
+pub const PALETTE: [[u8; 3]; 8] = [
     [214, 39, 40],
     [31, 119, 180],
     [44, 160, 44],
     [255, 127, 14],
     [148, 103, 189],
     [127, 127, 127],
+    [140, 86, 75],
+    [0, 0, 0],
 ];
 
 const W: usize = 800;
@@ -35,21 +38,25 @@ const T: usize = 56;
 const B: usize = 50;
 
 struct Canvas {
+    w: usize,
+    h: usize,
     px: Vec<u8>,
 }
 
 impl Canvas {
-    fn new() -> Self {
+    fn new(w: usize, h: usize) -> Self {
         Canvas {
-            px: vec![255; W * H * 3],
+            w,
+            h,
+            px: vec![255; w * h * 3],
         }
     }
 
     fn blend(&mut self, x: i64, y: i64, c: [u8; 3], alpha: f32) {
-        if x < 0 || y < 0 || x as usize >= W || y as usize >= H {
+        if x < 0 || y < 0 || x as usize >= self.w || y as usize >= self.h {
             return;
         }
-        let i = (y as usize * W + x as usize) * 3;
+        let i = (y as usize * self.w + x as usize) * 3;
         for (p, &ck) in self.px[i..i + 3].iter_mut().zip(&c) {
             *p = (*p as f32 * (1.0 - alpha) + ck as f32 * alpha).round() as u8;
         }
@@ -165,6 +172,32 @@ fn trim(v: f64) -> String {
     s.trim_end_matches('0').trim_end_matches('.').to_string()
 }
 
+/// A y range covering the finite band values of `series` whose 5 grid steps are round numbers
+/// (1, 2, 2.5 or 5 times a power of ten); `fallback` when there is nothing finite.
+pub fn nice_range(series: &[Series], fallback: (f64, f64)) -> (f64, f64) {
+    let (lo, hi) = series
+        .iter()
+        .flat_map(|s| s.lo.iter().chain(&s.hi).chain(&s.mean))
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    if !lo.is_finite() {
+        return fallback;
+    }
+    let span = (hi - lo).max(1e-9);
+    let raw = span / 5.0;
+    let mag = 10f64.powf(raw.log10().floor());
+    for m in [1.0, 2.0, 2.5, 5.0, 10.0, 20.0] {
+        let step = m * mag;
+        let start = (lo / step).floor() * step;
+        if start + 5.0 * step >= hi {
+            return (start, start + 5.0 * step);
+        }
+    }
+    (lo, hi)
+}
+
 /// Draws `series` into a PNG at `path`, y clamped to `[y_min, y_max]`.
 pub fn line_chart(
     path: &Path,
@@ -175,7 +208,7 @@ pub fn line_chart(
     y_min: f64,
     y_max: f64,
 ) -> Result<()> {
-    let mut cv = Canvas::new();
+    let mut cv = Canvas::new(W, H);
     let x_max = series
         .iter()
         .flat_map(|s| s.x.iter().copied())
@@ -253,17 +286,152 @@ pub fn line_chart(
         );
         cv.text(x + 30, y, &s.name, black, 2);
     }
-    let file = std::fs::File::create(path).map_err(|e| TrainerError::io(path, e))?;
-    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), W as u32, H as u32);
-    enc.set_color(png::ColorType::Rgb);
-    enc.set_depth(png::BitDepth::Eight);
-    enc.set_compression(png::Compression::Best);
-    let mut wr = enc
-        .write_header()
-        .map_err(|e| TrainerError::io(path, std::io::Error::other(e)))?;
-    wr.write_image_data(&cv.px)
-        .map_err(|e| TrainerError::io(path, std::io::Error::other(e)))?;
-    Ok(())
+    cv.save(path)
+}
+
+impl Canvas {
+    fn rect(&mut self, x0: i64, y0: i64, w: i64, h: i64, c: [u8; 3]) {
+        for y in y0..y0 + h {
+            for x in x0..x0 + w {
+                self.blend(x, y, c, 1.0);
+            }
+        }
+    }
+
+    fn save(&self, path: &Path) -> Result<()> {
+        let file = std::fs::File::create(path).map_err(|e| TrainerError::io(path, e))?;
+        let mut enc =
+            png::Encoder::new(std::io::BufWriter::new(file), self.w as u32, self.h as u32);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.set_compression(png::Compression::Best);
+        let mut wr = enc
+            .write_header()
+            .map_err(|e| TrainerError::io(path, std::io::Error::other(e)))?;
+        wr.write_image_data(&self.px)
+            .map_err(|e| TrainerError::io(path, std::io::Error::other(e)))?;
+        Ok(())
+    }
+}
+
+/// A grid heatmap: `counts[r * cols + c]` shaded from white (0) to `color` (the maximum), each
+/// cell labelled with its count; cells where `outline(r, c)` holds get a dark border (e.g. a
+/// station), and a title and a caption go above and below.
+#[allow(clippy::too_many_arguments)]
+pub fn heatmap(
+    path: &Path,
+    title: &str,
+    caption: &str,
+    rows: usize,
+    cols: usize,
+    counts: &[u64],
+    color: [u8; 3],
+    outline: &dyn Fn(usize, usize) -> bool,
+) -> Result<()> {
+    if rows == 0 || cols == 0 || counts.len() != rows * cols {
+        return Err(TrainerError::Config(format!(
+            "heatmap {}: {} counts for a {rows} x {cols} grid",
+            path.display(),
+            counts.len()
+        )));
+    }
+    const CELL: usize = 44;
+    let (top, margin) = (36usize, 12usize);
+    let w = (cols * CELL + 2 * margin).max(6 * 2 * title.len() + 2 * margin);
+    let h = top + rows * CELL + 40;
+    let mut cv = Canvas::new(w, h);
+    let max = counts.iter().copied().max().unwrap_or(0).max(1) as f32;
+    let black = [0, 0, 0];
+    for r in 0..rows {
+        for c in 0..cols {
+            let n = counts[r * cols + c];
+            let (x0, y0) = ((margin + c * CELL) as i64, (top + r * CELL) as i64);
+            // Square-root shading so rarely visited cells stay visible next to the hot spots.
+            let a = (n as f32 / max).sqrt();
+            for y in y0..y0 + CELL as i64 {
+                for x in x0..x0 + CELL as i64 {
+                    cv.blend(x, y, color, a);
+                }
+            }
+            let border = if outline(r, c) {
+                black
+            } else {
+                [190, 190, 190]
+            };
+            let bw = if outline(r, c) { 3 } else { 1 };
+            cv.rect(x0, y0, CELL as i64, bw, border);
+            cv.rect(x0, y0 + CELL as i64 - bw, CELL as i64, bw, border);
+            cv.rect(x0, y0, bw, CELL as i64, border);
+            cv.rect(x0 + CELL as i64 - bw, y0, bw, CELL as i64, border);
+            let label = fmt_tick(n as f64);
+            let ink = if a > 0.6 { [255, 255, 255] } else { black };
+            let lw = 6 * label.len() as i64 - 1;
+            cv.text(
+                x0 + (CELL as i64 - lw) / 2,
+                y0 + CELL as i64 / 2 - 3,
+                &label,
+                ink,
+                1,
+            );
+        }
+    }
+    cv.text(margin as i64, 10, title, black, 2);
+    cv.text(
+        margin as i64,
+        (top + rows * CELL + 14) as i64,
+        caption,
+        black,
+        1,
+    );
+    cv.save(path)
+}
+
+/// One picture of an [`image_sheet`]: RGB8 pixels, row-major.
+#[derive(Debug, Clone)]
+pub struct Tile {
+    pub label: String,
+    pub width: usize,
+    pub height: usize,
+    pub rgb: Vec<u8>,
+}
+
+/// Lays `tiles` out `per_row` to a row, each with its label above it, under a title.
+pub fn image_sheet(path: &Path, title: &str, tiles: &[Tile], per_row: usize) -> Result<()> {
+    let (Some(first), true) = (tiles.first(), per_row > 0) else {
+        return Err(TrainerError::Config(format!(
+            "image sheet {}: no tiles",
+            path.display()
+        )));
+    };
+    let (tw, th) = (first.width, first.height);
+    if tiles
+        .iter()
+        .any(|t| t.width != tw || t.height != th || t.rgb.len() != tw * th * 3)
+    {
+        return Err(TrainerError::Config(format!(
+            "image sheet {}: tiles differ in size",
+            path.display()
+        )));
+    }
+    let (gap, label_h, top) = (8usize, 14usize, 30usize);
+    let n_rows = tiles.len().div_ceil(per_row);
+    let cols = per_row.min(tiles.len());
+    let w = gap + cols * (tw + gap);
+    let h = top + n_rows * (label_h + th + gap);
+    let mut cv = Canvas::new(w, h);
+    let black = [0, 0, 0];
+    for (k, t) in tiles.iter().enumerate() {
+        let x0 = gap + (k % per_row) * (tw + gap);
+        let y0 = top + (k / per_row) * (label_h + th + gap);
+        cv.text(x0 as i64, y0 as i64, &t.label, black, 1);
+        for y in 0..th {
+            let src = &t.rgb[y * tw * 3..(y + 1) * tw * 3];
+            let dst = ((y0 + label_h + y) * w + x0) * 3;
+            cv.px[dst..dst + tw * 3].copy_from_slice(src);
+        }
+    }
+    cv.text(gap as i64, 8, title, black, 2);
+    cv.save(path)
 }
 
 #[cfg(test)]
@@ -286,5 +454,72 @@ mod tests {
         assert_eq!(&bytes[1..4], b"PNG");
         assert_eq!(fmt_tick(250000.0), "250K");
         assert_eq!(fmt_tick(1e6), "1M");
+        // Band -4.6..8.1 -> span 12.7, raw step 2.54 -> 2.5 does not reach 8.1 from -5 (7.5),
+        // 5 does: -5..20.
+        let s = |lo: f64, hi: f64| Series {
+            name: "X".into(),
+            color: PALETTE[0],
+            x: vec![0.0],
+            mean: vec![lo],
+            lo: vec![lo],
+            hi: vec![hi],
+        };
+        assert_eq!(nice_range(&[s(-4.6, 8.1)], (0.0, 1.0)), (-5.0, 20.0));
+        assert_eq!(nice_range(&[s(0.1, 0.95)], (0.0, 1.0)), (0.0, 1.0));
+        assert_eq!(nice_range(&[s(f64::NAN, f64::NAN)], (0.0, 1.0)), (0.0, 1.0));
+    }
+
+    #[test]
+    fn heatmap_and_sheet_pixels() {
+        let dir = std::env::temp_dir().join(format!("gmah-plot-h-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("h.png");
+        heatmap(
+            &p,
+            "H",
+            "C",
+            2,
+            3,
+            &[0, 1, 4, 0, 0, 0],
+            [200, 0, 0],
+            &|_, _| false,
+        )
+        .unwrap();
+        let dec = png::Decoder::new(std::fs::File::open(&p).unwrap());
+        let mut rd = dec.read_info().unwrap();
+        let mut buf = vec![0; rd.output_buffer_size()];
+        let info = rd.next_frame(&mut buf).unwrap();
+        let px = |x: usize, y: usize| {
+            let i = (y * info.width as usize + x) * 3;
+            [buf[i], buf[i + 1], buf[i + 2]]
+        };
+        // Cell (0, 2) holds the maximum: full colour near its corner; cell (0, 0) stays white.
+        assert_eq!(px(12 + 2 * 44 + 4, 36 + 4), [200, 0, 0]);
+        assert_eq!(px(12 + 4, 36 + 4), [255, 255, 255]);
+        assert!(heatmap(&p, "H", "C", 2, 3, &[0; 5], [0; 3], &|_, _| false).is_err());
+        let tile = |v: u8| Tile {
+            label: "T=1".into(),
+            width: 2,
+            height: 2,
+            rgb: vec![v; 12],
+        };
+        let q = dir.join("s.png");
+        image_sheet(&q, "S", &[tile(7), tile(9), tile(11)], 2).unwrap();
+        let dec = png::Decoder::new(std::fs::File::open(&q).unwrap());
+        let mut rd = dec.read_info().unwrap();
+        let mut buf = vec![0; rd.output_buffer_size()];
+        let info = rd.next_frame(&mut buf).unwrap();
+        // Tile k sits at x = 8 + (k % 2) * 10, y = 30 + (k / 2) * 24 + 14.
+        let at = |x: usize, y: usize| buf[(y * info.width as usize + x) * 3];
+        assert_eq!((info.width, info.height), (28, 30 + 2 * 24));
+        assert_eq!(at(8, 44), 7);
+        assert_eq!(at(18, 45), 9);
+        assert_eq!(at(9, 69), 11);
+        let bad = Tile {
+            width: 3,
+            ..tile(0)
+        };
+        assert!(image_sheet(&q, "S", &[tile(1), bad], 2).is_err());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

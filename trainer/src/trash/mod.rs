@@ -11,7 +11,8 @@
 //! [`deploy`] loads a pipeline folder for inference (the ROS nodes use it) and holds the
 //! in-process team evaluator; [`eval`] reports the Trash-Grid metrics; [`her`] holds the pure
 //! relabelling / SMDP bookkeeping the stages share; [`nets`] the per-agent network bundle
-//! (shared weights with an agent-id one-hot, or one network per agent).
+//! (shared weights with an agent-id one-hot, or one network per agent); [`experiment`] the
+//! comparison with the MARL baselines (`gmah-train experiment trash`).
 //!
 //! Frame counting: a "frame" here is one joint environment step (all N agents act), so
 //! `total_frames` and `perf/steps_per_s` are env steps; each frame yields N agent samples.
@@ -39,6 +40,7 @@
 pub mod cli;
 pub mod deploy;
 pub mod eval;
+pub mod experiment;
 pub mod her;
 pub mod high;
 pub mod low;
