@@ -19,9 +19,11 @@ fn recording_reads_back_with_an_independent_mcap_reader() {
     assert!(out.contains("checks passed"), "{out}");
 }
 
-/// `gmah-launch --record FILE` starts the recorder with the graph and the file holds every topic
-/// of every step: one state and observation per step plus the initial one, one action, status
-/// and command per robot per step, and the episode's stats.
+/// `gmah-launch --record FILE` has every node tap what it publishes and merges the parts into
+/// FILE at the end; the file holds every topic of every step: one state and observation per step
+/// plus the initial one, one action, status and command per robot per step, the episode's stats,
+/// and the parts folder is gone. (That the tap's bytes equal the wire's is checked in
+/// mcap_check.py.)
 #[test]
 fn gmah_launch_record_writes_every_topic_of_the_run() {
     let _guard = harness::ONE_AT_A_TIME
@@ -86,5 +88,8 @@ fn gmah_launch_record_writes_every_topic_of_the_run() {
         assert_eq!(count(&format!("/robot_{i}/subgoal_status")), steps);
         assert_eq!(count(&format!("/robot_{i}/subgoal")), steps);
     }
+    assert_eq!(count("/coordinator/q_tot"), steps);
+    let parts = std::path::PathBuf::from(format!("{}.parts", bag.display()));
+    assert!(!parts.exists(), "{} was not removed", parts.display());
     let _ = std::fs::remove_file(&bag);
 }

@@ -7,6 +7,7 @@
 //!   the trained GMAH pipeline behind the same traits.
 //! - [`lockstep`]: the per-step protocol state of the sim, robot and coordinator nodes.
 //! - [`launch`]: launch files and the process supervisor of `gmah-launch`.
+//! - [`tap`]: in-graph recording (each node writes what it publishes; `gmah-launch --record`).
 //!
 //! Binaries: `sim_node`, `robot_node`, `coordinator_node`, `gmah-launch`.
 
@@ -19,4 +20,5 @@ pub mod params;
 pub mod policy;
 pub mod reference;
 pub mod ros_args;
+pub mod tap;
 pub mod transport;

@@ -333,12 +333,10 @@ impl RosNode {
     }
 }
 
-/// Publishes, logging (not failing) when the send window stays full.
-pub fn publish<M: serde::Serialize + std::fmt::Debug>(
-    publisher: &Publisher<M>,
-    topic: &str,
-    msg: M,
-) {
+/// Publishes, logging (not failing) when the send window stays full. With recording on
+/// (`GMAH_RECORD_DIR`, see [`crate::tap`]) the sample also goes to this node's part file.
+pub fn publish<M: RosMessage>(publisher: &Publisher<M>, topic: &str, msg: M) {
+    crate::tap::tap(topic, &msg);
     if let Err(e) = publisher.publish(msg) {
         log::warn!("publishing on {topic} failed: {e:?}");
     }
@@ -371,6 +369,14 @@ where
         }
     };
     setup.init_logger();
+    match crate::tap::start_from_env(&setup.fqn()) {
+        Ok(Some(path)) => log::info!("recording what this node publishes to {}", path.display()),
+        Ok(None) => {}
+        Err(e) => {
+            log::error!("{e:#}");
+            return std::process::ExitCode::FAILURE;
+        }
+    }
     let runtime = match tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -385,6 +391,7 @@ where
         let shutdown = Shutdown::register()?;
         run(setup, shutdown).await
     });
+    crate::tap::finish();
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -14,7 +14,7 @@
 //! 130/143 when stopped by SIGINT/SIGTERM.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{ExitCode, Stdio};
 use std::time::{Duration, Instant};
 
@@ -25,6 +25,7 @@ use gmah_nodes::launch::{LaunchFile, ResolvedNode};
 use gmah_nodes::node::{median_p99, NodeSetup, Received, RosNode, Shutdown};
 use gmah_nodes::params::Params;
 use gmah_nodes::ros_args::RosArgs;
+use gmah_nodes::tap::{part_files, RECORD_DIR_ENV};
 use gmah_nodes::transport::{domain_id_from_env, stats_qos, topics};
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
@@ -58,10 +59,15 @@ struct Cli {
     /// Seconds to wait after SIGINT before SIGTERM, and after SIGTERM before SIGKILL.
     #[arg(long, default_value_t = 5.0)]
     sigterm_timeout: f64,
-    /// Record every topic of the run to this MCAP file (starts `gmah-record record -o FILE`
-    /// before the other nodes; the launcher's SIGINT at the end makes it finish the file).
+    /// Record every topic the graph publishes to this MCAP file: each node writes what it
+    /// publishes to a part file in FILE.parts/ (`GMAH_RECORD_DIR`, see `gmah_nodes::tap`), and
+    /// the launcher merges them into FILE when the run ends (`gmah-record merge`).
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<PathBuf>,
+    /// Record from the wire instead: start `gmah-record record -o FILE` before the nodes (it
+    /// also catches publishers outside the launch file, but costs the lockstep more CPU).
+    #[arg(long, value_name = "FILE.mcap", conflicts_with = "record")]
+    record_wire: Option<PathBuf>,
     /// Launch arguments `NAME:=VALUE`.
     #[arg(value_name = "NAME:=VALUE")]
     launch_args: Vec<String>,
@@ -161,6 +167,56 @@ fn locate(exec: &str) -> PathBuf {
         .and_then(|me| me.parent().map(|dir| dir.join(exec)))
         .filter(|p| p.is_file())
         .unwrap_or_else(|| PathBuf::from(exec))
+}
+
+/// The part folder of `--record FILE`: `FILE.parts/`, emptied of part files a previous run left.
+fn prepare_tap_dir(file: &Path) -> anyhow::Result<PathBuf> {
+    let mut name = file.as_os_str().to_owned();
+    name.push(".parts");
+    let dir = PathBuf::from(name);
+    std::fs::create_dir_all(&dir)
+        .with_context(|| format!("--record: creating the part folder {}", dir.display()))?;
+    for stale in part_files(&dir)? {
+        std::fs::remove_file(&stale)
+            .with_context(|| format!("--record: removing the old part {}", stale.display()))?;
+    }
+    Ok(dir)
+}
+
+/// Runs `gmah-record merge DIR -o FILE` and removes the part folder when it succeeded; returns
+/// the line to report.
+fn merge_recording(dir: &Path, file: &Path) -> anyhow::Result<String> {
+    let started = Instant::now();
+    let out = std::process::Command::new(locate("gmah-record"))
+        .arg("merge")
+        .arg(dir)
+        .arg("-o")
+        .arg(file)
+        .arg("--json")
+        .output()
+        .context("starting gmah-record merge")?;
+    if !out.status.success() {
+        bail!(
+            "gmah-record merge {} failed ({}), the parts are kept: {}",
+            dir.display(),
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    let summary: serde_json::Value =
+        serde_json::from_slice(&out.stdout).context("reading gmah-record merge's summary")?;
+    let messages: u64 = summary["messages"]
+        .as_object()
+        .map_or(0, |m| m.values().filter_map(|v| v.as_u64()).sum());
+    std::fs::remove_dir_all(dir)
+        .with_context(|| format!("removing the part folder {}", dir.display()))?;
+    Ok(format!(
+        "recorded {messages} messages on {} topics from {} nodes into {} (merged in {:.2} s)",
+        summary["messages"].as_object().map_or(0, |m| m.len()),
+        summary["parts"],
+        file.display(),
+        started.elapsed().as_secs_f64()
+    ))
 }
 
 /// Copies a child's output line by line with its `[label] ` prefix.
@@ -373,7 +429,18 @@ async fn run(cli: Cli) -> anyhow::Result<u8> {
     let mut nodes = file
         .resolve(&overrides)
         .with_context(|| format!("resolving {}", cli.file.display()))?;
-    if let Some(path) = &cli.record {
+    let tap_dir = match &cli.record {
+        Some(path) => {
+            let dir = prepare_tap_dir(path)?;
+            for spec in &mut nodes {
+                spec.env
+                    .push((RECORD_DIR_ENV.to_string(), dir.display().to_string()));
+            }
+            Some(dir)
+        }
+        None => None,
+    };
+    if let Some(path) = &cli.record_wire {
         nodes.insert(
             0,
             ResolvedNode {
@@ -567,6 +634,16 @@ async fn run(cli: Cli) -> anyhow::Result<u8> {
     }
     node.shutdown().await;
     print_summary(json, &stats);
+    let mut merge_failed = false;
+    if let (Some(dir), Some(path)) = (&tap_dir, &cli.record) {
+        match merge_recording(dir, path) {
+            Ok(summary) => info(json, &summary),
+            Err(e) => {
+                eprintln!("[ERROR] [launch]: recording: {e:#}");
+                merge_failed = true;
+            }
+        }
+    }
     let elapsed = started.elapsed().as_secs_f64();
     let stop = stop.unwrap_or(Stop::AllExited);
     let code = match stop {
@@ -589,6 +666,7 @@ async fn run(cli: Cli) -> anyhow::Result<u8> {
             _ => 0,
         },
     };
+    let code = if merge_failed && code == 0 { 1 } else { code };
     info(
         json,
         &format!("done after {elapsed:.1} s ({stop:?}), exit code {code}"),

@@ -5,10 +5,12 @@
 //! | verb | does |
 //! |---|---|
 //! | `record -o FILE.mcap [--episodes N] [--duration S]` | records every topic of the graph until Ctrl-C / N episodes / S seconds |
+//! | `merge DIR -o FILE.mcap [--json]` | merges the part files of the nodes' publication taps (`gmah-launch --record`) into one MCAP file |
 //! | `info FILE.mcap [--json]` | messages per topic and type, episodes, time span |
 //! | `render --from FILE.mcap [--gif OUT.gif] [--png-dir DIR] [--heatmap OUT.png]` | pictures of the recorded states |
 
 pub mod bag;
+pub mod merge;
 pub mod recorder;
 pub mod render;
 
@@ -65,6 +67,18 @@ pub enum Verb {
         /// lockstep nodes and catches up from its readers' history.
         #[arg(long, default_value_t = 5)]
         nice: i32,
+    },
+    /// Merge the part files that nodes started with GMAH_RECORD_DIR=DIR wrote (what
+    /// `gmah-launch --record` does) into one MCAP file.
+    Merge {
+        /// The folder holding the `*.tap` part files.
+        dir: PathBuf,
+        /// The MCAP file to write.
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Print the summary as one JSON line.
+        #[arg(long)]
+        json: bool,
     },
     /// Messages per topic of a recording.
     Info {
@@ -147,6 +161,27 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 println!(
                     "recorded {} episodes into {}",
                     summary.episodes, summary.output
+                );
+                for (topic, n) in &summary.messages {
+                    println!("  {topic}: {n} messages");
+                }
+            }
+            Ok(())
+        }
+        Verb::Merge { dir, output, json } => {
+            let summary = merge::merge(&dir, &output)?;
+            for part in &summary.truncated_parts {
+                log::warn!("{part}: its last record was cut off (its node was killed); dropped");
+            }
+            for (topic, n) in &summary.skipped {
+                log::warn!("{topic}: {n} samples of a type that is not a gmah_msgs type, left out");
+            }
+            if json {
+                println!("{}", serde_json::to_string(&summary)?);
+            } else {
+                println!(
+                    "merged {} part files into {}",
+                    summary.parts, summary.output
                 );
                 for (topic, n) in &summary.messages {
                     println!("  {topic}: {n} messages");

@@ -88,7 +88,7 @@ fn recorder_qos() -> QosPolicies {
 const RECORD_DEPTH: i32 = 4096;
 
 /// The QoS the graph's publisher of `topic` uses.
-fn graph_profile(topic: &str) -> ros2_client::QosProfile {
+pub fn graph_profile(topic: &str) -> ros2_client::QosProfile {
     match topic {
         topics::EPISODE_STATS => stats_qos(),
         topics::Q_TOT => tools_qos(),

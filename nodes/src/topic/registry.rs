@@ -6,9 +6,7 @@ use gmah_msgs::{
     Action, EpisodeStats, GridState, JointGoalValue, Observation, RosMessage, SubgoalCommand,
     SubgoalStatus,
 };
-use ros2_client::dds::rustdds::serialization::{
-    deserialize_from_cdr_with_rep_id, to_writer_with_rep_id,
-};
+use ros2_client::dds::rustdds::serialization::deserialize_from_cdr_with_rep_id;
 use ros2_client::dds::rustdds::RepresentationIdentifier;
 
 /// One message type of the package, with its decoders.
@@ -91,9 +89,8 @@ pub fn decode_as<T: serde::de::DeserializeOwned>(sample: &[u8]) -> Result<T, Dec
 /// Encodes `msg` as a little-endian CDR sample with its encapsulation header (what a ROS 2
 /// publisher sends and rosbag2 stores).
 pub fn encode<M: RosMessage>(msg: &M) -> Vec<u8> {
-    let mut bytes = vec![0x00, 0x01, 0x00, 0x00];
-    to_writer_with_rep_id(&mut bytes, msg, RepresentationIdentifier::CDR_LE)
-        .expect("CDR-serialising plain numbers and sequences into a Vec cannot fail");
+    let mut bytes = Vec::new();
+    gmah_nodes::tap::encode_into(msg, &mut bytes);
     bytes
 }
 
