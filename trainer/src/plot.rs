@@ -172,14 +172,13 @@ fn trim(v: f64) -> String {
     s.trim_end_matches('0').trim_end_matches('.').to_string()
 }
 
-/// A y range covering the finite band values of `series` whose 5 grid steps are round numbers
-/// (1, 2, 2.5 or 5 times a power of ten); `fallback` when there is nothing finite.
-pub fn nice_range(series: &[Series], fallback: (f64, f64)) -> (f64, f64) {
-    let (lo, hi) = series
-        .iter()
-        .flat_map(|s| s.lo.iter().chain(&s.hi).chain(&s.mean))
+/// A y range covering the finite `values` whose 5 grid steps are round numbers (1, 2, 2.5, 4
+/// or 5 times a power of ten); `fallback` when there is nothing finite.
+pub fn nice_range(values: impl IntoIterator<Item = f64>, fallback: (f64, f64)) -> (f64, f64) {
+    let (lo, hi) = values
+        .into_iter()
         .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
             (a.min(v), b.max(v))
         });
     if !lo.is_finite() {
@@ -188,7 +187,7 @@ pub fn nice_range(series: &[Series], fallback: (f64, f64)) -> (f64, f64) {
     let span = (hi - lo).max(1e-9);
     let raw = span / 5.0;
     let mag = 10f64.powf(raw.log10().floor());
-    for m in [1.0, 2.0, 2.5, 5.0, 10.0, 20.0] {
+    for m in [1.0, 2.0, 2.5, 4.0, 5.0, 10.0, 20.0] {
         let step = m * mag;
         let start = (lo / step).floor() * step;
         if start + 5.0 * step >= hi {
@@ -198,7 +197,8 @@ pub fn nice_range(series: &[Series], fallback: (f64, f64)) -> (f64, f64) {
     (lo, hi)
 }
 
-/// Draws `series` into a PNG at `path`, y clamped to `[y_min, y_max]`.
+/// Draws `series` into a PNG at `path`, y clamped to `[y_min, y_max]`, the legend inside the
+/// plot (bottom right).
 pub fn line_chart(
     path: &Path,
     title: &str,
@@ -208,7 +208,36 @@ pub fn line_chart(
     y_min: f64,
     y_max: f64,
 ) -> Result<()> {
-    let mut cv = Canvas::new(W, H);
+    chart(path, title, x_label, y_label, series, (y_min, y_max), false)
+}
+
+/// As [`line_chart`], with the legend in a column right of the plot (for many series, whose
+/// legend would hide curves).
+pub fn line_chart_legend_right(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+    y_min: f64,
+    y_max: f64,
+) -> Result<()> {
+    chart(path, title, x_label, y_label, series, (y_min, y_max), true)
+}
+
+/// Width of the legend column of [`line_chart_legend_right`].
+const LEGEND_W: usize = 190;
+
+fn chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+    (y_min, y_max): (f64, f64),
+    legend_right: bool,
+) -> Result<()> {
+    let mut cv = Canvas::new(if legend_right { W + LEGEND_W } else { W }, H);
     let x_max = series
         .iter()
         .flat_map(|s| s.x.iter().copied())
@@ -274,8 +303,11 @@ pub fn line_chart(
     cv.text((W / 2) as i64 - 40, (H - 20) as i64, x_label, black, 2);
     cv.text(8, T as i64 - 16, y_label, black, 1);
     for (k, s) in series.iter().enumerate() {
-        let y = (H - B - 20 - 18 * k) as i64;
-        let x = (W - R - 190) as i64;
+        let (x, y) = if legend_right {
+            ((W - R + 16) as i64, (T + 18 * k) as i64)
+        } else {
+            ((W - R - 190) as i64, (H - B - 20 - 18 * k) as i64)
+        };
         cv.line(
             x as f64,
             y as f64 + 6.0,
@@ -454,19 +486,24 @@ mod tests {
         assert_eq!(&bytes[1..4], b"PNG");
         assert_eq!(fmt_tick(250000.0), "250K");
         assert_eq!(fmt_tick(1e6), "1M");
-        // Band -4.6..8.1 -> span 12.7, raw step 2.54 -> 2.5 does not reach 8.1 from -5 (7.5),
-        // 5 does: -5..20.
-        let s = |lo: f64, hi: f64| Series {
-            name: "X".into(),
-            color: PALETTE[0],
-            x: vec![0.0],
-            mean: vec![lo],
-            lo: vec![lo],
-            hi: vec![hi],
+        // -4.6..8.1 -> span 12.7, raw step 2.54 -> 2.5 does not reach 8.1 from -5 (7.5), 4 does
+        // from -8: -8..12.
+        assert_eq!(nice_range([-4.6, 8.1, f64::NAN], (0.0, 1.0)), (-8.0, 12.0));
+        assert_eq!(nice_range([0.1, 0.95], (0.0, 1.0)), (0.0, 1.0));
+        assert_eq!(nice_range([f64::NAN], (0.0, 1.0)), (0.0, 1.0));
+        let p = std::env::temp_dir().join(format!("gmah-plot-r-{}.png", std::process::id()));
+        let s = Series {
+            name: "A".into(),
+            color: PALETTE[1],
+            x: vec![0.0, 1.0],
+            mean: vec![0.5; 2],
+            lo: vec![0.5; 2],
+            hi: vec![0.5; 2],
         };
-        assert_eq!(nice_range(&[s(-4.6, 8.1)], (0.0, 1.0)), (-5.0, 20.0));
-        assert_eq!(nice_range(&[s(0.1, 0.95)], (0.0, 1.0)), (0.0, 1.0));
-        assert_eq!(nice_range(&[s(f64::NAN, f64::NAN)], (0.0, 1.0)), (0.0, 1.0));
+        line_chart_legend_right(&p, "T", "X", "Y", &[s], 0.0, 1.0).unwrap();
+        let dec = png::Decoder::new(std::fs::File::open(&p).unwrap());
+        assert_eq!(dec.read_info().unwrap().info().width as usize, W + LEGEND_W);
+        let _ = std::fs::remove_file(&p);
     }
 
     #[test]

@@ -166,11 +166,7 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
     let csv = std::fs::read_to_string(out.join("curves.csv")).unwrap();
     assert!(csv.starts_with("method,global_step,mean,ci95_lo,ci95_hi,n_seeds\n"));
     assert_eq!(csv.lines().count(), 1 + 6 * 100);
-    let last_mappo = csv
-        .lines()
-        .filter(|l| l.starts_with("mappo,"))
-        .last()
-        .unwrap();
+    let last_mappo = csv.lines().rfind(|l| l.starts_with("mappo,")).unwrap();
     assert!(
         last_mappo.starts_with("mappo,3000,") && last_mappo.ends_with(",2"),
         "{last_mappo}"

@@ -50,7 +50,9 @@ use crate::checkpoint::{write_atomic, write_json, Meta, RunDir, METRICS_FILE};
 use crate::core::rng::derive;
 use crate::error::TrainerError;
 use crate::marl::cli::{eval_run, TeamPolicy};
-use crate::plot::{heatmap, image_sheet, line_chart, nice_range, Series, Tile, PALETTE};
+use crate::plot::{
+    heatmap, image_sheet, line_chart_legend_right, nice_range, Series, Tile, PALETTE,
+};
 use crate::stats::{column, interp_curve, mean_ci, MeanCi};
 use crate::trash::deploy::{Pipeline, TeamEvaluator};
 use crate::trash::eval::{eval_random, eval_scripted, play, report, TeamEpisode, TrashReport};
@@ -245,74 +247,87 @@ fn seed_dir(out: &Path, seed: u64) -> PathBuf {
     out.join(format!("seed{seed}"))
 }
 
-/// Whether every stage of the GMAH pipeline at `dir` finished its budget.
-fn gmah_complete(cfg: &TrashExperimentConfig, dir: &Path) -> bool {
-    finished_at(&dir.join(LOW_DIR), cfg.low_steps)
-        && finished_at(&dir.join(HIGH_DIR), cfg.high_steps)
-        && finished_at(&dir.join(MIX_DIR), cfg.mix_steps)
+/// Steps still to train in the run folder `dir` for a budget of `budget`.
+fn remaining(dir: &Path, budget: u64) -> u64 {
+    let done = RunDir::open(dir)
+        .and_then(|d| d.meta())
+        .map_or(0, |m| m.global_step);
+    budget.saturating_sub(done)
 }
 
-/// The runs the selected methods need, longest first (so parallel jobs finish together), and
-/// those already complete.
+/// Rough single-thread training speeds (joint env steps/s) from the smoke run in
+/// `trainer/RESULTS.md` (2 jobs on 2 shared cores), only to start the longest runs first.
+const SPEED: [(&str, f64); 7] = [
+    ("low", 2300.0),
+    ("high", 15000.0),
+    ("mix", 1250.0),
+    ("qmix", 1670.0),
+    ("coma", 1670.0),
+    ("ippo", 3600.0),
+    ("mappo", 5000.0),
+];
+
+fn seconds(what: &str, steps: u64) -> f64 {
+    let v = SPEED.iter().find(|s| s.0 == what).map_or(1000.0, |s| s.1);
+    steps as f64 / v
+}
+
+/// The runs the selected methods need, the longest (estimated) first so parallel jobs end
+/// together, and the labels of those already complete.
 fn plan(cfg: &TrashExperimentConfig, out: &Path) -> (Vec<Job>, Vec<String>) {
     let gmah_cfg = out.join("gmah_config.json");
-    let (mut jobs, mut done) = (Vec::new(), Vec::new());
-    let mut push = |label: String, dir: PathBuf, complete: bool, args: Vec<OsString>| {
-        if complete {
-            done.push(label);
-        } else {
-            jobs.push(Job { label, dir, args });
-        }
-    };
+    let mut jobs: Vec<(f64, Job)> = Vec::new();
+    let mut done = Vec::new();
     for seed in 1..=cfg.seeds {
+        let sd = seed_dir(out, seed);
+        let mut runs: Vec<(String, PathBuf, f64, Vec<OsString>)> = Vec::new();
         if cfg.has_gmah() {
-            let dir = seed_dir(out, seed).join(GMAH_DIR);
-            let args: Vec<OsString> = vec![
-                "trash".into(),
-                "all".into(),
-                "--config".into(),
-                gmah_cfg.clone().into(),
-                "--seed".into(),
-                seed.to_string().into(),
-                "--quiet".into(),
-                "--out".into(),
-                dir.clone().into(),
-            ];
-            push(
-                format!("seed {seed} gmah"),
-                dir.clone(),
-                gmah_complete(cfg, &dir),
-                args,
-            );
+            let dir = sd.join(GMAH_DIR);
+            let est = [
+                (LOW_DIR, "low", cfg.low_steps),
+                (HIGH_DIR, "high", cfg.high_steps),
+                (MIX_DIR, "mix", cfg.mix_steps),
+            ]
+            .iter()
+            .map(|&(sub, speed, budget)| seconds(speed, remaining(&dir.join(sub), budget)))
+            .sum::<f64>();
+            let args = ["trash", "all", "--config"]
+                .map(OsString::from)
+                .into_iter()
+                .chain([gmah_cfg.clone().into()])
+                .collect();
+            runs.push(("gmah".into(), dir, est, args));
+        }
+        for algo in BASELINES.into_iter().filter(|a| cfg.has(a)) {
+            let dir = sd.join(algo);
+            let est = seconds(algo, remaining(&dir, cfg.steps));
+            let args = ["trash", algo, "--steps", &cfg.steps.to_string()]
+                .map(OsString::from)
+                .into();
+            runs.push((algo.into(), dir, est, args));
+        }
+        for (name, dir, est, mut args) in runs {
+            let label = format!("seed {seed} {name}");
+            let complete = if name == "gmah" {
+                finished_at(&dir.join(LOW_DIR), cfg.low_steps)
+                    && finished_at(&dir.join(HIGH_DIR), cfg.high_steps)
+                    && finished_at(&dir.join(MIX_DIR), cfg.mix_steps)
+            } else {
+                finished_at(&dir, cfg.steps)
+            };
+            if complete {
+                done.push(label);
+                continue;
+            }
+            let seed_arg = seed.to_string();
+            args.extend(["--seed", &seed_arg, "--quiet", "--out"].map(OsString::from));
+            args.push(dir.clone().into());
+            jobs.push((est, Job { label, dir, args }));
         }
     }
-    // Slowest per step first (measured in the smoke run of RESULTS.md).
-    for algo in ["coma", "ippo", "mappo", "qmix"] {
-        if !cfg.has(algo) {
-            continue;
-        }
-        for seed in 1..=cfg.seeds {
-            let dir = seed_dir(out, seed).join(algo);
-            let args: Vec<OsString> = vec![
-                "trash".into(),
-                algo.into(),
-                "--steps".into(),
-                cfg.steps.to_string().into(),
-                "--seed".into(),
-                seed.to_string().into(),
-                "--quiet".into(),
-                "--out".into(),
-                dir.clone().into(),
-            ];
-            push(
-                format!("seed {seed} {algo}"),
-                dir.clone(),
-                finished_at(&dir, cfg.steps),
-                args,
-            );
-        }
-    }
-    (jobs, done)
+    // Stable: equal estimates keep seed order.
+    jobs.sort_by(|a, b| b.0.total_cmp(&a.0));
+    (jobs.into_iter().map(|j| j.1).collect(), done)
 }
 
 fn spawn(exe: &Path, job: &Job) -> anyhow::Result<Child> {
@@ -961,8 +976,18 @@ pub fn run(
         });
     }
     write_atomic(&out.join("curves.csv"), csv.as_bytes())?;
-    let (lo, hi) = nice_range(&series, (-5.0, 10.0));
-    line_chart(
+    // The y range follows the mean curves (and reference lines) with some room: with few seeds
+    // the t-interval bands are wide and would flatten the curves; they are clipped instead.
+    let (m_lo, m_hi) = series
+        .iter()
+        .flat_map(|s| s.mean.iter().copied())
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
+    let pad = 0.1 * (m_hi - m_lo);
+    let (lo, hi) = nice_range([m_lo - pad, m_hi + pad], (-5.0, 10.0));
+    line_chart_legend_right(
         &out.join("curves.png"),
         &format!(
             "TRASH-GRID T={} ({} SEEDS, TEAM RETURN)",
