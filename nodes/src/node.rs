@@ -334,11 +334,15 @@ impl RosNode {
 }
 
 /// Publishes, logging (not failing) when the send window stays full. With recording on
-/// (`GMAH_RECORD_DIR`, see [`crate::tap`]) the sample also goes to this node's part file.
+/// (`GMAH_RECORD_DIR`, see [`crate::tap`]) a copy of the sample goes to this node's recording
+/// thread once it is on the wire.
 pub fn publish<M: RosMessage>(publisher: &Publisher<M>, topic: &str, msg: M) {
-    crate::tap::tap(topic, &msg);
+    let recorded = crate::tap::is_on().then(|| msg.clone());
     if let Err(e) = publisher.publish(msg) {
         log::warn!("publishing on {topic} failed: {e:?}");
+    }
+    if let Some(msg) = recorded {
+        crate::tap::tap(topic, msg);
     }
 }
 
