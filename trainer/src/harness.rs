@@ -39,7 +39,8 @@ pub struct RunSummary {
 }
 
 /// Opens `out` as a run folder. A folder with a checkpoint is resumed: its `config.json` must
-/// equal `cfg` except `total_frames` (which may be raised to train longer). Returns the folder,
+/// equal `cfg` except `total_frames` / `total_steps` (which may be raised to train longer), or
+/// the error names the first differing field. Returns the folder,
 /// the checkpoint's meta if resuming, and the CSV log positioned after that checkpoint.
 pub fn open_run<C: Serialize + DeserializeOwned>(
     out: &Path,
@@ -75,9 +76,11 @@ pub fn open_run<C: Serialize + DeserializeOwned>(
                 source: e,
             })?;
         let mut have = saved.clone();
+        // The frame budget may be raised to train longer (`total_steps`: the MARL baselines).
         for v in [&mut want, &mut have] {
             if let Some(o) = v.as_object_mut() {
                 o.remove("total_frames");
+                o.remove("total_steps");
                 for (_, inner) in o.iter_mut() {
                     if let Some(io) = inner.as_object_mut() {
                         io.remove("total_frames");
@@ -85,12 +88,18 @@ pub fn open_run<C: Serialize + DeserializeOwned>(
                 }
             }
         }
-        if want != have {
+        if let Some(field) = first_difference(&want, &have, "") {
             return Err(TrainerError::BadRun {
                 path: cfg_path,
-                msg: "the run folder was started with a different configuration; use a new \
-                      --out folder (or the same settings) to resume"
-                    .into(),
+                msg: format!(
+                    "the run folder was started with a different configuration (field \
+                     `{field}`: stored {}, now {}); use a new --out folder (or the same \
+                     settings) to resume",
+                    have.pointer(&pointer(&field))
+                        .unwrap_or(&serde_json::Value::Null),
+                    want.pointer(&pointer(&field))
+                        .unwrap_or(&serde_json::Value::Null),
+                ),
             });
         }
         Some(meta)
@@ -104,4 +113,38 @@ pub fn open_run<C: Serialize + DeserializeOwned>(
     )?;
     let progress = Progress::new(total, label, quiet);
     Ok((run, meta, log, progress))
+}
+
+/// The dotted path (`env.max_steps`) of the first field where two JSON configs differ.
+fn first_difference(a: &serde_json::Value, b: &serde_json::Value, at: &str) -> Option<String> {
+    let join = |k: &str| {
+        if at.is_empty() {
+            k.to_string()
+        } else {
+            format!("{at}.{k}")
+        }
+    };
+    match (a.as_object(), b.as_object()) {
+        (Some(x), Some(y)) => {
+            let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            keys.into_iter().find_map(|k| match (x.get(k), y.get(k)) {
+                (Some(u), Some(v)) => first_difference(u, v, &join(k)),
+                _ => Some(join(k)),
+            })
+        }
+        _ => (a != b).then(|| {
+            if at.is_empty() {
+                "<root>".into()
+            } else {
+                at.into()
+            }
+        }),
+    }
+}
+
+/// The JSON pointer (`/env/max_steps`) of a dotted field path.
+fn pointer(field: &str) -> String {
+    field.split('.').map(|k| format!("/{k}")).collect()
 }

@@ -1,5 +1,6 @@
-//! The MARL baselines' command-line paths: bad configs and reused folders are refused with a
-//! clear message, and a tiny run of every algorithm is evaluable with the Trash-Grid keys.
+//! The MARL baselines' command-line paths: bad configs and reused folders of another run are
+//! refused with a clear message, and a tiny run of every algorithm is evaluable with the
+//! Trash-Grid keys.
 
 use gmah_trainer::marl::cli::{eval_run, is_marl_run, train, MarlAlgo};
 
@@ -60,13 +61,25 @@ fn bad_configs_and_reused_folders_are_refused() {
     );
     assert!(e.contains("JSON object"), "{e}");
 
+    // A finished folder given again returns its summary (resuming: see tests/marl_resume.rs);
+    // another algorithm or seed in it is refused.
     let run = d.join("once");
-    train(MarlAlgo::Mappo, None, Some(10), None, true, &run).unwrap();
+    let first = train(MarlAlgo::Mappo, None, Some(10), None, true, &run).unwrap();
+    let again = train(MarlAlgo::Mappo, None, Some(10), None, true, &run).unwrap();
+    assert_eq!(
+        (again.env_steps, again.updates),
+        (first.env_steps, first.updates)
+    );
     let e = format!(
         "{:#}",
-        train(MarlAlgo::Mappo, None, Some(10), None, true, &run).unwrap_err()
+        train(MarlAlgo::Coma, None, Some(10), None, true, &run).unwrap_err()
     );
-    assert!(e.contains("already holds a run"), "{e}");
+    assert!(e.contains("mappo") && e.contains("coma"), "{e}");
+    let e = format!(
+        "{:#}",
+        train(MarlAlgo::Mappo, None, Some(10), Some(2), true, &run).unwrap_err()
+    );
+    assert!(e.contains("`seed`"), "{e}");
     let _ = std::fs::remove_dir_all(&d);
 }
 

@@ -4,6 +4,8 @@
 //!
 //! A `--config` file holds some of the algorithm's config fields (JSON); the rest keep the
 //! algorithm's defaults (IPPO's defaults are MAPPO's with a local critic and individual rewards).
+//! An `--out` folder holding a checkpoint of the same config is resumed, a finished one returns
+//! its summary (see [`crate::marl`]).
 
 use std::path::Path;
 

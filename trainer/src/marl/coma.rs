@@ -38,9 +38,10 @@ use crate::core::nn::Mlp;
 use crate::core::optim::{hard_update, named_vars, Adam, AdamParams};
 use crate::core::rng::rng_for;
 use crate::error::{Result, TrainerError};
+use crate::harness::RunOpts;
 use crate::marl::{
-    mask_tensor, write_actor_row, write_state_row, Actor, Dims, MarlRun, MarlSummary, TeamEnvs,
-    UpdateStats,
+    episode_counters, mask_tensor, write_actor_row, write_state_row, Actor, Dims, MarlRun,
+    MarlSummary, Opened, Parts, TeamEnvs, UpdateStats,
 };
 
 /// COMA hyper-parameters. Defaults follow EPyMARL's `coma.yaml` / `default.yaml` where noted.
@@ -166,13 +167,27 @@ impl ComaCritic {
     }
 }
 
-/// Trains COMA.
+/// Trains COMA into `out` (resuming it if it holds a checkpoint; see [`crate::marl`]).
 pub fn train(cfg: &ComaConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
+    let opts = RunOpts {
+        quiet,
+        ..RunOpts::default()
+    };
+    train_opts(cfg, out, &opts)
+}
+
+/// [`train`] with the run options (`stop_after_updates` for tests, progress label).
+pub fn train_opts(cfg: &ComaConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary> {
     if cfg.n_envs == 0 || cfg.critic_steps == 0 {
         return Err(TrainerError::Config(
             "n_envs and critic_steps must be positive".into(),
         ));
     }
+    let mut run = match MarlRun::open(out, cfg, "coma", cfg.seed, &cfg.env, cfg.total_steps, opts)?
+    {
+        Opened::Done(summary) => return Ok(summary),
+        Opened::Train(run) => *run,
+    };
     let mut rng = rng_for(cfg.seed, 0);
     let mut envs = TeamEnvs::new(&cfg.env, cfg.n_envs, cfg.seed, false)?;
     let d = envs.dims;
@@ -191,17 +206,42 @@ pub fn train(cfg: &ComaConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
     };
     let mut actor_opt = Adam::new(&actor_vm, params)?;
     let mut critic_opt = Adam::new(&critic_vm, params)?;
-    let mut run = MarlRun::start(out, cfg, "coma", cfg.seed, &cfg.env, cfg.total_steps, quiet)?;
     let (aw, cw) = (d.actor_in(), critic_in(d));
     let t_max = cfg.env.max_steps as usize;
     let mut episodes_done = 0u64;
     let mut last_target_update = 0u64;
+    if let Some((r, extra)) = run.restore(
+        &[&actor_vm, &critic_vm],
+        &[&target_vm],
+        &mut [&mut actor_opt, &mut critic_opt],
+        &mut envs,
+    )? {
+        rng = r;
+        (episodes_done, last_target_update) = episode_counters(&run, &extra)?;
+    }
+    // What a checkpoint holds (a macro: the borrows must end before the next batch).
+    macro_rules! parts {
+        () => {
+            Parts {
+                nets: &[&actor_vm, &critic_vm],
+                targets: &[&target_vm],
+                optims: &[&actor_opt, &critic_opt],
+                rng: &rng,
+                envs: &envs,
+                extra: serde_json::json!({
+                    "episodes_done": episodes_done,
+                    "last_target_update": last_target_update,
+                }),
+                blob: None,
+            }
+        };
+    }
     let mut rows = Vec::new();
     let mut actions = vec![0 as Action; n_envs * n];
     let mut logps = vec![0.0f32; n_envs * n];
     let dev = Device::Cpu;
 
-    while run.env_steps < cfg.total_steps {
+    while run.env_steps < cfg.total_steps && !run.stop_requested() {
         // ---- collect one episode per env; samples are (t, env, agent) of live steps ----
         let mut s_actor: Vec<f32> = Vec::new();
         let mut s_critic: Vec<f32> = Vec::new();
@@ -345,11 +385,11 @@ pub fn train(cfg: &ComaConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
         envs.reset_all();
         run.updates += 1;
         run.log(&stats)?;
-        if cfg.save_every > 0 && run.updates % cfg.save_every == 0 {
-            run.checkpoint(&[&actor_vm, &critic_vm], actor_opt.step_t, &rng, false)?;
+        if run.due(cfg.save_every) {
+            run.checkpoint(&parts!(), false)?;
         }
     }
-    run.finish(&[&actor_vm, &critic_vm], actor_opt.step_t, &rng)
+    run.finish(&parts!())
 }
 
 #[cfg(test)]

@@ -9,6 +9,7 @@
 use std::path::Path;
 
 use crate::error::Result;
+use crate::harness::RunOpts;
 use crate::marl::mappo::{self, CriticInput, MappoConfig, RewardMode};
 use crate::marl::MarlSummary;
 
@@ -21,12 +22,22 @@ pub fn default_config() -> MappoConfig {
     }
 }
 
-/// Trains IPPO. `cfg.critic` must be [`CriticInput::Local`].
+/// Trains IPPO (resuming `out` if it holds a checkpoint). `cfg.critic` must be
+/// [`CriticInput::Local`].
 pub fn train(cfg: &MappoConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
+    let opts = RunOpts {
+        quiet,
+        ..RunOpts::default()
+    };
+    train_opts(cfg, out, &opts)
+}
+
+/// [`train`] with the run options (`stop_after_updates` for tests, progress label).
+pub fn train_opts(cfg: &MappoConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary> {
     if cfg.critic != CriticInput::Local {
         return Err(crate::error::TrainerError::Config(
             "IPPO needs critic = \"local\" (a global critic is MAPPO)".into(),
         ));
     }
-    mappo::train_with(cfg, "ippo", out, quiet)
+    mappo::run_with(cfg, "ippo", out, opts)
 }

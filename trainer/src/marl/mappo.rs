@@ -40,9 +40,10 @@ use crate::core::normalize::RunningMeanStd;
 use crate::core::optim::{linear_lr, Adam, AdamParams};
 use crate::core::rng::rng_for;
 use crate::error::{Result, TrainerError};
+use crate::harness::RunOpts;
 use crate::marl::{
-    mask_tensor, write_actor_row, write_state_row, Actor, MarlRun, MarlSummary, TeamEnvs,
-    UpdateStats,
+    mask_tensor, write_actor_row, write_state_row, Actor, MarlRun, MarlSummary, Opened, Parts,
+    TeamEnvs, UpdateStats,
 };
 
 /// What the critic sees.
@@ -211,9 +212,14 @@ fn validate(cfg: &MappoConfig) -> Result<()> {
     Ok(())
 }
 
-/// Trains MAPPO.
+/// Trains MAPPO into `out` (resuming it if it holds a checkpoint; see [`crate::marl`]).
 pub fn train(cfg: &MappoConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
     train_with(cfg, "mappo", out, quiet)
+}
+
+/// [`train`] with the run options (`stop_after_updates` for tests, progress label).
+pub fn train_opts(cfg: &MappoConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary> {
+    run_with(cfg, "mappo", out, opts)
 }
 
 /// The PPO loop for MAPPO and IPPO (`algorithm` names the run; the critic comes from the config).
@@ -223,7 +229,33 @@ pub fn train_with(
     out: &Path,
     quiet: bool,
 ) -> Result<MarlSummary> {
+    let opts = RunOpts {
+        quiet,
+        ..RunOpts::default()
+    };
+    run_with(cfg, algorithm, out, &opts)
+}
+
+/// [`train_with`] with the run options.
+pub fn run_with(
+    cfg: &MappoConfig,
+    algorithm: &str,
+    out: &Path,
+    opts: &RunOpts,
+) -> Result<MarlSummary> {
     validate(cfg)?;
+    let mut run = match MarlRun::open(
+        out,
+        cfg,
+        algorithm,
+        cfg.seed,
+        &cfg.env,
+        cfg.total_steps,
+        opts,
+    )? {
+        Opened::Done(summary) => return Ok(summary),
+        Opened::Train(run) => *run,
+    };
     let mut rng = rng_for(cfg.seed, 0);
     let mut envs = TeamEnvs::new(&cfg.env, cfg.n_envs, cfg.seed, true)?;
     let dims = envs.dims;
@@ -239,15 +271,20 @@ pub fn train_with(
     let mut actor_opt = Adam::new(&actor_vm, params)?;
     let mut critic_opt = Adam::new(&critic_vm, params)?;
     let mut ret_norm = RunningMeanStd::new(1);
-    let mut run = MarlRun::start(
-        out,
-        cfg,
-        algorithm,
-        cfg.seed,
-        &cfg.env,
-        cfg.total_steps,
-        quiet,
-    )?;
+    if let Some((r, extra)) = run.restore(
+        &[&actor_vm, &critic_vm],
+        &[],
+        &mut [&mut actor_opt, &mut critic_opt],
+        &mut envs,
+    )? {
+        rng = r;
+        ret_norm = serde_json::from_value(extra["ret_norm"].clone()).map_err(|e| {
+            TrainerError::BadRun {
+                path: run.dir.file(crate::checkpoint::META_FILE),
+                msg: format!("extra.algo.ret_norm: {e}"),
+            }
+        })?;
+    }
 
     // Value units: one per env (global critic) or one per (env, agent) (local critic).
     let per_env = match cfg.critic {
@@ -304,7 +341,22 @@ pub fn train_with(
         }
     };
 
-    for update in 0..n_updates {
+    // What a checkpoint holds (a macro: the borrows must end before the next rollout).
+    macro_rules! parts {
+        () => {
+            Parts {
+                nets: &[&actor_vm, &critic_vm],
+                targets: &[],
+                optims: &[&actor_opt, &critic_opt],
+                rng: &rng,
+                envs: &envs,
+                extra: serde_json::json!({ "ret_norm": ret_norm }),
+                blob: None,
+            }
+        };
+    }
+    while run.updates < n_updates && !run.stop_requested() {
+        let update = run.updates;
         let lr = linear_lr(cfg.lr, update, n_updates, cfg.anneal_lr);
         // ---- rollout ----
         for t in 0..cfg.n_steps {
@@ -512,11 +564,11 @@ pub fn train_with(
         }
         run.updates += 1;
         run.log(&stats)?;
-        if cfg.save_every > 0 && run.updates % cfg.save_every == 0 {
-            run.checkpoint(&[&actor_vm, &critic_vm], actor_opt.step_t, &rng, false)?;
+        if run.due(cfg.save_every) {
+            run.checkpoint(&parts!(), false)?;
         }
     }
-    run.finish(&[&actor_vm, &critic_vm], actor_opt.step_t, &rng)
+    run.finish(&parts!())
 }
 
 #[cfg(test)]

@@ -10,15 +10,57 @@
 //! This file holds what the four share: the Trash-Grid batch stepper [`TeamEnvs`] (raw
 //! observations, global state, action masks, per-episode team statistics with the keys of
 //! [`crate::trash::eval`]), the input scaling, the shared actor and its evaluation policy, and the
-//! run-folder plumbing (config, `metrics.csv` with CleanRL names, `team.csv`, checkpoints).
+//! run-folder plumbing [`MarlRun`] (config, `metrics.csv` with CleanRL names, `team.csv`,
+//! checkpoints and resuming, below).
 //!
 //! Input scaling is fixed, not learned: observations are small integers (|x| <= 9) and the state
 //! holds cell codes 0..=4 and loads/directions 0..=3, so `obs / 9` and `state / 4` keep every input
 //! in [-1, 1] with nothing to checkpoint. Frame counting follows [`crate::trash`]: one step is one
 //! joint environment step (N agent samples).
 //!
-//! Resuming a killed MARL run is not implemented: a folder that already holds a checkpoint is
-//! refused. Checkpoints are still written atomically (for `gmah-train eval` on a partial run).
+//! ## Checkpoints and resuming
+//!
+//! Training into a folder that holds a checkpoint resumes it ([`MarlRun::open`], through the
+//! shared [`crate::harness::open_run`]): the stored `config.json` must equal the new config
+//! except `total_steps` (which may be raised to train longer), or the error names the first
+//! differing field (`env.max_steps: stored 16, now 20`); another algorithm's folder is refused.
+//! A finished folder (`meta.json` `finished` and its step count at the budget) returns its
+//! summary without building or training anything, so `gmah-train experiment` can skip it.
+//!
+//! A resumed run continues bit-identically to an uninterrupted one (same tensors, `metrics.csv`
+//! learning columns, `team.csv`, RNG and env positions; `tests/marl_resume.rs`), because the
+//! checkpoint holds everything the next update reads:
+//!
+//! | state | where |
+//! |---|---|
+//! | online networks | `model.safetensors` under their names (`actor.*`, `critic.*`, `agent.*`, `mixer.*`) |
+//! | target networks (COMA critic, QMIX agent + mixer) | `model.safetensors` as `target.<name>` |
+//! | Adam moments / step counts (each optimiser) | `optimizer.safetensors` / `meta.json` `extra.optimizer_steps` |
+//! | training RNG (sampling, shuffles, epsilon draws, replay batches) | `meta.json` `rng` |
+//! | env batch: each env's episode index and the joint actions of its current episode (replayed on resume: the env is deterministic given its seed) | `meta.json` `pool` |
+//! | env steps, updates, wall time | `meta.json` `global_step`, `update`, `wall_time_s` |
+//! | episode-statistics window (last 100 episodes) | `meta.json` `extra.team_window` |
+//! | MAPPO/IPPO return normaliser | `meta.json` `extra.algo.ret_norm` |
+//! | COMA/QMIX target-update schedule | `meta.json` `extra.algo.{episodes_done, last_target_update}` |
+//! | QMIX epsilon schedule | a function of `global_step` (nothing else to store) |
+//! | QMIX episode replay buffer (ring position included) | `replay.bin`, see below |
+//!
+//! `replay.bin` stores the buffer as it is held in memory: observations and states as i8
+//! (their values are the env's small integers), action masks 8 per byte, actions as u8, team
+//! rewards as f32, so it is exact. A T = 128 episode takes 37,332 bytes (22,446 observations,
+//! 13,674 states), so at the default `buffer_episodes` 1000 a QMIX checkpoint is ~37.3 MB of
+//! replay plus 0.47 MB model (online + target) and 0.47 MB optimiser. The others are small:
+//! MAPPO 79 KB model + 159 KB optimiser, IPPO 68 KB + 136 KB, COMA 364 KB (actor, critic,
+//! target critic) + 399 KB, plus a `meta.json` of 3-60 KB (the episode window and, for the
+//! PPO baselines, up to one episode of actions per env: 48 KB measured mid-episode). Measured
+//! with `gmah-train trash <algo> --steps 1024` at default settings.
+//!
+//! Every file is written atomically, `meta.json` last; the tensor files and `replay.bin` carry
+//! the checkpoint's step, so a run killed while saving is detected, not resumed from mixed
+//! states. Checkpoints are written every `save_every` updates and at the end (also when
+//! `RunOpts::stop_after_updates` stops a test run early); a killed run resumes from the last
+//! one and redoes the updates after it (identically). Not restored, by design: the progress bar
+//! and the `perf/steps_per_s` column (wall-clock).
 
 pub mod cli;
 pub mod coma;
@@ -26,9 +68,9 @@ pub mod ippo;
 pub mod mappo;
 pub mod qmix;
 
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use candle_core::{DType, Device, Module, Tensor};
@@ -38,12 +80,17 @@ use gmah_env::{Action, ParallelEnv, Status};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{write_json, Meta, RunDir, CONFIG_FILE, METRICS_FILE, MODEL_FILE};
+use crate::checkpoint::{
+    load_into_varmap, varmap_tensors, write_atomic, Meta, RunDir, META_FILE, MODEL_FILE, OPTIM_FILE,
+};
 use crate::core::dist::{argmax_row, sample_row};
 use crate::core::nn::Mlp;
+use crate::core::optim::Adam;
 use crate::core::rng::{derive, RngState};
 use crate::error::{Result, TrainerError};
+use crate::harness::{open_run, RunOpts};
 use crate::logger::{CsvLog, Progress, Row};
+use crate::pool::PoolState;
 use crate::trash::eval::{report, TeamEpisode, TrashReport};
 
 /// Scale of the raw observation values (|x| <= 9 on the default grid).
@@ -141,6 +188,9 @@ pub struct TeamEnvs {
     pub final_avail: Vec<bool>,
     tracks: Vec<TeamEpisode>,
     infos: Vec<TrashInfo>,
+    /// Joint actions of each env's current episode (`[step][agent]`), replayed by
+    /// [`TeamEnvs::restore`] to put a resumed run's envs back mid-episode.
+    record: Vec<Vec<Action>>,
     /// Episodes finished by the last step.
     pub finished: Vec<TeamEpisode>,
 }
@@ -172,6 +222,7 @@ impl TeamEnvs {
             final_avail: vec![false; n * a * dims.n_actions],
             tracks: vec![TeamEpisode::default(); n],
             infos: vec![TrashInfo::default(); a],
+            record: vec![Vec::new(); n],
             finished: Vec::new(),
         };
         for i in 0..n {
@@ -213,8 +264,78 @@ impl TeamEnvs {
             self.envs[i].reset_in_place(derive(self.seed, &[i as u64, self.episode[i]]));
             self.tracks[i] = TeamEpisode::default();
             self.status[i] = Status::default();
+            self.record[i].clear();
             self.write_views(i);
         }
+    }
+
+    /// Where every env is: its episode index and the joint actions taken in it so far.
+    pub fn state(&self) -> PoolState {
+        PoolState {
+            envs: self
+                .episode
+                .iter()
+                .copied()
+                .zip(self.record.clone())
+                .collect(),
+        }
+    }
+
+    /// Puts every env back where [`TeamEnvs::state`] found it: resets it to the saved episode's
+    /// seed and replays the saved actions (the env is deterministic given its seed), which also
+    /// rebuilds the episode's running team statistics.
+    pub fn restore(&mut self, saved: &PoolState) -> Result<()> {
+        if saved.envs.len() != self.envs.len() {
+            return Err(TrainerError::Config(format!(
+                "saved env batch has {} envs, this run has {}",
+                saved.envs.len(),
+                self.envs.len()
+            )));
+        }
+        let a = self.dims.n_agents;
+        for (i, (episode, actions)) in saved.envs.iter().enumerate() {
+            self.episode[i] = *episode;
+            self.envs[i].reset_in_place(derive(self.seed, &[i as u64, *episode]));
+            self.tracks[i] = TeamEpisode::default();
+            self.status[i] = Status::default();
+            self.record[i].clear();
+            self.write_views(i);
+            let steps = actions.len() / a;
+            for (k, joint) in actions.chunks(a).enumerate() {
+                // A waiting env (no auto-reset) may have ended on its last recorded step.
+                if !self.envs[i].is_running()
+                    || (self.step_env(i, joint)?.done() && (self.auto_reset || k + 1 < steps))
+                {
+                    return Err(TrainerError::Config(format!(
+                        "saved env batch: env {i}'s replay ends its episode early"
+                    )));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Steps env `i` with its joint action: rewards, status, running statistics, action record
+    /// and the views of the reached state.
+    fn step_env(&mut self, i: usize, joint: &[Action]) -> Result<Status> {
+        let a = self.dims.n_agents;
+        let st = self.envs[i].step_in_place(
+            joint,
+            &mut self.rewards[i * a..(i + 1) * a],
+            &mut self.infos,
+        )?;
+        self.status[i] = st;
+        self.record[i].extend_from_slice(joint);
+        let tr = &mut self.tracks[i];
+        tr.length += 1;
+        tr.team_return += self.rewards[i * a..(i + 1) * a].iter().sum::<f32>() as f64;
+        for inf in &self.infos {
+            tr.delivered += u32::from(inf.delivered);
+            tr.collisions += u32::from(inf.collided);
+        }
+        tr.cleared = st.terminated;
+        self.write_views(i);
+        Ok(st)
     }
 
     /// Whether every env's episode has ended.
@@ -243,21 +364,7 @@ impl TeamEnvs {
                 continue;
             }
             self.stepped[i] = true;
-            let st = self.envs[i].step_in_place(
-                &actions[i * a..(i + 1) * a],
-                &mut self.rewards[i * a..(i + 1) * a],
-                &mut self.infos,
-            )?;
-            self.status[i] = st;
-            let tr = &mut self.tracks[i];
-            tr.length += 1;
-            tr.team_return += self.rewards[i * a..(i + 1) * a].iter().sum::<f32>() as f64;
-            for inf in &self.infos {
-                tr.delivered += u32::from(inf.delivered);
-                tr.collisions += u32::from(inf.collided);
-            }
-            tr.cleared = st.terminated;
-            self.write_views(i);
+            let st = self.step_env(i, &actions[i * a..(i + 1) * a])?;
             let (s, o, m) = (
                 i * d.state_dim..(i + 1) * d.state_dim,
                 i * a * d.obs_dim..(i + 1) * a * d.obs_dim,
@@ -272,6 +379,7 @@ impl TeamEnvs {
                     self.episode[i] += 1;
                     self.envs[i].reset_in_place(derive(self.seed, &[i as u64, self.episode[i]]));
                     self.tracks[i] = TeamEpisode::default();
+                    self.record[i].clear();
                     self.write_views(i);
                 }
             }
@@ -422,7 +530,7 @@ pub struct UpdateStats {
     pub epsilon: f64,
 }
 
-/// What a finished MARL run reports.
+/// What a finished (or stopped) MARL run reports.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MarlSummary {
     pub algorithm: String,
@@ -432,6 +540,39 @@ pub struct MarlSummary {
     pub steps_per_s: f64,
     /// Means over the last training window of episodes.
     pub final_window: TrashReport,
+    /// Whether the run reached its step budget (false after `RunOpts::stop_after_updates`).
+    #[serde(default)]
+    pub finished: bool,
+}
+
+/// Name of QMIX's replay-buffer file in a run folder (see [`qmix`]).
+pub const REPLAY_FILE: &str = "replay.bin";
+/// First bytes of a [`MarlRun::write_blob`] file (then the checkpoint's `global_step`, u64 LE).
+const BLOB_MAGIC: &[u8; 8] = b"GMAHBLB1";
+/// Prefix of the target networks' tensors in `model.safetensors`.
+const TARGET_PREFIX: &str = "target.";
+
+/// An algorithm's training state, borrowed for a checkpoint (and, mutably, for a resume).
+pub struct Parts<'a> {
+    /// Online networks, saved under their own names (`actor.*`, `critic.*`, `agent.*`, ...).
+    pub nets: &'a [&'a VarMap],
+    /// Target networks, saved as `target.<name>` in the same file.
+    pub targets: &'a [&'a VarMap],
+    pub optims: &'a [&'a Adam],
+    pub rng: &'a ChaCha8Rng,
+    pub envs: &'a TeamEnvs,
+    /// Algorithm-specific counters and normalisers (`meta.json` `extra.algo`).
+    pub extra: serde_json::Value,
+    /// Algorithm-specific binary state and the file it goes to (QMIX's replay buffer).
+    pub blob: Option<(&'a str, Vec<u8>)>,
+}
+
+/// What [`MarlRun::open`] found in the output folder.
+pub enum Opened {
+    /// A finished run: its summary, nothing retrained.
+    Done(MarlSummary),
+    /// A fresh run, or a checkpoint to continue (call [`MarlRun::restore`]).
+    Train(Box<MarlRun>),
 }
 
 /// A run folder being written: config, logs, progress bar, checkpoints.
@@ -439,63 +580,222 @@ pub struct MarlRun {
     pub dir: RunDir,
     algorithm: String,
     seed: u64,
+    total: u64,
     env_config: TrashGridConfig,
     log: CsvLog,
     team: std::fs::File,
     progress: Progress,
     pub window: TeamWindow,
     start: Instant,
+    wall_before: f64,
+    stop_after_updates: Option<u64>,
+    resumed: Option<Meta>,
     pub env_steps: u64,
     pub updates: u64,
 }
 
 impl MarlRun {
-    /// Creates `out` as a fresh run folder and writes `config.json` (the whole resolved config).
-    pub fn start<C: Serialize>(
+    /// Opens `out` as a run folder through [`crate::harness::open_run`] (which refuses a folder
+    /// of another algorithm or a different config, naming the differing field; `total_steps`
+    /// may be raised). A finished run's summary comes back as [`Opened::Done`]; a checkpoint
+    /// to continue sets the counters, the episode window and the log files back to it.
+    pub fn open<C: Serialize + serde::de::DeserializeOwned>(
         out: &Path,
         cfg: &C,
         algorithm: &str,
         seed: u64,
         env_config: &TrashGridConfig,
         total: u64,
-        quiet: bool,
-    ) -> Result<Self> {
-        let dir = RunDir::create(out)?;
-        if dir.has_checkpoint() {
-            return Err(TrainerError::BadRun {
-                path: out.to_path_buf(),
-                msg: "already holds a run; resuming the MARL baselines is not implemented, use a \
-                      new --out folder"
-                    .into(),
-            });
+        opts: &RunOpts,
+    ) -> Result<Opened> {
+        let label = if opts.label.is_empty() {
+            algorithm
+        } else {
+            &opts.label
+        };
+        let (dir, meta, log, progress) = open_run(out, cfg, algorithm, opts.quiet, total, label)?;
+        let mut window = TeamWindow::new(100);
+        if let Some(m) = &meta {
+            let eps: Vec<TeamEpisode> = serde_json::from_value(m.extra["team_window"].clone())
+                .map_err(|e| TrainerError::BadRun {
+                    path: dir.file(META_FILE),
+                    msg: format!("extra.team_window: {e}"),
+                })?;
+            window.extend(&eps);
+            if m.finished && m.global_step >= total {
+                progress.finish();
+                return Ok(Opened::Done(MarlSummary {
+                    algorithm: algorithm.into(),
+                    env_steps: m.global_step,
+                    updates: m.update,
+                    wall_time_s: m.wall_time_s,
+                    steps_per_s: m.global_step as f64 / m.wall_time_s.max(1e-9),
+                    final_window: window.report(algorithm),
+                    finished: true,
+                }));
+            }
         }
-        write_json(&dir.file(CONFIG_FILE), cfg)?;
-        let log = CsvLog::open(&dir.file(METRICS_FILE), None)?;
-        let team_path: PathBuf = dir.file(TEAM_FILE);
-        let mut team =
-            std::fs::File::create(&team_path).map_err(|e| TrainerError::io(&team_path, e))?;
-        writeln!(
-            team,
-            "global_step,team_return,trash_delivered,full_clear_rate,collisions,episode_length,epsilon"
-        )
-        .map_err(|e| TrainerError::io(&team_path, e))?;
-        Ok(MarlRun {
+        let team = open_team_csv(&dir.file(TEAM_FILE), meta.as_ref().map(|m| m.global_step))?;
+        Ok(Opened::Train(Box::new(MarlRun {
             dir,
             algorithm: algorithm.into(),
             seed,
+            total,
             env_config: env_config.clone(),
             log,
             team,
-            progress: Progress::new(total, algorithm, quiet),
-            window: TeamWindow::new(100),
+            progress,
+            window,
             start: Instant::now(),
-            env_steps: 0,
-            updates: 0,
-        })
+            wall_before: meta.as_ref().map_or(0.0, |m| m.wall_time_s),
+            stop_after_updates: opts.stop_after_updates,
+            env_steps: meta.as_ref().map_or(0, |m| m.global_step),
+            updates: meta.as_ref().map_or(0, |m| m.update),
+            resumed: meta,
+        })))
     }
 
+    /// Wall-clock seconds of training, summed over resumes.
     pub fn elapsed(&self) -> f64 {
-        self.start.elapsed().as_secs_f64()
+        self.wall_before + self.start.elapsed().as_secs_f64()
+    }
+
+    /// Whether `RunOpts::stop_after_updates` says to stop now (tests simulating a kill).
+    pub fn stop_requested(&self) -> bool {
+        self.stop_after_updates.is_some_and(|s| self.updates >= s)
+    }
+
+    /// Whether a periodic checkpoint is due after this update.
+    pub fn due(&self, every: u64) -> bool {
+        every > 0 && self.updates.is_multiple_of(every)
+    }
+
+    /// On a resumed run, loads the checkpoint into `parts`' networks and optimisers, puts the
+    /// envs back mid-episode and returns the RNG and `extra.algo`; on a fresh run, `None`.
+    /// Every tensor must be present with its shape (errors name file and tensor).
+    pub fn restore(
+        &self,
+        nets: &[&VarMap],
+        targets: &[&VarMap],
+        optims: &mut [&mut Adam],
+        envs: &mut TeamEnvs,
+    ) -> Result<Option<(ChaCha8Rng, serde_json::Value)>> {
+        let Some(meta) = &self.resumed else {
+            return Ok(None);
+        };
+        let path = self.dir.file(MODEL_FILE);
+        let model = self.dir.load_checked(MODEL_FILE, meta)?;
+        let target_model: HashMap<String, Tensor> = model
+            .iter()
+            .filter_map(|(k, v)| Some((k.strip_prefix(TARGET_PREFIX)?.to_string(), v.clone())))
+            .collect();
+        for vm in nets {
+            load_into_varmap(vm, &model, &path, true)?;
+        }
+        for vm in targets {
+            load_into_varmap(vm, &target_model, &path, true).map_err(|e| match e {
+                TrainerError::WrongShape {
+                    path,
+                    tensor,
+                    expected,
+                    found,
+                } => TrainerError::WrongShape {
+                    path,
+                    tensor: format!("{TARGET_PREFIX}{tensor}"),
+                    expected,
+                    found,
+                },
+                TrainerError::MissingTensor { path, tensor } => TrainerError::MissingTensor {
+                    path,
+                    tensor: format!("{TARGET_PREFIX}{tensor}"),
+                },
+                e => e,
+            })?;
+        }
+        let owned = |vms: &[&VarMap], k: &str| {
+            vms.iter().any(|vm| {
+                vm.data()
+                    .lock()
+                    .expect("var map lock poisoned")
+                    .contains_key(k)
+            })
+        };
+        let mut names: Vec<&String> = model.keys().collect();
+        names.sort();
+        if let Some(extra) = names
+            .into_iter()
+            .find(|k| match k.strip_prefix(TARGET_PREFIX) {
+                Some(t) => !owned(targets, t),
+                None => !owned(nets, k),
+            })
+        {
+            return Err(TrainerError::UnexpectedTensor {
+                path,
+                tensor: extra.clone(),
+            });
+        }
+        let opath = self.dir.file(OPTIM_FILE);
+        let ostate = self.dir.load_checked(OPTIM_FILE, meta)?;
+        let steps: Vec<u64> =
+            serde_json::from_value(meta.extra["optimizer_steps"].clone()).unwrap_or_default();
+        if steps.len() != optims.len() {
+            return Err(TrainerError::BadRun {
+                path: self.dir.file(META_FILE),
+                msg: format!(
+                    "extra.optimizer_steps lists {} optimisers, {} expected",
+                    steps.len(),
+                    optims.len()
+                ),
+            });
+        }
+        for (o, s) in optims.iter_mut().zip(steps) {
+            o.load_state(&ostate, &opath)?;
+            o.step_t = s;
+        }
+        let pool = meta.pool.as_ref().ok_or_else(|| TrainerError::BadRun {
+            path: self.dir.file(META_FILE),
+            msg: "no saved env positions (`pool`)".into(),
+        })?;
+        envs.restore(pool).map_err(|e| TrainerError::BadRun {
+            path: self.dir.file(META_FILE),
+            msg: e.to_string(),
+        })?;
+        Ok(Some((
+            meta.resume_rng(&self.dir)?,
+            meta.extra["algo"].clone(),
+        )))
+    }
+
+    /// Writes `bytes` to the run's file `name`, tagged with the current step (atomically).
+    fn write_blob(&self, name: &str, bytes: &[u8]) -> Result<()> {
+        let mut all = Vec::with_capacity(bytes.len() + 16);
+        all.extend_from_slice(BLOB_MAGIC);
+        all.extend_from_slice(&self.env_steps.to_le_bytes());
+        all.extend_from_slice(bytes);
+        write_atomic(&self.dir.file(name), &all)
+    }
+
+    /// Reads a file written by `MarlRun::write_blob` for the checkpoint being resumed (its step
+    /// tag must match `meta.json`'s).
+    pub fn read_blob(&self, name: &str) -> Result<Vec<u8>> {
+        let path = self.dir.file(name);
+        let step = self.resumed.as_ref().map_or(0, |m| m.global_step);
+        let all = std::fs::read(&path).map_err(|e| TrainerError::io(&path, e))?;
+        let bad = |msg: String| TrainerError::BadRun {
+            path: path.clone(),
+            msg,
+        };
+        if all.len() < 16 || &all[..8] != BLOB_MAGIC {
+            return Err(bad("not a checkpoint state file (bad header)".into()));
+        }
+        let at = u64::from_le_bytes(all[8..16].try_into().expect("8 bytes"));
+        if at != step {
+            return Err(bad(format!(
+                "written at step {at} but {META_FILE} is at step {step} (the run was killed \
+                 while saving; delete the folder or restore a backup)"
+            )));
+        }
+        Ok(all[16..].to_vec())
     }
 
     /// Logs one update (`metrics.csv`, `team.csv`, progress bar).
@@ -531,14 +831,20 @@ impl MarlRun {
         Ok(())
     }
 
-    /// Writes `model.safetensors` and `meta.json` (atomically).
-    pub fn checkpoint(
-        &self,
-        varmaps: &[&VarMap],
-        opt_step: u64,
-        rng: &ChaCha8Rng,
-        finished: bool,
-    ) -> Result<()> {
+    /// Writes a whole checkpoint: the blob, `model.safetensors` (online and target networks),
+    /// `optimizer.safetensors`, then `meta.json` (each atomically).
+    pub fn checkpoint(&self, parts: &Parts, finished: bool) -> Result<()> {
+        if let Some((name, bytes)) = &parts.blob {
+            self.write_blob(name, bytes)?;
+        }
+        let mut model = varmap_tensors(parts.nets);
+        for (k, v) in varmap_tensors(parts.targets) {
+            model.insert(format!("{TARGET_PREFIX}{k}"), v);
+        }
+        let mut optim = HashMap::new();
+        for o in parts.optims {
+            optim.extend(o.state_tensors()?);
+        }
         let meta = Meta {
             algorithm: self.algorithm.clone(),
             env: crate::trash::ENV_NAME.into(),
@@ -546,26 +852,26 @@ impl MarlRun {
             update: self.updates,
             seed: self.seed,
             obs_norm: None,
-            optimizer_step: opt_step,
-            rng: RngState::of(rng),
-            pool: None,
+            optimizer_step: parts.optims.first().map_or(0, |o| o.step_t),
+            rng: RngState::of(parts.rng),
+            pool: Some(parts.envs.state()),
             wall_time_s: self.elapsed(),
             finished,
             recent: Vec::new(),
-            extra: serde_json::json!({ "env_config": self.env_config }),
+            extra: serde_json::json!({
+                "env_config": self.env_config,
+                "team_window": self.window.eps,
+                "optimizer_steps": parts.optims.iter().map(|o| o.step_t).collect::<Vec<_>>(),
+                "algo": parts.extra,
+            }),
         };
-        self.dir
-            .save(&crate::checkpoint::varmap_tensors(varmaps), None, &meta)
+        self.dir.save(&model, Some(&optim), &meta)
     }
 
-    /// Final checkpoint and summary.
-    pub fn finish(
-        self,
-        varmaps: &[&VarMap],
-        opt_step: u64,
-        rng: &ChaCha8Rng,
-    ) -> Result<MarlSummary> {
-        self.checkpoint(varmaps, opt_step, rng, true)?;
+    /// Final checkpoint (also when stopped early) and summary.
+    pub fn finish(self, parts: &Parts) -> Result<MarlSummary> {
+        let finished = self.env_steps >= self.total;
+        self.checkpoint(parts, finished)?;
         self.progress.finish();
         let wall = self.elapsed();
         Ok(MarlSummary {
@@ -575,8 +881,49 @@ impl MarlRun {
             wall_time_s: wall,
             steps_per_s: self.env_steps as f64 / wall.max(1e-9),
             final_window: self.window.report(&self.algorithm),
+            finished,
         })
     }
+}
+
+/// `(episodes_done, last_target_update)` of COMA's and QMIX's `extra.algo` (the target
+/// networks' update schedule).
+pub fn episode_counters(run: &MarlRun, extra: &serde_json::Value) -> Result<(u64, u64)> {
+    let get = |k: &str| {
+        extra[k].as_u64().ok_or_else(|| TrainerError::BadRun {
+            path: run.dir.file(META_FILE),
+            msg: format!("extra.algo.{k} missing"),
+        })
+    };
+    Ok((get("episodes_done")?, get("last_target_update")?))
+}
+
+/// Opens `team.csv` for appending: a fresh file with its header, or (resuming at `resume_step`)
+/// the rows up to that step, so the continued file matches an uninterrupted run's.
+fn open_team_csv(path: &Path, resume_step: Option<u64>) -> Result<std::fs::File> {
+    let io = |e| TrainerError::io(path, e);
+    let mut keep = String::from(
+        "global_step,team_return,trash_delivered,full_clear_rate,collisions,episode_length,epsilon\n",
+    );
+    if let (Some(step), true) = (resume_step, path.is_file()) {
+        let text = std::fs::read_to_string(path).map_err(io)?;
+        for line in text.lines().skip(1) {
+            if line
+                .split(',')
+                .next()
+                .and_then(|v| v.parse::<u64>().ok())
+                .is_some_and(|s| s <= step)
+            {
+                keep.push_str(line);
+                keep.push('\n');
+            }
+        }
+    }
+    std::fs::write(path, keep).map_err(io)?;
+    std::fs::OpenOptions::new()
+        .append(true)
+        .open(path)
+        .map_err(io)
 }
 
 /// Loads a MARL run's model file into `varmap` (every parameter must match).

@@ -7,7 +7,8 @@
 //!   the global state (`W1`: s -> 64 -> N * 32, `W2`: s -> 64 -> 32, `b1`: s -> 32, `V`: s -> 32
 //!   -> 1), so `dQ_tot / dQ_i >= 0`;
 //! - epsilon-greedy over the available actions, epsilon linearly annealed;
-//! - an episode replay buffer (observations stored as the env's small integers, i8);
+//! - an episode replay buffer (observations stored as the env's small integers, i8), saved with
+//!   every checkpoint as `replay.bin` (~37 KB per T = 128 episode; see [`crate::marl`]);
 //! - the double-Q target `y = r + gamma (1 - terminated) Q_tot'(s', argmax_u Q_i(tau', u))`
 //!   (online argmax, target evaluation), target networks hard-copied every
 //!   `target_update_episodes` episodes.
@@ -38,7 +39,11 @@ use crate::core::nn::Mlp;
 use crate::core::optim::{hard_update, named_vars, Adam, AdamParams};
 use crate::core::rng::rng_for;
 use crate::error::{Result, TrainerError};
-use crate::marl::{write_state_row, Dims, MarlRun, MarlSummary, TeamEnvs, UpdateStats, OBS_SCALE};
+use crate::harness::RunOpts;
+use crate::marl::{
+    episode_counters, write_state_row, Dims, MarlRun, MarlSummary, Opened, Parts, TeamEnvs,
+    UpdateStats, OBS_SCALE, REPLAY_FILE,
+};
 
 /// QMIX hyper-parameters. Defaults: EPyMARL's `default.yaml` + `qmix.yaml` unless noted.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -317,6 +322,117 @@ impl Replay {
     }
 }
 
+impl Replay {
+    /// The buffer as bytes (what [`REPLAY_FILE`] holds after its step tag): `cap`, `next`, the
+    /// episode count (u32 LE each), then per episode its length, `terminated`, the i8
+    /// observations and states, the action masks packed 8 per byte, the actions and the f32
+    /// rewards, each array preceded by its element count (u32 LE). About 37 KB per episode of
+    /// T = 128 with the default grid (22.4 KB observations, 13.7 KB states).
+    fn encode(&self) -> Vec<u8> {
+        let mut b = Vec::new();
+        let u32le = |b: &mut Vec<u8>, x: usize| b.extend_from_slice(&(x as u32).to_le_bytes());
+        u32le(&mut b, self.cap);
+        u32le(&mut b, self.next);
+        u32le(&mut b, self.eps.len());
+        for e in &self.eps {
+            u32le(&mut b, e.len);
+            b.push(u8::from(e.terminated));
+            for bytes in [
+                e.obs.iter().map(|&v| v as u8).collect::<Vec<u8>>(),
+                e.state.iter().map(|&v| v as u8).collect(),
+            ] {
+                u32le(&mut b, bytes.len());
+                b.extend_from_slice(&bytes);
+            }
+            u32le(&mut b, e.avail.len());
+            for chunk in e.avail.chunks(8) {
+                b.push(
+                    chunk
+                        .iter()
+                        .enumerate()
+                        .fold(0u8, |acc, (k, &ok)| acc | (u8::from(ok) << k)),
+                );
+            }
+            u32le(&mut b, e.actions.len());
+            b.extend_from_slice(&e.actions);
+            u32le(&mut b, e.reward.len());
+            for r in &e.reward {
+                b.extend_from_slice(&r.to_le_bytes());
+            }
+        }
+        b
+    }
+
+    /// Inverse of [`Replay::encode`]; a truncated buffer, or one whose arrays do not fit `d`,
+    /// is an error naming `path`.
+    fn decode(bytes: &[u8], cap: usize, d: Dims, path: &Path) -> Result<Self> {
+        let bad = |msg: &str| TrainerError::BadRun {
+            path: path.to_path_buf(),
+            msg: format!("replay buffer: {msg}"),
+        };
+        let mut at = 0usize;
+        let mut take = |n: usize| -> Result<&[u8]> {
+            let s = bytes.get(at..at + n).ok_or_else(|| bad("truncated"))?;
+            at += n;
+            Ok(s)
+        };
+        macro_rules! u32le {
+            () => {
+                u32::from_le_bytes(take(4)?.try_into().expect("4 bytes")) as usize
+            };
+        }
+        let (saved_cap, next, n) = (u32le!(), u32le!(), u32le!());
+        if saved_cap != cap || n > cap || next >= cap.max(1) {
+            return Err(bad(&format!(
+                "capacity {saved_cap}, next {next}, {n} episodes; this run's capacity is {cap}"
+            )));
+        }
+        let mut eps = Vec::with_capacity(n);
+        for _ in 0..n {
+            let len = u32le!();
+            let terminated = take(1)?[0] != 0;
+            let k = u32le!();
+            let obs: Vec<i8> = take(k)?.iter().map(|&v| v as i8).collect();
+            let k = u32le!();
+            let state: Vec<i8> = take(k)?.iter().map(|&v| v as i8).collect();
+            let k = u32le!();
+            let packed = take(k.div_ceil(8))?;
+            let avail: Vec<bool> = (0..k).map(|i| packed[i / 8] >> (i % 8) & 1 == 1).collect();
+            let k = u32le!();
+            let actions = take(k)?.to_vec();
+            let k = u32le!();
+            let reward: Vec<f32> = take(4 * k)?
+                .chunks(4)
+                .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+                .collect();
+            let (n, steps) = (d.n_agents, len + 1);
+            if obs.len() != steps * n * d.obs_dim
+                || state.len() != steps * d.state_dim
+                || avail.len() != steps * n * d.n_actions
+                || actions.len() != len * n
+                || reward.len() != len
+            {
+                return Err(bad(&format!(
+                    "an episode's arrays do not match its length {len} and this run's sizes"
+                )));
+            }
+            eps.push(StoredEpisode {
+                len,
+                obs,
+                state,
+                avail,
+                actions,
+                reward,
+                terminated,
+            });
+        }
+        if at != bytes.len() {
+            return Err(bad("trailing bytes"));
+        }
+        Ok(Replay { eps, cap, next })
+    }
+}
+
 fn to_i8(x: &[f32]) -> impl Iterator<Item = i8> + '_ {
     x.iter().map(|&v| v.round().clamp(-128.0, 127.0) as i8)
 }
@@ -351,13 +467,27 @@ pub fn epsilon_greedy(
     }
 }
 
-/// Trains QMIX.
+/// Trains QMIX into `out` (resuming it if it holds a checkpoint; see [`crate::marl`]).
 pub fn train(cfg: &QmixConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
+    let opts = RunOpts {
+        quiet,
+        ..RunOpts::default()
+    };
+    train_opts(cfg, out, &opts)
+}
+
+/// [`train`] with the run options (`stop_after_updates` for tests, progress label).
+pub fn train_opts(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary> {
     if cfg.n_envs == 0 || cfg.batch_size == 0 || cfg.buffer_episodes == 0 || cfg.hidden == 0 {
         return Err(TrainerError::Config(
             "n_envs, batch_size, buffer_episodes and hidden must be positive".into(),
         ));
     }
+    let mut run = match MarlRun::open(out, cfg, "qmix", cfg.seed, &cfg.env, cfg.total_steps, opts)?
+    {
+        Opened::Done(summary) => return Ok(summary),
+        Opened::Train(run) => *run,
+    };
     let mut rng = rng_for(cfg.seed, 0);
     let mut envs = TeamEnvs::new(&cfg.env, cfg.n_envs, cfg.seed, false)?;
     let d = envs.dims;
@@ -376,7 +506,6 @@ pub fn train(cfg: &QmixConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
             ..AdamParams::default()
         },
     )?;
-    let mut run = MarlRun::start(out, cfg, "qmix", cfg.seed, &cfg.env, cfg.total_steps, quiet)?;
     let mut replay = Replay {
         eps: Vec::new(),
         cap: cfg.buffer_episodes,
@@ -387,10 +516,34 @@ pub fn train(cfg: &QmixConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
     let dev = Device::Cpu;
     let mut episodes_done = 0u64;
     let mut last_target_update = 0u64;
+    if let Some((r, extra)) = run.restore(&[&vm], &[&tvm], &mut [&mut opt], &mut envs)? {
+        rng = r;
+        (episodes_done, last_target_update) = episode_counters(&run, &extra)?;
+        let bytes = run.read_blob(REPLAY_FILE)?;
+        replay = Replay::decode(&bytes, cfg.buffer_episodes, d, &run.dir.file(REPLAY_FILE))?;
+    }
+    // What a checkpoint holds (a macro: the borrows must end before the next batch). The
+    // epsilon schedule is a function of `run.env_steps`, restored with the counters.
+    macro_rules! parts {
+        () => {
+            Parts {
+                nets: &[&vm],
+                targets: &[&tvm],
+                optims: &[&opt],
+                rng: &rng,
+                envs: &envs,
+                extra: serde_json::json!({
+                    "episodes_done": episodes_done,
+                    "last_target_update": last_target_update,
+                }),
+                blob: Some((REPLAY_FILE, replay.encode())),
+            }
+        };
+    }
     let mut actions = vec![0 as Action; n_envs * n];
     let mut x = vec![0.0f32; n_envs * n * aw];
 
-    while run.env_steps < cfg.total_steps {
+    while run.env_steps < cfg.total_steps && !run.stop_requested() {
         // ---- collect one episode per env ----
         let mut bufs: Vec<StoredEpisode> = (0..n_envs)
             .map(|_| StoredEpisode {
@@ -498,11 +651,11 @@ pub fn train(cfg: &QmixConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
         }
         run.updates += 1;
         run.log(&stats)?;
-        if cfg.save_every > 0 && run.updates % cfg.save_every == 0 {
-            run.checkpoint(&[&vm], opt.step_t, &rng, false)?;
+        if run.due(cfg.save_every) {
+            run.checkpoint(&parts!(), false)?;
         }
     }
-    run.finish(&[&vm], opt.step_t, &rng)
+    run.finish(&parts!())
 }
 
 /// One gradient step on the episodes `idx` of the buffer; returns the TD loss.
@@ -677,6 +830,53 @@ mod tests {
         assert_eq!(next_agent_values(&online, &target, &avail, false), 5.0);
         assert!((td_target(0.5, 0.9, false, 4.0) - 4.1).abs() < 1e-6);
         assert_eq!(td_target(0.5, 0.9, true, 4.0), 0.5);
+    }
+
+    #[test]
+    fn replay_buffer_round_trips_through_bytes() {
+        let d = Dims {
+            n_agents: 2,
+            obs_dim: 3,
+            state_dim: 2,
+            n_actions: 5,
+        };
+        let ep = |len: usize, k: i8| StoredEpisode {
+            len,
+            obs: (0..(len + 1) * 6).map(|i| i as i8 - k).collect(),
+            state: vec![k; (len + 1) * 2],
+            avail: (0..(len + 1) * 10).map(|i| i % 3 != 0).collect(),
+            actions: (0..len * 2).map(|i| (i % 5) as Action).collect(),
+            reward: (0..len).map(|i| i as f32 * -0.37).collect(),
+            terminated: k > 0,
+        };
+        let mut r = Replay {
+            eps: Vec::new(),
+            cap: 2,
+            next: 0,
+        };
+        for (len, k) in [(3, -9), (1, 4), (2, 7)] {
+            r.push(ep(len, k));
+        }
+        let bytes = r.encode();
+        let p = Path::new("replay.bin");
+        let back = Replay::decode(&bytes, 2, d, p).unwrap();
+        assert_eq!((back.cap, back.next, back.eps.len()), (2, 1, 2));
+        for (a, b) in r.eps.iter().zip(&back.eps) {
+            assert_eq!((a.len, &a.obs, &a.state), (b.len, &b.obs, &b.state));
+            assert_eq!(
+                (&a.avail, &a.actions, &a.reward),
+                (&b.avail, &b.actions, &b.reward)
+            );
+            assert_eq!(a.terminated, b.terminated);
+        }
+        let e = Replay::decode(&bytes[..bytes.len() - 1], 2, d, p)
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("replay.bin") && e.to_string().contains("truncated"));
+        assert!(
+            Replay::decode(&bytes, 3, d, p).is_err(),
+            "capacity mismatch accepted"
+        );
     }
 
     #[test]

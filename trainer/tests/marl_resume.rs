@@ -1,0 +1,357 @@
+//! Checkpoints of the multi-agent baselines (MAPPO, IPPO, COMA, QMIX): a run stopped after k
+//! updates and resumed ends bit-identical to an uninterrupted run (every network and target
+//! network, Adam moments, RNG, env positions, `metrics.csv` learning columns, `team.csv`, and
+//! QMIX's replay buffer), a finished folder returns its summary without retraining, a changed
+//! config is refused naming the field, and corrupt or wrong-shape files are refused naming the
+//! file and the tensor, on resume and in `gmah-train eval --run`.
+
+use std::path::{Path, PathBuf};
+
+use gmah_env::trash_grid::TrashGridConfig;
+use gmah_trainer::checkpoint::{
+    load_tensors, save_tensors, RunDir, METRICS_FILE, MODEL_FILE, OPTIM_FILE,
+};
+use gmah_trainer::harness::RunOpts;
+use gmah_trainer::marl::cli::eval_run;
+use gmah_trainer::marl::coma::ComaConfig;
+use gmah_trainer::marl::mappo::{CriticInput, MappoConfig, RewardMode};
+use gmah_trainer::marl::qmix::QmixConfig;
+use gmah_trainer::marl::{coma, ippo, mappo, qmix, MarlSummary, REPLAY_FILE, TEAM_FILE};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("gmah-marl-resume-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn opts(stop: Option<u64>) -> RunOpts {
+    RunOpts {
+        quiet: true,
+        stop_after_updates: stop,
+        ..RunOpts::default()
+    }
+}
+
+/// Short episodes (T = 16), so episodes end, reset and fill the statistics window within a few
+/// updates.
+fn env() -> TrashGridConfig {
+    TrashGridConfig {
+        max_steps: 16,
+        ..TrashGridConfig::default()
+    }
+}
+
+/// A file's CSV rows without the `perf/steps_per_s` column (timing differs between runs).
+fn learning_columns(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join(METRICS_FILE))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut c: Vec<&str> = l.split(',').collect();
+            c.remove(9);
+            c.join(",")
+        })
+        .collect()
+}
+
+fn assert_same_run(a: &Path, b: &Path) {
+    for f in [MODEL_FILE, OPTIM_FILE] {
+        let (ta, _) = load_tensors(&a.join(f)).unwrap();
+        let (tb, _) = load_tensors(&b.join(f)).unwrap();
+        let mut names: Vec<&String> = ta.keys().collect();
+        names.sort();
+        assert_eq!(names.len(), tb.len(), "{f}: tensor count");
+        for k in names {
+            let x = ta[k].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let y = tb[k].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            assert_eq!(x, y, "{f}: tensor {k} differs after resume");
+        }
+    }
+    assert_eq!(learning_columns(a), learning_columns(b), "metrics.csv");
+    let team = |d: &Path| std::fs::read_to_string(d.join(TEAM_FILE)).unwrap();
+    assert_eq!(team(a), team(b), "team.csv");
+    let (ma, mb) = (
+        RunDir::open(a).unwrap().meta().unwrap(),
+        RunDir::open(b).unwrap().meta().unwrap(),
+    );
+    assert_eq!(
+        (ma.global_step, ma.update, ma.optimizer_step),
+        (mb.global_step, mb.update, mb.optimizer_step)
+    );
+    assert_eq!(ma.rng, mb.rng, "rng");
+    assert_eq!(ma.pool, mb.pool, "env positions");
+    let mut xa = ma.extra.clone();
+    let mut xb = mb.extra.clone();
+    assert_eq!(xa["team_window"], xb["team_window"], "episode window");
+    xa.as_object_mut().unwrap().remove("team_window");
+    xb.as_object_mut().unwrap().remove("team_window");
+    assert_eq!(xa, xb, "meta extra (counters, optimiser steps, normaliser)");
+    assert!(ma.finished && mb.finished);
+}
+
+/// Trains `a` uninterrupted and `b` stopped after `k` updates then resumed; checks `b`'s stop
+/// and returns the two summaries.
+fn kill_and_resume(
+    name: &str,
+    k: u64,
+    train: &dyn Fn(&Path, &RunOpts) -> MarlSummary,
+) -> (PathBuf, PathBuf) {
+    let (a, b) = (tmp(&format!("{name}-a")), tmp(&format!("{name}-b")));
+    let full = train(&a, &opts(None));
+    assert!(full.finished && full.updates > k, "{full:?}");
+    let part = train(&b, &opts(Some(k)));
+    assert_eq!(part.updates, k);
+    assert!(!part.finished, "{part:?}");
+    assert!(!RunDir::open(&b).unwrap().meta().unwrap().finished);
+    let rest = train(&b, &opts(None));
+    assert_eq!(
+        (rest.env_steps, rest.updates),
+        (full.env_steps, full.updates)
+    );
+    assert_eq!(
+        serde_json::to_value(&rest.final_window).unwrap(),
+        serde_json::to_value(&full.final_window).unwrap()
+    );
+    assert_same_run(&a, &b);
+    (a, b)
+}
+
+fn small_mappo() -> MappoConfig {
+    MappoConfig {
+        env: env(),
+        // 6 updates of 2 envs x 12 steps: checkpoints fall mid-episode (T = 16).
+        total_steps: 6 * 2 * 12,
+        n_envs: 2,
+        n_steps: 12,
+        hidden: vec![16],
+        epochs: 2,
+        minibatches: 2,
+        anneal_lr: true,
+        save_every: 1000,
+        ..MappoConfig::default()
+    }
+}
+
+fn small_coma() -> ComaConfig {
+    ComaConfig {
+        env: env(),
+        total_steps: 6 * 2 * 16,
+        n_envs: 2,
+        actor_hidden: vec![16],
+        critic_hidden: vec![16],
+        critic_steps: 4,
+        // Every 2 updates: target updates before and after the resume point.
+        target_update_episodes: 4,
+        save_every: 1000,
+        ..ComaConfig::default()
+    }
+}
+
+fn small_qmix() -> QmixConfig {
+    QmixConfig {
+        env: env(),
+        total_steps: 6 * 2 * 16,
+        n_envs: 2,
+        hidden: 16,
+        mixing_embed: 8,
+        hypernet_embed: 16,
+        batch_size: 3,
+        // The ring buffer wraps before the kill (4 episodes after 2 iterations, 6 at the kill).
+        buffer_episodes: 5,
+        epsilon_anneal_steps: 150,
+        target_update_episodes: 4,
+        save_every: 1000,
+        ..QmixConfig::default()
+    }
+}
+
+#[test]
+fn mappo_and_ippo_resume_after_kill_are_identical() {
+    let cfg = small_mappo();
+    kill_and_resume("mappo", 3, &|d, o| mappo::train_opts(&cfg, d, o).unwrap());
+    let icfg = MappoConfig {
+        critic: CriticInput::Local,
+        reward: RewardMode::Individual,
+        ..small_mappo()
+    };
+    kill_and_resume("ippo", 2, &|d, o| ippo::train_opts(&icfg, d, o).unwrap());
+}
+
+#[test]
+fn coma_resume_after_kill_is_identical() {
+    let cfg = small_coma();
+    kill_and_resume("coma", 3, &|d, o| coma::train_opts(&cfg, d, o).unwrap());
+}
+
+#[test]
+fn qmix_resume_after_kill_is_identical_replay_buffer_included() {
+    let cfg = small_qmix();
+    let (a, b) = kill_and_resume("qmix", 3, &|d, o| qmix::train_opts(&cfg, d, o).unwrap());
+    let (ra, rb) = (
+        std::fs::read(a.join(REPLAY_FILE)).unwrap(),
+        std::fs::read(b.join(REPLAY_FILE)).unwrap(),
+    );
+    assert!(ra == rb, "replay buffers differ after resume");
+    // The buffer holds `buffer_episodes` episodes of T = 16: report its size per episode.
+    let per_episode = (ra.len() - 28) as f64 / 5.0;
+    println!(
+        "qmix replay.bin: {} bytes, {per_episode:.0} per T = 16 episode",
+        ra.len()
+    );
+    assert!(per_episode < 6000.0, "{per_episode} bytes per episode");
+    // The target networks are stored next to the online ones.
+    let (t, _) = load_tensors(&a.join(MODEL_FILE)).unwrap();
+    assert!(
+        t.contains_key("target.agent.fc2.0.weight")
+            && t.contains_key("target.mixer.hyper_v.1.weight")
+    );
+}
+
+#[test]
+fn finished_folders_return_their_summary_and_changed_configs_name_the_field() {
+    let d = tmp("finished");
+    let cfg = small_qmix();
+    let first = qmix::train(&cfg, &d, true).unwrap();
+    assert!(first.finished);
+    let before = std::fs::read(d.join(MODEL_FILE)).unwrap();
+    let metrics = std::fs::read_to_string(d.join(METRICS_FILE)).unwrap();
+    let again = qmix::train(&cfg, &d, true).unwrap();
+    assert!(again.finished);
+    assert_eq!(
+        (again.env_steps, again.updates),
+        (first.env_steps, first.updates)
+    );
+    assert_eq!(
+        serde_json::to_value(&again.final_window).unwrap(),
+        serde_json::to_value(&first.final_window).unwrap()
+    );
+    assert_eq!(
+        std::fs::read(d.join(MODEL_FILE)).unwrap(),
+        before,
+        "retrained"
+    );
+    assert_eq!(
+        std::fs::read_to_string(d.join(METRICS_FILE)).unwrap(),
+        metrics
+    );
+
+    let e = qmix::train(
+        &QmixConfig {
+            lr: 1e-3,
+            ..small_qmix()
+        },
+        &d,
+        true,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("config.json") && e.contains("`lr`"), "{e}");
+    let mut other = small_qmix();
+    other.env.max_steps = 20;
+    let e = qmix::train(&other, &d, true).unwrap_err().to_string();
+    assert!(
+        e.contains("`env.max_steps`") && e.contains("16") && e.contains("20"),
+        "{e}"
+    );
+    // Another algorithm in the same folder is refused too.
+    let e = mappo::train(&small_mappo(), &d, true)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("qmix") && e.contains("mappo"), "{e}");
+    // A larger budget continues the finished run.
+    let more = qmix::train(
+        &QmixConfig {
+            total_steps: 8 * 2 * 16,
+            ..small_qmix()
+        },
+        &d,
+        true,
+    )
+    .unwrap();
+    assert!(more.finished && more.updates > first.updates, "{more:?}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Rewrites tensor `name` of `file` with a `[3, 5]` zero tensor (same step metadata).
+fn wrong_shape(file: &Path, name: &str) {
+    let (mut t, md) = load_tensors(file).unwrap();
+    assert!(t.contains_key(name), "{name} not in {}", file.display());
+    let z = candle_core::Tensor::zeros((3, 5), candle_core::DType::F32, &candle_core::Device::Cpu)
+        .unwrap();
+    t.insert(name.into(), z);
+    save_tensors(file, &t, md).unwrap();
+}
+
+#[test]
+fn corrupt_and_wrong_shape_checkpoints_are_refused_with_names() {
+    let cfg = small_qmix();
+    let d = tmp("corrupt");
+    qmix::train_opts(&cfg, &d, &opts(Some(2))).unwrap();
+    let model = d.join(MODEL_FILE);
+    let good = std::fs::read(&model).unwrap();
+    let resume = || format!("{:#}", qmix::train(&cfg, &d, true).unwrap_err());
+    let eval = || format!("{:#}", eval_run(&d, 1, false, 1).unwrap_err());
+
+    // Truncated model file: resume and eval name the file.
+    std::fs::write(&model, &good[..good.len() / 2]).unwrap();
+    for e in [resume(), eval()] {
+        assert!(
+            e.contains("model.safetensors") && e.contains("corrupt"),
+            "{e}"
+        );
+    }
+    // Wrong shape of an online tensor: both name file, tensor and shapes.
+    std::fs::write(&model, &good).unwrap();
+    wrong_shape(&model, "agent.fc1.0.weight");
+    for e in [resume(), eval()] {
+        assert!(
+            e.contains("model.safetensors") && e.contains("agent.fc1.0.weight"),
+            "{e}"
+        );
+        assert!(e.contains("[3, 5]"), "{e}");
+    }
+    // Wrong shape of a target-network tensor (not read by eval): resume names it.
+    std::fs::write(&model, &good).unwrap();
+    wrong_shape(&model, "target.mixer.hyper_b1.0.weight");
+    let e = resume();
+    assert!(
+        e.contains("model.safetensors") && e.contains("target.mixer.hyper_b1.0.weight"),
+        "{e}"
+    );
+    // Optimiser state and replay buffer.
+    std::fs::write(&model, &good).unwrap();
+    let optim = d.join(OPTIM_FILE);
+    let good_optim = std::fs::read(&optim).unwrap();
+    wrong_shape(&optim, "agent.gru.weight_ih_l0.m");
+    let e = resume();
+    assert!(
+        e.contains("optimizer.safetensors") && e.contains("agent.gru.weight_ih_l0.m"),
+        "{e}"
+    );
+    std::fs::write(&optim, &good_optim).unwrap();
+    let replay = d.join(REPLAY_FILE);
+    let good_replay = std::fs::read(&replay).unwrap();
+    std::fs::write(&replay, &good_replay[..good_replay.len() - 3]).unwrap();
+    let e = resume();
+    assert!(e.contains("replay.bin") && e.contains("truncated"), "{e}");
+    // Restored, the folder resumes and finishes.
+    std::fs::write(&replay, &good_replay).unwrap();
+    assert!(qmix::train(&cfg, &d, true).unwrap().finished);
+
+    // The shared actor of MAPPO (and IPPO, COMA) too.
+    let m = tmp("corrupt-mappo");
+    mappo::train_opts(&small_mappo(), &m, &opts(Some(1))).unwrap();
+    wrong_shape(&m.join(MODEL_FILE), "actor.0.weight");
+    let e = format!("{:#}", mappo::train(&small_mappo(), &m, true).unwrap_err());
+    assert!(
+        e.contains("model.safetensors") && e.contains("actor.0.weight"),
+        "{e}"
+    );
+    let e = format!("{:#}", eval_run(&m, 1, false, 1).unwrap_err());
+    assert!(
+        e.contains("model.safetensors") && e.contains("actor.0.weight"),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&d);
+    let _ = std::fs::remove_dir_all(&m);
+}
