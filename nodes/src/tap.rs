@@ -21,10 +21,10 @@
 //!
 //! Part file format (little endian): the magic `GMAHTAP1`, then records. A channel record
 //! (`1`, u16 id, u16 length + topic, u16 length + type name such as `GridState`) comes before
-//! the first message on its topic; a message record is `2`, u16 channel id, u64 time, u32 length
-//! + the sample bytes. Files are flushed at most 100 ms apart and when the node ends, so a node
-//! killed with SIGKILL loses at most its last 100 ms; the reader treats a cut-off last record as
-//! the end of the file and reports it ([`TapReader::truncated`]).
+//! the first message on its topic; a message record is `2`, u16 channel id, u64 time, u32
+//! length, then the sample bytes. Files are flushed at most ~100 ms apart and when the node
+//! ends, so a node killed with SIGKILL loses at most its last ~100 ms; the reader treats a
+//! cut-off last record as the end of the file and reports it ([`TapReader::truncated`]).
 
 use std::collections::HashMap;
 use std::fs::File;
