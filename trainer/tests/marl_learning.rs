@@ -81,8 +81,14 @@ fn ippo_learns_beyond_random() {
 #[test]
 fn coma_learns_beyond_random() {
     // COMA takes one actor step per 8 episodes; a short run needs a larger step than EPyMARL's
-    // 5e-4 (which also learns, over ~10x more steps).
-    check(MarlAlgo::Coma, 61_440, Some(r#"{"lr": 0.005}"#));
+    // 5e-4 (which also learns, over ~10x more steps). At this budget the gain over random is
+    // collisions avoided, which the default entropy bonus (0.1, tuned for delivering at ~300k+
+    // steps) slows down; EPyMARL's 0.01 is pinned here.
+    check(
+        MarlAlgo::Coma,
+        61_440,
+        Some(r#"{"lr": 0.005, "ent_coef": 0.01}"#),
+    );
 }
 
 #[test]
@@ -95,7 +101,7 @@ fn qmix_curve_improves_over_random() {
     let cfg = d.with_extension("json");
     std::fs::write(
         &cfg,
-        r#"{"epsilon_anneal_steps": 15000, "batch_size": 16, "train_steps": 4}"#,
+        r#"{"epsilon_anneal_steps": 15000, "batch_size": 16, "train_steps": 4, "target_update_episodes": 200}"#,
     )
     .unwrap();
     let s = train(MarlAlgo::Qmix, Some(&cfg), Some(22_528), Some(3), true, &d).unwrap();

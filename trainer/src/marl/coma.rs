@@ -16,8 +16,14 @@
 //! (collisions ~10 per episode throughout); with the critic stepped once per time step (as
 //! EPyMARL's `_train_critic`) and normalised advantages, collisions fall from 11.5 to 0.5 per
 //! episode by ~120k steps and the team settles near "never collide, never deliver" (-3.89 to
-//! -4.04 at 200k, 0-0.05 trash delivered). A larger entropy bonus (0.1), which rescues MAPPO,
-//! did not make COMA deliver within 200k steps (-3.94, 0.03 delivered).
+//! -4.04 at 200k, 0-0.05 trash delivered) with entropy bonus 0.01 (the policy's entropy falls
+//! 1.12 -> 0.77 and stays there). With 0.1, the default here (as MAPPO's, a deviation from
+//! EPyMARL's 0.01), the team first sits on that plateau too (80k-230k steps), then the bonus
+//! pushes the entropy back up (0.69 -> 1.03), deliveries reappear, the critic learns them and
+//! the actors follow: seed 1 leaves the plateau at ~290k steps, seed 2 at ~340k; sampled
+//! evaluation -2.61 / -2.99 at 400k (3.14 delivered), -1.32 / 4.96 delivered at 1M (seed 1).
+//! The greedy team stays at -3.84 (a turn is the argmax far from reward), so COMA is evaluated
+//! sampled, like MAPPO.
 //!
 //! Deviations: advantage normalisation (above), MLP actors rather than EPyMARL's GRU agents (the observation is nearly complete),
 //! no last-action input to the critic, truncation at T treated as terminal in the TD(lambda)
@@ -99,7 +105,7 @@ impl Default for ComaConfig {
             gamma: 0.99,
             td_lambda: 0.8,
             target_update_episodes: 200,
-            ent_coef: 0.01,
+            ent_coef: 0.1,
             max_grad_norm: 10.0,
             critic_steps: 128,
             use_action_mask: true,

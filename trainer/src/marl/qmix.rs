@@ -15,14 +15,18 @@
 //!
 //! Truncation at T bootstraps: every stored episode keeps its final observation and state.
 //!
-//! Measured on Trash-Grid (seed 1; random team -4.48, `gmah-train eval`, greedy, 100 episodes):
-//! the epsilon-greedy training curve improves (collisions per episode 10.5 -> 1.8 by 52k steps,
-//! team return -4.61 -> -3.93) but oscillates afterwards (3-9 collisions per episode up to 200k
-//! steps) and never delivers; the greedy team after 200k steps gets -3.94 (1.0 collisions, 0
-//! delivered). With a small budget the greedy team is worse than random: the TD error (~0.1) is
-//! as large as the collision penalty, and a deterministic agent repeats a wrong Forward into an
-//! obstacle every step. The standard exploration remedy, a longer epsilon anneal (200k steps),
-//! did not make it deliver either: -4.05 greedy after 300k steps (0.08 delivered, 2.8 collisions).
+//! Tuning on Trash-Grid (random team -4.48; greedy evaluation, 50 episodes; runs and commands in
+//! trainer/results/marl_tuning.md). With EPyMARL's parallel-runner settings (one gradient step per 8
+//! episodes, epsilon annealed over 50k steps, target copied every 200 episodes) the team learns
+//! only "turn in place, never collide": -3.99 after 200k steps, 0 delivered (the plateau is
+//! -3.84, the step penalty alone). The delivery reward does reach the buffer (a near-random
+//! masked team delivers ~0.45 per episode), but 977 gradient steps in 1M env steps, with a target
+//! copy every 25 of them, carry the value of a delivery back about one step per copy: too slowly
+//! for a 10-20-step pickup-carry-putdown chain before epsilon is low and the early deliveries have
+//! left the buffer. A longer anneal alone (200k) did not help (-4.11, 0.14 delivered at 300k);
+//! 8 gradient steps per iteration alone was not robust (seed 1 -3.79, seed 2 -4.63). All three
+//! together, the defaults here (`train_steps` 8, anneal 200k, target every 50 episodes): -0.71 /
+//! 4.68 delivered (seed 1) and -0.91 / 4.76 (seed 2) at 300k steps, still rising.
 
 use std::path::Path;
 
@@ -55,9 +59,9 @@ pub struct QmixConfig {
     pub seed: u64,
     /// Episodes collected in parallel per iteration (EPyMARL parallel runner; ours 8).
     pub n_envs: usize,
-    /// Gradient steps per iteration of `n_envs` episodes (1: EPyMARL's parallel runner, one step
-    /// per batch of `batch_size_run` episodes; 8 would be its episode runner's one step per
-    /// episode, measured ~10x slower here for no better team at 150k steps: -4.01 vs -3.98).
+    /// Gradient steps per iteration of `n_envs` episodes (8: EPyMARL's episode runner, one step
+    /// per episode; 1 would be its parallel runner, one step per batch, which gave only 977
+    /// gradient steps in 1M env steps and never delivered; see the module docs). ~8x slower.
     pub train_steps: usize,
     /// Agent network width (EPyMARL `hidden_dim` 64).
     pub hidden: usize,
@@ -73,11 +77,12 @@ pub struct QmixConfig {
     pub batch_size: usize,
     /// Replay capacity in episodes (EPyMARL 5000; ours 1000 to bound memory at T = 128).
     pub buffer_episodes: usize,
-    /// Epsilon schedule (EPyMARL: 1.0 -> 0.05 over 50,000 steps).
+    /// Epsilon schedule (EPyMARL: 1.0 -> 0.05 over 50,000 steps; ours over 200,000, tuned).
     pub epsilon_start: f64,
     pub epsilon_finish: f64,
     pub epsilon_anneal_steps: u64,
-    /// Target hard update interval in episodes (EPyMARL `target_update_interval` 200).
+    /// Target hard update interval in episodes (EPyMARL `target_update_interval` 200; ours 50,
+    /// tuned: ~6.4k env steps per copy here vs ~12k on SMAC with EPyMARL's 200).
     pub target_update_episodes: u64,
     /// Double Q-learning target (EPyMARL `double_q` true).
     pub double_q: bool,
@@ -96,7 +101,7 @@ impl Default for QmixConfig {
             total_steps: 1_000_000,
             seed: 1,
             n_envs: 8,
-            train_steps: 1,
+            train_steps: 8,
             hidden: 64,
             mixing_embed: 32,
             hypernet_embed: 64,
@@ -106,8 +111,8 @@ impl Default for QmixConfig {
             buffer_episodes: 1000,
             epsilon_start: 1.0,
             epsilon_finish: 0.05,
-            epsilon_anneal_steps: 50_000,
-            target_update_episodes: 200,
+            epsilon_anneal_steps: 200_000,
+            target_update_episodes: 50,
             double_q: true,
             max_grad_norm: 10.0,
             use_action_mask: true,
