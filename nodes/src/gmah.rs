@@ -4,13 +4,19 @@
 //! [`GmahMixer`] (the fine-tuned goal mixer). The random streams follow the trainer's
 //! determinism contract (`agent_rngs(seed, episode, agent)`: the high stream once per decision,
 //! the low stream once per step), so the graph reproduces `TeamEvaluator` exactly.
+//!
+//! Slot kinds: the networks tell small trash from split pieces by the episode's
+//! [`SlotKinds`] (which slots started big), which both policies read off the step-0
+//! observation `begin_episode` gets, afresh every episode. When a node did not see step 0 (it
+//! joined the episode late), it falls back to the seeded slot order (small trash first), which
+//! is exact for seeded layouts only, and logs a warning.
 
 use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::{bail, Context as _};
 use gmah_msgs::Limits;
-use gmah_trainer::trash::deploy::{agent_rngs, ActMode, Pipeline};
+use gmah_trainer::trash::deploy::{agent_rngs, ActMode, Pipeline, SlotKinds};
 use rand_chacha::ChaCha8Rng;
 
 use crate::policy::{GoalMixer, RobotPolicy, Schedule, SubgoalPolicy};
@@ -45,12 +51,41 @@ fn report(what: &str, e: impl std::fmt::Display) {
     log::error!("GMAH {what} failed: {e}");
 }
 
+/// The slot kinds of an episode from its step-0 observation, or the seeded fallback (logged)
+/// when `who` did not see it or it is not a reset observation.
+fn episode_kinds(
+    pipeline: &Pipeline,
+    first_obs: Option<&[f32]>,
+    who: &str,
+    episode: u32,
+) -> SlotKinds {
+    match first_obs.map(|o| pipeline.kinds_from_first_observation(o)) {
+        Some(Ok(kinds)) => kinds,
+        Some(Err(e)) => {
+            log::warn!(
+                "{who}: episode {episode}: cannot read the slot kinds ({e}); assuming the \
+                 seeded slot order (small trash first)"
+            );
+            pipeline.seeded_kinds()
+        }
+        None => {
+            log::warn!(
+                "{who}: joined episode {episode} after its first observation; assuming the \
+                 seeded slot order (small trash first)"
+            );
+            pipeline.seeded_kinds()
+        }
+    }
+}
+
 /// One robot's low level.
 pub struct GmahRobot {
     pipeline: Arc<Pipeline>,
     mode: ActMode,
     agent: usize,
     rng: ChaCha8Rng,
+    /// The running episode's slot kinds (seeded until the first `begin_episode`).
+    kinds: SlotKinds,
 }
 
 impl GmahRobot {
@@ -58,24 +93,32 @@ impl GmahRobot {
         let mode = pipeline.default_mode(seed);
         GmahRobot {
             rng: agent_rngs(mode.seed, 0, agent).1,
+            kinds: pipeline.seeded_kinds(),
             pipeline,
             mode,
             agent,
         }
     }
+
+    /// The slot kinds the robot uses in the running episode.
+    pub fn slot_kinds(&self) -> SlotKinds {
+        self.kinds
+    }
 }
 
 impl RobotPolicy for GmahRobot {
-    fn begin_episode(&mut self, episode: u32) {
+    fn begin_episode(&mut self, episode: u32, first_obs: Option<&[f32]>) {
         self.rng = agent_rngs(self.mode.seed, u64::from(episode), self.agent).1;
+        let who = format!("robot {}", self.agent);
+        self.kinds = episode_kinds(&self.pipeline, first_obs, &who, episode);
     }
     fn act(&mut self, obs: &[f32], subgoal: u8) -> u8 {
         let low = &self.pipeline.low;
         let g = usize::from(subgoal);
         let action = if self.mode.low_sampled {
-            low.sample(self.agent, obs, g, &mut self.rng)
+            low.sample(self.agent, obs, &self.kinds, g, &mut self.rng)
         } else {
-            low.act(self.agent, obs, g)
+            low.act(self.agent, obs, &self.kinds, g)
         };
         action.unwrap_or_else(|e| {
             report("low level", e);
@@ -89,6 +132,9 @@ pub struct GmahSubgoals {
     pipeline: Arc<Pipeline>,
     mode: ActMode,
     rngs: Vec<ChaCha8Rng>,
+    /// Per robot: the slot kinds of the episode it is in (robots may be in different
+    /// episodes for a moment at an episode boundary).
+    kinds: Vec<SlotKinds>,
 }
 
 impl GmahSubgoals {
@@ -97,18 +143,30 @@ impl GmahSubgoals {
         let n = pipeline.low.nets.spec.n_agents;
         GmahSubgoals {
             rngs: (0..n).map(|i| agent_rngs(mode.seed, 0, i).0).collect(),
+            kinds: vec![pipeline.seeded_kinds(); n],
             pipeline,
             mode,
         }
     }
+
+    /// The slot kinds used for robot `agent` in its running episode.
+    pub fn slot_kinds(&self, agent: usize) -> SlotKinds {
+        self.kinds[agent]
+    }
 }
 
 impl SubgoalPolicy for GmahSubgoals {
-    fn begin_episode(&mut self, agent: usize, episode: u32) {
+    fn begin_episode(&mut self, agent: usize, episode: u32, first_obs: Option<&[f32]>) {
         self.rngs[agent] = agent_rngs(self.mode.seed, u64::from(episode), agent).0;
+        let who = format!("coordinator (robot {agent})");
+        self.kinds[agent] = episode_kinds(&self.pipeline, first_obs, &who, episode);
     }
     fn values(&mut self, agent: usize, obs: &[f32], values: &mut [f32]) {
-        match self.pipeline.high.goal_values(agent, obs) {
+        match self
+            .pipeline
+            .high
+            .goal_values(agent, obs, &self.kinds[agent])
+        {
             Ok(q) => values.copy_from_slice(&q[..values.len()]),
             Err(e) => {
                 report("goal values", e);
@@ -118,7 +176,9 @@ impl SubgoalPolicy for GmahSubgoals {
     }
     fn choose(&mut self, agent: usize, obs: &[f32], values: &[f32]) -> u8 {
         let chosen = if self.mode.high_sampled {
-            self.pipeline.high.sample(agent, obs, &mut self.rngs[agent])
+            self.pipeline
+                .high
+                .sample(agent, obs, &self.kinds[agent], &mut self.rngs[agent])
         } else {
             Ok(gmah_trainer::core::dist::argmax_row(values))
         };
@@ -132,11 +192,12 @@ impl SubgoalPolicy for GmahSubgoals {
         let Some(trigger) = &p.trigger else {
             return false;
         };
+        let kinds = &self.kinds[agent];
         let verdict = (|| -> gmah_trainer::Result<bool> {
-            let phi_t = trigger.features(&p.low, prev_obs)?;
-            let phi_next = trigger.features(&p.low, obs)?;
-            let q_t = p.high.goal_values(agent, prev_obs)?;
-            let q_next = p.high.goal_values(agent, obs)?;
+            let phi_t = trigger.features(&p.low, prev_obs, kinds)?;
+            let phi_next = trigger.features(&p.low, obs, kinds)?;
+            let q_t = p.high.goal_values(agent, prev_obs, kinds)?;
+            let q_next = p.high.goal_values(agent, obs, kinds)?;
             Ok(trigger.fires(&phi_t, &phi_next, &q_t, &q_next))
         })();
         verdict.unwrap_or_else(|e| {
@@ -166,5 +227,106 @@ impl GoalMixer for GmahMixer {
             }),
             None => agent_q.iter().sum(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use gmah_env::trash_grid::{TrashGrid, TrashInfo, TrashKind, TrashLayout, TrashState};
+    use gmah_env::ParallelEnv;
+    use gmah_trainer::trash::deploy::TeamEvaluator;
+
+    fn committed() -> Arc<Pipeline> {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../checkpoints/gmah_trash");
+        Arc::new(Pipeline::load(&path).expect("checkpoints/gmah_trash loads"))
+    }
+
+    /// `env`'s (seeded) starting layout with the trash re-listed big first: the same grid in
+    /// an order the seeded rule (first K1 slots small) gets wrong.
+    fn big_first(env: &TrashGrid) -> TrashLayout {
+        let mut layout = env.layout();
+        layout.trash.sort_by_key(|t| t.kind != TrashKind::Big);
+        layout
+    }
+
+    #[test]
+    fn policies_read_the_slot_kinds_from_each_episodes_step_0() {
+        let p = committed();
+        let seed = 9;
+        let mut env = TrashGrid::new(p.env.clone()).unwrap();
+        env.reset_in_place(7);
+        let layout = big_first(&env);
+        env.reset_with_layout(&layout).unwrap();
+        let kinds = SlotKinds::from_env(&env);
+        assert_ne!(kinds, p.seeded_kinds());
+        // The in-process team on the big-first layout (it reads the kinds off the env).
+        let team = TeamEvaluator::new(&p, p.default_mode(seed));
+        let mut trace = Vec::new();
+        team.run_episode(&mut env, 4, Some(&mut trace)).unwrap();
+
+        // The node policies see only observations. Start them in a seeded episode first, so
+        // kinds kept from an earlier episode would show.
+        let n = env.n_agents();
+        let mut robots: Vec<GmahRobot> =
+            (0..n).map(|i| GmahRobot::new(p.clone(), seed, i)).collect();
+        let mut high = GmahSubgoals::new(p.clone(), seed);
+        env.reset_in_place(3);
+        let first = env.observations();
+        for i in 0..n {
+            robots[i].begin_episode(3, Some(&first[i]));
+            high.begin_episode(i, 3, Some(&first[i]));
+            assert_eq!(robots[i].slot_kinds(), p.seeded_kinds());
+        }
+        env.reset_with_layout(&layout).unwrap();
+        let first = env.observations();
+        for i in 0..n {
+            robots[i].begin_episode(4, Some(&first[i]));
+            high.begin_episode(i, 4, Some(&first[i]));
+            assert_eq!(robots[i].slot_kinds(), kinds, "robot {i}");
+            assert_eq!(high.slot_kinds(i), kinds, "robot {i}");
+        }
+        // Replaying the team's subgoals, the robots take the team's actions and the
+        // coordinator computes its goal values, also once split pieces lie on the grid, where
+        // the seeded kinds would change the low level's input.
+        let (mut rewards, mut infos) = (vec![0.0; n], vec![TrashInfo::default(); n]);
+        let mut kinds_mattered = false;
+        for step in &trace {
+            let obs = env.observations();
+            let split_on_grid = env
+                .trash()
+                .iter()
+                .any(|s| s.was_big && s.kind == TrashKind::Small && s.state == TrashState::OnGrid);
+            for i in 0..n {
+                let g = step.goals[i];
+                let action = robots[i].act(&obs[i], g as u8);
+                assert_eq!(action, step.actions[i], "step {} robot {i}", step.t);
+                let mut v = [0.0; 4];
+                high.values(i, &obs[i], &mut v);
+                assert_eq!(v, p.high.goal_values(i, &obs[i], &kinds).unwrap());
+                if split_on_grid {
+                    let right = p.low.logits(i, &obs[i], &kinds, g).unwrap();
+                    let seeded = p.low.logits(i, &obs[i], &p.seeded_kinds(), g).unwrap();
+                    kinds_mattered |= right != seeded;
+                }
+            }
+            env.step_in_place(&step.actions, &mut rewards, &mut infos)
+                .unwrap();
+        }
+        assert!(
+            kinds_mattered,
+            "no step had a split piece whose label changes the input"
+        );
+
+        // Every episode starts afresh: a robot that missed step 0 falls back to the seeded
+        // order (not the previous episode's kinds), as does a non-reset observation.
+        robots[0].begin_episode(5, None);
+        high.begin_episode(0, 5, None);
+        assert_eq!(robots[0].slot_kinds(), p.seeded_kinds());
+        assert_eq!(high.slot_kinds(0), p.seeded_kinds());
+        let mut not_reset = first[1].clone();
+        not_reset[4 * n + 2] = 0.0; // slot 0 gone
+        robots[1].begin_episode(5, Some(&not_reset));
+        assert_eq!(robots[1].slot_kinds(), p.seeded_kinds());
     }
 }

@@ -20,6 +20,12 @@ fn stamp_of_obs(msg: &Observation) -> Stamp {
     Stamp::new(msg.episode, msg.step)
 }
 
+/// The observation a policy's `begin_episode` gets: `msg`'s when it is its episode's step-0
+/// (reset) observation, `None` for a later step (the node joined late or missed step 0).
+fn first_observation(msg: &Observation) -> Option<&[f32]> {
+    (msg.step == 0 && !msg.done()).then_some(&msg.obs[..])
+}
+
 // ------------------------------------------------------------------------------------------------
 // sim
 
@@ -172,7 +178,7 @@ impl RobotCore {
             self.episode = Some(msg.episode);
             self.subgoal = None;
             self.steps_active = 0;
-            policy.begin_episode(msg.episode);
+            policy.begin_episode(msg.episode, first_observation(msg));
         }
         if msg.done() {
             return Ok((RobotStep::EpisodeOver, abandoned));
@@ -297,7 +303,11 @@ impl CoordinatorCore {
             slot.episode = Some(msg.episode);
             slot.prev_obs = None;
             slot.obs = None;
-            policy.begin_episode(usize::from(topic_agent), msg.episode);
+            policy.begin_episode(
+                usize::from(topic_agent),
+                msg.episode,
+                first_observation(msg),
+            );
         }
         if msg.done() {
             slot.prev_obs = None;

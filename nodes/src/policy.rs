@@ -18,8 +18,12 @@ use rand_chacha::ChaCha8Rng;
 
 /// The low level a robot node runs.
 pub trait RobotPolicy: Send {
-    /// Called at the first observation of each episode.
-    fn begin_episode(&mut self, episode: u32);
+    /// Called at the first observation of each episode the robot receives. `first_obs` is that
+    /// observation when it is the episode's step-0 (reset) observation, `None` when the robot's
+    /// first message of the episode is a later step (it joined late or missed step 0); a
+    /// policy that reads the episode's layout from step 0 (GMAH's slot kinds) must then fall
+    /// back to an assumption.
+    fn begin_episode(&mut self, episode: u32, first_obs: Option<&[f32]>);
     /// The action for observation `obs` under subgoal `subgoal`.
     fn act(&mut self, obs: &[f32], subgoal: u8) -> u8;
 }
@@ -30,8 +34,9 @@ pub trait RobotPolicy: Send {
 /// coordinator calls only when a decision is due.
 pub trait SubgoalPolicy: Send {
     /// Called at robot `agent`'s first observation of each episode (robots may be in
-    /// different episodes for a moment at an episode boundary).
-    fn begin_episode(&mut self, agent: usize, episode: u32);
+    /// different episodes for a moment at an episode boundary); `first_obs` as for
+    /// [`RobotPolicy::begin_episode`].
+    fn begin_episode(&mut self, agent: usize, episode: u32, first_obs: Option<&[f32]>);
     /// Writes robot `agent`'s goal values `Q_i(o_i, g)` for every subgoal into `values`.
     fn values(&mut self, agent: usize, obs: &[f32], values: &mut [f32]);
     /// The new subgoal for robot `agent` (called only when its schedule says one is due).
@@ -88,7 +93,7 @@ impl RandomRobot {
 }
 
 impl RobotPolicy for RandomRobot {
-    fn begin_episode(&mut self, episode: u32) {
+    fn begin_episode(&mut self, episode: u32, _first_obs: Option<&[f32]>) {
         self.rng = episode_rng(self.seed, ROLE_ROBOT, episode, self.agent);
     }
     fn act(&mut self, _obs: &[f32], _subgoal: u8) -> u8 {
@@ -117,7 +122,7 @@ impl RandomSubgoals {
 }
 
 impl SubgoalPolicy for RandomSubgoals {
-    fn begin_episode(&mut self, agent: usize, episode: u32) {
+    fn begin_episode(&mut self, agent: usize, episode: u32, _first_obs: Option<&[f32]>) {
         self.rngs[agent] = episode_rng(self.seed, ROLE_HIGH, episode, agent);
     }
     fn values(&mut self, _agent: usize, _obs: &[f32], values: &mut [f32]) {
@@ -215,11 +220,11 @@ mod tests {
     fn random_robot_is_reproducible_per_episode() {
         let mut a = RandomRobot::new(3, 1, 6);
         let mut b = RandomRobot::new(3, 1, 6);
-        a.begin_episode(5);
+        a.begin_episode(5, None);
         let first: Vec<u8> = (0..50).map(|_| a.act(&[], 0)).collect();
-        b.begin_episode(4);
+        b.begin_episode(4, None);
         let _: Vec<u8> = (0..7).map(|_| b.act(&[], 0)).collect();
-        b.begin_episode(5);
+        b.begin_episode(5, None);
         let again: Vec<u8> = (0..50).map(|_| b.act(&[], 0)).collect();
         assert_eq!(first, again);
         assert!(first.iter().all(|&x| x < 6));
@@ -228,7 +233,7 @@ mod tests {
             assert!(first.contains(&action), "action {action} never drawn");
         }
         let mut other_agent = RandomRobot::new(3, 2, 6);
-        other_agent.begin_episode(5);
+        other_agent.begin_episode(5, None);
         let theirs: Vec<u8> = (0..50).map(|_| other_agent.act(&[], 0)).collect();
         assert_ne!(first, theirs, "agents draw from separate streams");
     }
@@ -237,8 +242,8 @@ mod tests {
     fn random_subgoals_draw_only_when_asked() {
         let mut a = RandomSubgoals::new(0, 3, 4);
         let mut b = RandomSubgoals::new(0, 3, 4);
-        a.begin_episode(2, 0);
-        b.begin_episode(2, 0);
+        a.begin_episode(2, 0, None);
+        b.begin_episode(2, 0, None);
         let mut values = [1.0; 4];
         for _ in 0..5 {
             b.values(2, &[], &mut values); // values draw nothing

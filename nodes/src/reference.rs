@@ -38,9 +38,11 @@ pub fn run_episode(
     let n = env.n_agents();
     let episode_seed = seed.wrapping_add(u64::from(episode));
     env.reset_in_place(episode_seed);
+    let mut first = vec![0.0; env.observation_dim()];
     for (i, robot) in robots.iter_mut().enumerate() {
-        robot.begin_episode(episode);
-        high.begin_episode(i, episode);
+        env.write_observation(i, &mut first);
+        robot.begin_episode(episode, Some(&first));
+        high.begin_episode(i, episode, Some(&first));
     }
     let mut subgoal: Vec<Option<u8>> = vec![None; n];
     let mut steps_active = vec![0u32; n];

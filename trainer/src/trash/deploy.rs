@@ -24,6 +24,13 @@
 //! env steps (agents in id order); (4) per agent, `SubgoalScheduler::after_step` with the
 //! step's achieved bitmask and the trigger's verdict on `(o_t, o_{t+1})`; a reported switch
 //! clears the subgoal so (1) decides again at t + 1.
+//!
+//! ## Slot kinds
+//! Every network input depends on the episode's [`SlotKinds`] (which trash slots started big,
+//! so a type-1 reading is told apart as small trash or a split piece). [`TeamEvaluator`] reads
+//! them from its environment; a node builds them from the episode's first (step-0) observation
+//! with [`Pipeline::kinds_from_first_observation`], or, when it never saw that observation,
+//! falls back to [`Pipeline::seeded_kinds`] (exact for seeded layouts only).
 
 use std::path::{Path, PathBuf};
 
@@ -44,6 +51,7 @@ use crate::gmah::trigger::Autoencoder;
 use crate::trash::eval::TeamEpisode;
 pub use crate::trash::mixer::GoalMixer;
 use crate::trash::nets::AgentNets;
+pub use crate::trash::nets::SlotKinds;
 use crate::trash::{HIGH_DIR, LOW_DIR, MIX_DIR};
 
 /// The pipeline folder `path` belongs to (the folder itself or its parent, for a stage folder).
@@ -73,11 +81,17 @@ fn check_obs(obs: &[f32], n: usize) -> Result<()> {
     Ok(())
 }
 
-fn logits_of(nets: &AgentNets, agent: usize, obs: &[f32], goal: Option<usize>) -> Result<Vec<f32>> {
+fn logits_of(
+    nets: &AgentNets,
+    agent: usize,
+    obs: &[f32],
+    kinds: &SlotKinds,
+    goal: Option<usize>,
+) -> Result<Vec<f32>> {
     check_agent(agent, nets.spec.n_agents)?;
     check_obs(obs, nets.spec.raw_obs_dim)?;
     let mut row = vec![0.0; nets.input_dim()];
-    nets.write_row(obs, goal, agent, &mut row, &mut []);
+    nets.write_row(obs, kinds, goal, agent, &mut row, &mut []);
     let x = Tensor::from_slice(&row, (1, row.len()), &Device::Cpu)?;
     Ok(nets.nets[nets.net_of(agent)]
         .logits(&x)?
@@ -91,19 +105,32 @@ pub struct LowLevelPolicy {
 }
 
 impl LowLevelPolicy {
-    /// Action logits for agent `agent`'s raw observation and subgoal.
-    pub fn logits(&self, agent: usize, obs: &[f32], subgoal: usize) -> Result<Vec<f32>> {
+    /// Action logits for agent `agent`'s raw observation (of an episode with slot kinds
+    /// `kinds`) and subgoal.
+    pub fn logits(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        kinds: &SlotKinds,
+        subgoal: usize,
+    ) -> Result<Vec<f32>> {
         if subgoal >= N_SUBGOALS {
             return Err(TrainerError::Config(format!(
                 "subgoal {subgoal} out of range 0..{N_SUBGOALS}"
             )));
         }
-        logits_of(&self.nets, agent, obs, Some(subgoal))
+        logits_of(&self.nets, agent, obs, kinds, Some(subgoal))
     }
 
     /// The greedy (deterministic) action.
-    pub fn act(&self, agent: usize, obs: &[f32], subgoal: usize) -> Result<Action> {
-        Ok(argmax_row(&self.logits(agent, obs, subgoal)?) as Action)
+    pub fn act(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        kinds: &SlotKinds,
+        subgoal: usize,
+    ) -> Result<Action> {
+        Ok(argmax_row(&self.logits(agent, obs, kinds, subgoal)?) as Action)
     }
 
     /// A sampled action from the agent's low stream.
@@ -111,10 +138,11 @@ impl LowLevelPolicy {
         &self,
         agent: usize,
         obs: &[f32],
+        kinds: &SlotKinds,
         subgoal: usize,
         rng: &mut ChaCha8Rng,
     ) -> Result<Action> {
-        let l = self.logits(agent, obs, subgoal)?;
+        let l = self.logits(agent, obs, kinds, subgoal)?;
         let mut s = vec![0.0; l.len()];
         Ok(sample_row(&l, &mut s, rng).0 as Action)
     }
@@ -128,21 +156,32 @@ pub struct HighLevelPolicy {
 impl HighLevelPolicy {
     /// `Q_i(o_i, g) = log pi_h(g | o_i)` for the 4 subgoals: the log-softmax of the actor's
     /// outputs, the values the goal mixer mixes (see [`crate::trash::mixer`]).
-    pub fn goal_values(&self, agent: usize, obs: &[f32]) -> Result<[f32; N_SUBGOALS]> {
-        let l = logits_of(&self.nets, agent, obs, None)?;
+    pub fn goal_values(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        kinds: &SlotKinds,
+    ) -> Result<[f32; N_SUBGOALS]> {
+        let l = logits_of(&self.nets, agent, obs, kinds, None)?;
         let mut out = [0.0; N_SUBGOALS];
         crate::core::dist::log_softmax_row(&l[..N_SUBGOALS], &mut out);
         Ok(out)
     }
 
     /// The greedy subgoal.
-    pub fn choose(&self, agent: usize, obs: &[f32]) -> Result<usize> {
-        Ok(argmax_row(&self.goal_values(agent, obs)?))
+    pub fn choose(&self, agent: usize, obs: &[f32], kinds: &SlotKinds) -> Result<usize> {
+        Ok(argmax_row(&self.goal_values(agent, obs, kinds)?))
     }
 
     /// A subgoal sampled from `softmax(goal values)` with the agent's high stream.
-    pub fn sample(&self, agent: usize, obs: &[f32], rng: &mut ChaCha8Rng) -> Result<usize> {
-        let q = self.goal_values(agent, obs)?;
+    pub fn sample(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        kinds: &SlotKinds,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<usize> {
+        let q = self.goal_values(agent, obs, kinds)?;
         let mut s = [0.0; N_SUBGOALS];
         Ok(sample_row(&q, &mut s, rng).0)
     }
@@ -156,11 +195,17 @@ pub struct Trigger {
 }
 
 impl Trigger {
-    /// `phi(o)` for a raw observation (normalised by the low level's frozen normaliser).
-    pub fn features(&self, low: &LowLevelPolicy, obs: &[f32]) -> Result<Vec<f32>> {
+    /// `phi(o)` for a raw observation of an episode with slot kinds `kinds` (normalised by the
+    /// low level's frozen normaliser).
+    pub fn features(
+        &self,
+        low: &LowLevelPolicy,
+        obs: &[f32],
+        kinds: &SlotKinds,
+    ) -> Result<Vec<f32>> {
         check_obs(obs, low.nets.spec.raw_obs_dim)?;
         let mut f = vec![0.0; low.nets.spec.obs_dim];
-        low.nets.normalized_features(obs, &mut f);
+        low.nets.normalized_features(obs, kinds, &mut f);
         self.ae.encode_host(&f, 1)
     }
 
@@ -265,6 +310,21 @@ impl Pipeline {
         })
     }
 
+    /// The slot kinds of the episode whose first (step-0) observation is `first_obs` (any
+    /// agent's; they all agree). Errors when it is not a reset observation of this pipeline's
+    /// environment.
+    pub fn kinds_from_first_observation(&self, first_obs: &[f32]) -> Result<SlotKinds> {
+        check_obs(first_obs, self.low.nets.spec.raw_obs_dim)?;
+        self.low.nets.kinds_from_first_observation(first_obs)
+    }
+
+    /// The fallback slot kinds for an episode whose first observation is unknown: those of a
+    /// seeded layout (the first K1 slots small). Wrong for explicit layouts that list big trash
+    /// before small (see [`SlotKinds`]).
+    pub fn seeded_kinds(&self) -> SlotKinds {
+        self.low.nets.seeded_kinds()
+    }
+
     /// The mode the pipeline's figures are measured with: greedy high level (it acts on its
     /// goal values), the low level as it was during high-level training.
     pub fn default_mode(&self, seed: u64) -> ActMode {
@@ -302,8 +362,8 @@ impl<'a> TeamEvaluator<'a> {
         TeamEvaluator { pipeline, mode }
     }
 
-    /// Plays episode `episode` from `env`'s current (freshly reset) state. With `trace`, every
-    /// step is recorded.
+    /// Plays episode `episode` from `env`'s current (freshly reset) state, with the slot kinds
+    /// of `env`'s episode. With `trace`, every step is recorded.
     pub fn run_episode(
         &self,
         env: &mut TrashGrid,
@@ -323,13 +383,14 @@ impl<'a> TeamEvaluator<'a> {
             .collect();
         let mut scheds = vec![SubgoalScheduler::new(); n];
         let mut pending: Vec<Option<SwitchReason>> = vec![Some(SwitchReason::Initial); n];
+        let kinds = SlotKinds::from_env(env);
         let mut obs: Vec<Vec<f32>> = env.observations();
         let mut q: Vec<[f32; N_SUBGOALS]> = (0..n)
-            .map(|i| p.high.goal_values(i, &obs[i]))
+            .map(|i| p.high.goal_values(i, &obs[i], &kinds))
             .collect::<Result<_>>()?;
         let mut phi: Vec<Vec<f32>> = match (&p.trigger, p.sched.adaptive) {
             (Some(tr), true) => (0..n)
-                .map(|i| tr.features(&p.low, &obs[i]))
+                .map(|i| tr.features(&p.low, &obs[i], &kinds))
                 .collect::<Result<_>>()?,
             _ => Vec::new(),
         };
@@ -357,9 +418,9 @@ impl<'a> TeamEvaluator<'a> {
                 .collect();
             for i in 0..n {
                 actions[i] = if self.mode.low_sampled {
-                    p.low.sample(i, &obs[i], goals[i], &mut rngs[i].1)?
+                    p.low.sample(i, &obs[i], &kinds, goals[i], &mut rngs[i].1)?
                 } else {
-                    p.low.act(i, &obs[i], goals[i])?
+                    p.low.act(i, &obs[i], &kinds, goals[i])?
                 };
             }
             let q_tot = match (&p.mixer, trace.is_some()) {
@@ -393,11 +454,11 @@ impl<'a> TeamEvaluator<'a> {
             }
             let next_obs = env.observations();
             let next_q: Vec<[f32; N_SUBGOALS]> = (0..n)
-                .map(|i| p.high.goal_values(i, &next_obs[i]))
+                .map(|i| p.high.goal_values(i, &next_obs[i], &kinds))
                 .collect::<Result<_>>()?;
             let next_phi: Vec<Vec<f32>> = match (&p.trigger, p.sched.adaptive) {
                 (Some(tr), true) => (0..n)
-                    .map(|i| tr.features(&p.low, &next_obs[i]))
+                    .map(|i| tr.features(&p.low, &next_obs[i], &kinds))
                     .collect::<Result<_>>()?,
                 _ => Vec::new(),
             };

@@ -43,7 +43,7 @@ use crate::logger::{EpisodeWindow, Row};
 use crate::pool::Episode;
 use crate::rollout::{Rollout, Timing};
 use crate::trash::her::{intrinsic_reward, relabel_failed};
-use crate::trash::nets::{AgentNets, NetsSpec};
+use crate::trash::nets::{AgentNets, NetsSpec, SlotKinds};
 use crate::trash::{feasible_goals, make_env, ENV_NAME};
 
 /// Algorithm name in `meta.json`.
@@ -279,6 +279,8 @@ pub fn collect(
     for (e, env) in envs.iter_mut().enumerate() {
         env.reset_in_place(derive(cfg.ppo.seed, &[10, update, e as u64]));
     }
+    // Each episode's slot kinds (which slots started big), from the env itself.
+    let kinds: Vec<SlotKinds> = envs.iter().map(SlotKinds::from_env).collect();
     let n_streams = n_envs * na_agents;
     let drawn: Vec<(usize, bool)> = (0..n_streams)
         .map(|k| draw_goal(&envs[k / na_agents], k % na_agents, cfg.goal_sampling, rng))
@@ -319,7 +321,7 @@ pub fn collect(
             for ag in 0..na_agents {
                 envs[e].write_observation(ag, &mut obs);
                 batch_obs.extend_from_slice(&obs);
-                nets.features(&obs, &mut feat);
+                nets.features(&obs, &kinds[e], &mut feat);
                 batch_feat.extend_from_slice(&feat);
             }
         }
@@ -332,6 +334,7 @@ pub fn collect(
                 let s = e * na_agents + ag;
                 nets.write_row(
                     &batch_obs[k * d..(k + 1) * d],
+                    &kinds[e],
                     Some(goals[s]),
                     ag,
                     &mut row,
@@ -408,7 +411,7 @@ pub fn collect(
                 rows.cut[i] = rows.terminal[i] || st.truncated || timeout;
                 if rows.cut[i] && !rows.terminal[i] {
                     envs[e].write_observation(ag, &mut obs);
-                    nets.write_row(&obs, Some(goal), ag, &mut row, &mut scratch);
+                    nets.write_row(&obs, &kinds[e], Some(goal), ag, &mut row, &mut scratch);
                     bootstrap.push((i, ag, row.clone()));
                 }
                 if rows.cut[i] {

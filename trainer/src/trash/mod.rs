@@ -25,7 +25,10 @@
 //!   the normalised raw observation (both levels and the trigger; still normalised). Measured: with the raw
 //!   observation the low level still needed 5.2 / 12.8 / 15.0 / 12.7 steps to achieve FindTrash /
 //!   PickupSTrash / PickupBTrash / PutTrash after 2M frames (successes only); with these features
-//!   3.6 / 6.8 / 8.1 / 13.1 after 1.5M, and the team clears the grid.
+//!   3.6 / 6.8 / 8.1 / 13.1 after 1.5M, and the team clears the grid. The features tell small
+//!   trash from split pieces (both read type 1) by the episode's [`nets::SlotKinds`]: a slot is
+//!   a big slot iff it read type 2 in the episode's first observation, whatever its index, so
+//!   explicit layouts that list big trash first get the same features as seeded ones.
 //! - Low-level PPO: 4 epochs, 256-row minibatches, lr 5e-4, clip 0.2, 2 x 128 (SPEC: 10, 64,
 //!   1e-3, 0.1, 2 x 64), see [`low::LowConfig`]'s `Default`.
 //! - Low-level subgoal draws are uniform over the *achievable* subgoals (SPEC: uniform over all

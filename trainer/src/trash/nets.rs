@@ -6,12 +6,17 @@
 //! only)]`, where the features are the raw observation or its egocentric transform
 //! ([`egocentric`], the default; a documented deviation: the paper feeds the normalised
 //! observation). Checkpoint names: shared `actor.*` / `critic.*`; per agent `agent<i>/actor.*`.
+//!
+//! The egocentric features tell small trash from split pieces, which the raw observation does
+//! not (both read type 1). Which slots can hold a split piece is a property of the episode, not
+//! of the slot index: [`SlotKinds`] carries it (see its docs for the precise rule).
 
 use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::Tensor;
 use candle_nn::VarMap;
+use gmah_env::trash_grid::TrashGrid;
 
 use crate::checkpoint::{load_into_varmap, varmap_tensors};
 use crate::core::nn::{write_input_row, ActorCritic, PolicySpec};
@@ -30,7 +35,9 @@ pub struct NetsSpec {
     /// Number of agents and trash slots of the environment (its observation layout).
     pub env_agents: usize,
     pub env_trash: usize,
-    /// K1: the first `env_small` slots start small.
+    /// K1, the number of small trash. Only used for [`SlotKinds::seeded`], the fallback when a
+    /// caller cannot know an episode's first observation (seeded layouts put the K1 small
+    /// trash first; explicit layouts may not).
     pub env_small: usize,
     /// Apply [`egocentric`] to the raw observation.
     pub egocentric: bool,
@@ -46,6 +53,97 @@ pub struct NetsSpec {
 
 /// Largest feature width [`AgentNets`] handles.
 pub const MAX_FEATURES: usize = 512;
+
+/// Which trash slots of one episode started big (bit `s`: slot `s`), so a slot reading type 1
+/// is labelled "small" or "split piece" correctly whatever the slot order.
+///
+/// Definition: slot `s` is a *big slot* of an episode iff it reads type 2 in the episode's
+/// first observation (the one at reset, step 0, before any action; every trash is on the grid
+/// then and nothing is split, so each slot reads 1 or 2, and every agent's observation gives
+/// the same answer). During the episode a slot reading type 1 is a split piece iff it is a big
+/// slot, and small trash otherwise; a slot reading type 2 is big trash and 0 is gone, whatever
+/// its kind. This is the env's own `TrashSlot::was_big`, which is how [`SlotKinds::from_env`]
+/// reads it when the environment is at hand.
+///
+/// Seeded layouts (`TrashLayout::generate`) put the K1 small trash in the first slots, so
+/// their kinds are [`SlotKinds::seeded`]; explicit layouts (JSON, `gmah-env trash layout`) may
+/// list big trash first. A caller that cannot see the first observation of an episode (e.g. a
+/// node that joined mid-episode) falls back to [`SlotKinds::seeded`]: exact for seeded
+/// layouts, and the features' behaviour of the committed checkpoints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SlotKinds {
+    big: u64,
+}
+
+/// Most slots a [`SlotKinds`] (and [`egocentric`]) handles.
+pub const MAX_SLOTS: usize = 64;
+
+impl SlotKinds {
+    /// The kinds of a seeded layout of `n_trash` slots whose first `n_small` are small.
+    pub fn seeded(n_trash: usize, n_small: usize) -> Self {
+        let mut big = 0u64;
+        for s in n_small..n_trash.min(MAX_SLOTS) {
+            big |= 1 << s;
+        }
+        SlotKinds { big }
+    }
+
+    /// The kinds read off an episode's first (reset) observation `raw` of `n_agents` agents
+    /// and `n_trash` slots (SPEC §2.1 layout). Refuses an observation that is too short, has
+    /// too many slots, or has a slot reading other than 1 or 2 (not a reset observation: at
+    /// reset every trash lies on the grid).
+    pub fn from_reset_observation(raw: &[f32], n_agents: usize, n_trash: usize) -> Result<Self> {
+        if n_trash > MAX_SLOTS {
+            return Err(TrainerError::Config(format!(
+                "{n_trash} trash slots exceed the {MAX_SLOTS} the features handle"
+            )));
+        }
+        let base = 4 * n_agents;
+        if raw.len() < base + 3 * n_trash {
+            return Err(TrainerError::Config(format!(
+                "observation has {} values, {n_agents} agents and {n_trash} trash slots need at \
+                 least {}",
+                raw.len(),
+                base + 3 * n_trash
+            )));
+        }
+        let mut big = 0u64;
+        for s in 0..n_trash {
+            let t = raw[base + 3 * s + 2];
+            if t == 2.0 {
+                big |= 1 << s;
+            } else if t != 1.0 {
+                return Err(TrainerError::Config(format!(
+                    "not an episode's first observation: trash slot {s} reads type {t} (at reset \
+                     every slot reads 1 small or 2 big)"
+                )));
+            }
+        }
+        Ok(SlotKinds { big })
+    }
+
+    /// The kinds of the episode `env` is running (its slots' `was_big`; the same as
+    /// [`SlotKinds::from_reset_observation`] on its first observation, at any step).
+    pub fn from_env(env: &TrashGrid) -> Self {
+        let mut big = 0u64;
+        for (s, slot) in env.trash().iter().enumerate().take(MAX_SLOTS) {
+            if slot.was_big {
+                big |= 1 << s;
+            }
+        }
+        SlotKinds { big }
+    }
+
+    /// Whether slot `s` started big (its type-1 reading is a split piece).
+    pub fn is_big(&self, s: usize) -> bool {
+        s < MAX_SLOTS && self.big & (1 << s) != 0
+    }
+
+    /// The bitmask (bit `s`: slot `s` started big).
+    pub fn bits(&self) -> u64 {
+        self.big
+    }
+}
 
 /// Width of [`egocentric`]'s output for an observation of `n_agents` agents, `n_trash` slots
 /// and `n_station` station cells.
@@ -65,19 +163,25 @@ pub fn rotate(dr: f32, dc: f32, dir: u8) -> (f32, f32) {
 }
 
 /// The egocentric, sorted features of a raw Trash-Grid observation (SPEC §2.1 layout:
-/// `n_agents` agents, `n_trash` slots of which the first `n_small` start small, then station
-/// cells):
+/// `n_agents` agents, `n_trash` slots, then station cells) of an episode whose slots started
+/// as `kinds` says:
 /// - self `[row, col, load, one_hot(dir) (4)]`;
 /// - each other agent in id order `(ahead, right, load, (dir_other - dir) mod 4)`;
 /// - the trash still on the grid, nearest first (Manhattan distance, ties by slot), each
-///   `(ahead, right, small, big, split_piece)`, then zeros for the slots that are gone (a slot
-///   `>= n_small` reading type 1 is a split piece: seeded layouts put the K1 small trash first);
+///   `(ahead, right, small, big, split_piece)`, then zeros for the slots that are gone (type 2
+///   is big; type 1 is a split piece in a big slot of `kinds`, small trash otherwise);
 /// - each station cell `(ahead, right)`.
 ///
 /// Relative vectors are turned into the agent's frame (`ahead` along its heading, `right` to its
 /// right), so one behaviour serves all headings, and the sorting puts "the nearest trash" in a
 /// fixed place. `out` is [`egocentric_dim`] long.
-pub fn egocentric(raw: &[f32], n_agents: usize, n_trash: usize, n_small: usize, out: &mut [f32]) {
+pub fn egocentric(
+    raw: &[f32],
+    n_agents: usize,
+    n_trash: usize,
+    kinds: &SlotKinds,
+    out: &mut [f32],
+) {
     let dir = raw[3].clamp(0.0, 3.0) as u8;
     out[..3].copy_from_slice(&raw[..3]);
     for k in 0..4 {
@@ -94,9 +198,9 @@ pub fn egocentric(raw: &[f32], n_agents: usize, n_trash: usize, n_small: usize, 
         o += 4;
         i += 4;
     }
-    let mut order = [(0u32, 0usize); 64];
+    let mut order = [(0u32, 0usize); MAX_SLOTS];
     let mut m = 0;
-    for s in 0..n_trash.min(64) {
+    for s in 0..n_trash.min(MAX_SLOTS) {
         let t = raw[i + 3 * s + 2];
         if t > 0.0 {
             let d = (raw[i + 3 * s].abs() + raw[i + 3 * s + 1].abs()) as u32;
@@ -110,9 +214,10 @@ pub fn egocentric(raw: &[f32], n_agents: usize, n_trash: usize, n_small: usize, 
         let (a, r) = rotate(dr, dc, dir);
         out[o] = a;
         out[o + 1] = r;
-        out[o + 2] = if t == 1.0 && s < n_small { 1.0 } else { 0.0 };
+        let split = kinds.is_big(s);
+        out[o + 2] = if t == 1.0 && !split { 1.0 } else { 0.0 };
         out[o + 3] = if t == 2.0 { 1.0 } else { 0.0 };
-        out[o + 4] = if t == 1.0 && s >= n_small { 1.0 } else { 0.0 };
+        out[o + 4] = if t == 1.0 && split { 1.0 } else { 0.0 };
         o += 5;
     }
     for _ in m..n_trash {
@@ -191,38 +296,45 @@ impl AgentNets {
         self.nets[0].input_dim()
     }
 
-    /// The features of a raw observation (`obs_dim` values into `out`).
-    pub fn features(&self, raw: &[f32], out: &mut [f32]) {
+    /// The slot kinds of a seeded layout of the bundle's environment: the fallback for a
+    /// caller that cannot see an episode's first observation (see [`SlotKinds`]).
+    pub fn seeded_kinds(&self) -> SlotKinds {
+        SlotKinds::seeded(self.spec.env_trash, self.spec.env_small)
+    }
+
+    /// The slot kinds of the episode whose first (reset) observation is `first_obs`.
+    pub fn kinds_from_first_observation(&self, first_obs: &[f32]) -> Result<SlotKinds> {
+        SlotKinds::from_reset_observation(first_obs, self.spec.env_agents, self.spec.env_trash)
+    }
+
+    /// The features of a raw observation of an episode with slot kinds `kinds` (`obs_dim`
+    /// values into `out`; `kinds` is unused without the egocentric transform).
+    pub fn features(&self, raw: &[f32], kinds: &SlotKinds, out: &mut [f32]) {
         if self.spec.egocentric {
-            egocentric(
-                raw,
-                self.spec.env_agents,
-                self.spec.env_trash,
-                self.spec.env_small,
-                out,
-            );
+            egocentric(raw, self.spec.env_agents, self.spec.env_trash, kinds, out);
         } else {
             out[..raw.len()].copy_from_slice(raw);
         }
     }
 
     /// The normalised features of a raw observation (what the network and the trigger see).
-    pub fn normalized_features(&self, raw: &[f32], out: &mut [f32]) {
+    pub fn normalized_features(&self, raw: &[f32], kinds: &SlotKinds, out: &mut [f32]) {
         let mut f = [0.0f32; MAX_FEATURES];
         let d = self.spec.obs_dim;
-        self.features(raw, &mut f[..d]);
+        self.features(raw, kinds, &mut f[..d]);
         match &self.norm {
             Some(n) => n.normalize(&f[..d], &mut out[..d]),
             None => out[..d].copy_from_slice(&f[..d]),
         }
     }
 
-    /// Writes agent `agent`'s input row for the raw observation `obs` (transformed, then
-    /// normalised with the frozen normaliser) into `row`. `_scratch` is unused (kept for call
-    /// sites that pass a buffer).
+    /// Writes agent `agent`'s input row for the raw observation `obs` of an episode with slot
+    /// kinds `kinds` (transformed, then normalised with the frozen normaliser) into `row`.
+    /// `_scratch` is unused (kept for call sites that pass a buffer).
     pub fn write_row(
         &self,
         obs: &[f32],
+        kinds: &SlotKinds,
         goal: Option<usize>,
         agent: usize,
         row: &mut [f32],
@@ -230,7 +342,7 @@ impl AgentNets {
     ) {
         let mut f = [0.0f32; MAX_FEATURES];
         let d = self.spec.obs_dim;
-        self.normalized_features(obs, &mut f[..d]);
+        self.normalized_features(obs, kinds, &mut f[..d]);
         let src = &f[..d];
         let (ids, id) = if self.spec.shared {
             (self.spec.n_agents, Some(agent))
@@ -397,7 +509,8 @@ mod tests {
         let mut out = vec![0.0; egocentric_dim(2, 3, 1)];
         // Facing east: trash 2 cols east is 2 ahead; facing south, 2 rows south is 2 ahead.
         let trash = [[0.0, 2.0, 1.0], [0.0, 0.0, 0.0], [1.0, 0.0, 2.0]];
-        egocentric(&raw(0.0, trash), 2, 3, 1, &mut out);
+        let seeded = SlotKinds::seeded(3, 1);
+        egocentric(&raw(0.0, trash), 2, 3, &seeded, &mut out);
         assert_eq!(&out[..7], &[4.0, 4.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
         // Other agent at (+1, -1) facing north: for an east-facing agent that is 1 behind-left
         // -> ahead -1, right +1; relative heading (3 - 0) mod 4 = 3.
@@ -413,19 +526,61 @@ mod tests {
             &raw(1.0, [[2.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
             2,
             3,
-            1,
+            &seeded,
             &mut out,
         );
         assert_eq!(&out[11..13], &[2.0, 0.0]);
-        // A split piece (slot >= n_small reading type 1).
+        // A split piece (a big slot of a seeded layout reading type 1).
         egocentric(
             &raw(3.0, [[0.0, 0.0, 0.0], [0.0, 1.0, 1.0], [0.0, 0.0, 0.0]]),
             2,
             3,
-            1,
+            &seeded,
             &mut out,
         );
         // Facing north, (0, +1) is to the right.
         assert_eq!(&out[11..16], &[0.0, 1.0, 0.0, 0.0, 1.0]);
+    }
+
+    /// The small / big / split flags of the trash at (0, +1), the only one on the grid.
+    fn flags_of(trash: [[f32; 3]; 3], kinds: &SlotKinds) -> [f32; 3] {
+        let mut out = vec![0.0; egocentric_dim(2, 3, 1)];
+        egocentric(&raw(0.0, trash), 2, 3, kinds, &mut out);
+        [out[13], out[14], out[15]]
+    }
+
+    #[test]
+    fn slot_kinds_come_from_the_first_observation_not_the_slot_index() {
+        // An explicit layout listing the big trash first: slot 0 big, slots 1, 2 small.
+        let first = raw(0.0, [[0.0, 1.0, 2.0], [2.0, 2.0, 1.0], [3.0, 3.0, 1.0]]);
+        let kinds = SlotKinds::from_reset_observation(&first, 2, 3).unwrap();
+        assert_eq!(kinds.bits(), 0b001);
+        assert!(kinds.is_big(0) && !kinds.is_big(1) && !kinds.is_big(2));
+        // Slot 0 after a Split reads type 1: a split piece, not small trash.
+        let split = [[0.0, 1.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]];
+        assert_eq!(flags_of(split, &kinds), [0.0, 0.0, 1.0]);
+        // The seeded fallback (first slot small) gets exactly this case wrong.
+        assert_eq!(flags_of(split, &SlotKinds::seeded(3, 1)), [1.0, 0.0, 0.0]);
+        // Slot 2 (a high index, small in this episode) reading type 1 is small trash.
+        let small = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 1.0, 1.0]];
+        assert_eq!(flags_of(small, &kinds), [1.0, 0.0, 0.0]);
+        assert_eq!(flags_of(small, &SlotKinds::seeded(3, 1)), [0.0, 0.0, 1.0]);
+        // Big trash reads big whatever the kinds.
+        let big = [[0.0, 1.0, 2.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]];
+        assert_eq!(flags_of(big, &kinds), [0.0, 1.0, 0.0]);
+
+        // A seeded reset observation gives the seeded kinds (the committed checkpoints' input).
+        let seeded_first = raw(0.0, [[0.0, 1.0, 1.0], [2.0, 2.0, 2.0], [3.0, 3.0, 2.0]]);
+        assert_eq!(
+            SlotKinds::from_reset_observation(&seeded_first, 2, 3).unwrap(),
+            SlotKinds::seeded(3, 1)
+        );
+        assert_eq!(SlotKinds::seeded(3, 1).bits(), 0b110);
+        // Not a reset observation (a slot gone) and too short an observation are refused.
+        let gone = raw(0.0, [[0.0, 0.0, 0.0], [2.0, 2.0, 1.0], [3.0, 3.0, 2.0]]);
+        let err = SlotKinds::from_reset_observation(&gone, 2, 3).unwrap_err();
+        assert!(err.to_string().contains("slot 0 reads type 0"), "{err}");
+        let err = SlotKinds::from_reset_observation(&first[..10], 2, 3).unwrap_err();
+        assert!(err.to_string().contains("10 values"), "{err}");
     }
 }

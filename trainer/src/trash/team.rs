@@ -26,7 +26,7 @@ use crate::gmah::scheduler::{
 use crate::gmah::trigger::Autoencoder;
 use crate::rollout::Timing;
 use crate::trash::eval::TeamEpisode;
-use crate::trash::nets::AgentNets;
+use crate::trash::nets::{AgentNets, SlotKinds};
 
 /// How subgoals are chosen at decision points.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -136,6 +136,8 @@ impl Team<'_> {
         for (env, &s) in envs.iter_mut().zip(seeds) {
             env.reset_in_place(s);
         }
+        // Each episode's slot kinds (which slots started big), from the env itself.
+        let kinds: Vec<SlotKinds> = envs.iter().map(SlotKinds::from_env).collect();
         let mut scheds = vec![SubgoalScheduler::new(); n_envs * na];
         let mut running = vec![true; n_envs];
         let mut eps: Vec<TeamEpisode> = vec![TeamEpisode::default(); n_envs];
@@ -153,6 +155,7 @@ impl Team<'_> {
         let fd = self.low.spec.obs_dim;
         let mut cur_norm = vec![0.0f32; n_envs * na * fd];
         let fill = |envs: &[TrashGrid],
+                    kinds: &[SlotKinds],
                     rows: &mut [f32],
                     normed: &mut [f32],
                     obs: &mut [f32],
@@ -162,15 +165,17 @@ impl Team<'_> {
                 for ag in 0..na {
                     let k = e * na + ag;
                     env.write_observation(ag, obs);
-                    self.high.write_row(obs, None, ag, &mut row[..wh], scratch);
+                    self.high
+                        .write_row(obs, &kinds[e], None, ag, &mut row[..wh], scratch);
                     rows[k * wh..(k + 1) * wh].copy_from_slice(&row[..wh]);
                     self.low
-                        .normalized_features(obs, &mut normed[k * fd..(k + 1) * fd]);
+                        .normalized_features(obs, &kinds[e], &mut normed[k * fd..(k + 1) * fd]);
                 }
             }
         };
         fill(
             envs,
+            &kinds,
             &mut cur_rows,
             &mut cur_norm,
             &mut obs,
@@ -210,7 +215,7 @@ impl Team<'_> {
                 envs[e].write_observation(ag, &mut obs);
                 let g = scheds[k].goal.expect("assigned above");
                 self.low
-                    .write_row(&obs, Some(g), ag, &mut row[..wl], &mut scratch);
+                    .write_row(&obs, &kinds[e], Some(g), ag, &mut row[..wl], &mut scratch);
                 lr.extend_from_slice(&row[..wl]);
                 la.push(ag);
             }
@@ -263,6 +268,7 @@ impl Team<'_> {
             cur_rows = vec![0.0f32; n_envs * na * wh];
             fill(
                 envs,
+                &kinds,
                 &mut cur_rows,
                 &mut cur_norm,
                 &mut obs,
