@@ -5,6 +5,8 @@
 //! config is refused naming the field, and corrupt or wrong-shape files are refused naming the
 //! file and the tensor, on resume and in `gmah-train eval --run`.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use gmah_env::trash_grid::TrashGridConfig;
@@ -19,9 +21,7 @@ use gmah_trainer::marl::qmix::QmixConfig;
 use gmah_trainer::marl::{coma, ippo, mappo, qmix, MarlSummary, REPLAY_FILE, TEAM_FILE};
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("gmah-marl-resume-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+    common::tmp(&format!("marl-resume-{name}"))
 }
 
 fn opts(stop: Option<u64>) -> RunOpts {
@@ -41,19 +41,6 @@ fn env() -> TrashGridConfig {
     }
 }
 
-/// A file's CSV rows without the `perf/steps_per_s` column (timing differs between runs).
-fn learning_columns(dir: &Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join(METRICS_FILE))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut c: Vec<&str> = l.split(',').collect();
-            c.remove(9);
-            c.join(",")
-        })
-        .collect()
-}
-
 fn assert_same_run(a: &Path, b: &Path) {
     for f in [MODEL_FILE, OPTIM_FILE] {
         let (ta, _) = load_tensors(&a.join(f)).unwrap();
@@ -67,7 +54,11 @@ fn assert_same_run(a: &Path, b: &Path) {
             assert_eq!(x, y, "{f}: tensor {k} differs after resume");
         }
     }
-    assert_eq!(learning_columns(a), learning_columns(b), "metrics.csv");
+    assert_eq!(
+        common::learning_columns(a),
+        common::learning_columns(b),
+        "metrics.csv"
+    );
     let team = |d: &Path| std::fs::read_to_string(d.join(TEAM_FILE)).unwrap();
     assert_eq!(team(a), team(b), "team.csv");
     let (ma, mb) = (

@@ -6,9 +6,7 @@ mod common;
 use std::path::Path;
 
 use gmah_trainer::algos::{a2c, ppo};
-use gmah_trainer::checkpoint::{
-    load_tensors, save_tensors, RunDir, METRICS_FILE, MODEL_FILE, OPTIM_FILE,
-};
+use gmah_trainer::checkpoint::{load_tensors, save_tensors, RunDir, MODEL_FILE, OPTIM_FILE};
 use gmah_trainer::cli::doorkey_factory;
 use gmah_trainer::gmah::{high, low};
 use gmah_trainer::harness::RunOpts;
@@ -25,19 +23,6 @@ fn small_ppo() -> ppo::PpoConfig {
     }
 }
 
-/// The learning columns of a metrics CSV (everything but the timing column).
-fn learning_columns(dir: &Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join(METRICS_FILE))
-        .unwrap()
-        .lines()
-        .map(|l| {
-            let mut c: Vec<&str> = l.split(',').collect();
-            c.remove(9); // perf/steps_per_s
-            c.join(",")
-        })
-        .collect()
-}
-
 fn assert_same_run(a: &Path, b: &Path) {
     for f in [MODEL_FILE, OPTIM_FILE] {
         let (ta, _) = load_tensors(&a.join(f)).unwrap();
@@ -49,7 +34,7 @@ fn assert_same_run(a: &Path, b: &Path) {
             assert_eq!(x, y, "{f}: tensor {k} differs after resume");
         }
     }
-    assert_eq!(learning_columns(a), learning_columns(b));
+    assert_eq!(common::learning_columns(a), common::learning_columns(b));
     let (ma, mb) = (
         RunDir::open(a).unwrap().meta().unwrap(),
         RunDir::open(b).unwrap().meta().unwrap(),

@@ -887,8 +887,9 @@ mod tests {
     #[test]
     fn epsilon_anneals_linearly() {
         let c = QmixConfig::default();
+        assert_eq!(c.epsilon_anneal_steps, 200_000);
         assert_eq!(c.epsilon(0), 1.0);
-        assert!((c.epsilon(25_000) - 0.525).abs() < 1e-9);
+        assert!((c.epsilon(100_000) - 0.525).abs() < 1e-9);
         assert!((c.epsilon(10_000_000) - 0.05).abs() < 1e-12);
     }
 

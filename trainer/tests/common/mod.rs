@@ -9,6 +9,20 @@ use gmah_trainer::core::rng::rng_for;
 use gmah_trainer::eval::{evaluate, report, Controller, EvalReport, RandomController};
 use gmah_trainer::harness::RunOpts;
 
+/// The learning columns of a run's metrics CSV: every column but `perf/steps_per_s` (the 10th;
+/// wall-clock timing differs between otherwise identical runs).
+pub fn learning_columns(dir: &std::path::Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join(gmah_trainer::checkpoint::METRICS_FILE))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut c: Vec<&str> = l.split(',').collect();
+            c.remove(9);
+            c.join(",")
+        })
+        .collect()
+}
+
 pub fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("gmah-trainer-test-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
