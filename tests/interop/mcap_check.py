@@ -94,7 +94,11 @@ def check_bag(fails, graph, label, bag, episodes):
         timeouts = sum(s.action_timeouts[i] for s in stats)
         check(counts.get(f"/robot_{i}/observation") == steps + len(stats), f"/robot_{i}/observation: steps + 1 per episode")
         check(counts.get(f"/robot_{i}/subgoal_status") == steps, f"/robot_{i}/subgoal_status: one per acting step ({counts.get(f'/robot_{i}/subgoal_status')} of {steps})")
-        check(counts.get(f"/robot_{i}/subgoal") == steps, f"/robot_{i}/subgoal: one command per acting step")
+        # A step whose action timed out (the machine overloaded) may also miss its command: the
+        # sim moved on before the coordinator answered that step's status.
+        commands = counts.get(f"/robot_{i}/subgoal", 0)
+        check(steps - timeouts <= commands <= steps,
+              f"/robot_{i}/subgoal: one command per acting step ({commands} of {steps}, {timeouts} action timeouts)")
         check(counts.get(f"/robot_{i}/action") == steps - timeouts, f"/robot_{i}/action: one per step without a timeout ({counts.get(f'/robot_{i}/action')} = {steps} - {timeouts})")
         check(all(o.agent_id == i and len(o.obs) == 58 for o in decoded[f"/robot_{i}/observation"]), f"/robot_{i}/observation: agent id {i}, 58 values")
         check(all(a.agent_id == i and 0 <= a.action < 6 for a in decoded[f"/robot_{i}/action"]), f"/robot_{i}/action: agent id {i}, actions in 0..6")
