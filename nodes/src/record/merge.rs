@@ -65,14 +65,10 @@ pub fn merge(dir: &Path, output: &Path) -> anyhow::Result<MergeSummary> {
 
     // One pending sample per part, smallest time first (ties: part order, so the merge is
     // deterministic).
-    let mut pending: Vec<Option<TapMessage>> = Vec::with_capacity(parts.len());
+    let mut pending: Vec<Option<TapMessage>> = vec![None; parts.len()];
     let mut heap = BinaryHeap::new();
-    for (i, part) in parts.iter_mut().enumerate() {
-        let m = part.next()?;
-        if let Some(m) = &m {
-            heap.push(Reverse((m.time_ns, i)));
-        }
-        pending.push(m);
+    for i in 0..parts.len() {
+        refill(&mut parts, &mut pending, &mut heap, i)?;
     }
     while let Some(Reverse((_, i))) = heap.pop() {
         let Some(m) = pending[i].take() else { continue };
