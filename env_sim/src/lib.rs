@@ -12,3 +12,5 @@ pub mod trash_grid;
 pub mod vec_env;
 
 pub use api::{Action, EnvError, EnvSpec, ParallelEnv, Status, StepInfo, StepResult};
+/// The one SplitMix64 mixer every crate derives structured seeds with.
+pub use vec_env::splitmix64;

@@ -41,10 +41,7 @@ pub fn load_pipeline(path: &Path, limits: &Limits) -> anyhow::Result<Arc<Pipelin
 
 /// The schedule a pipeline was trained with (C and adaptive on/off).
 pub fn schedule_of(pipeline: &Pipeline) -> Schedule {
-    Schedule {
-        interval: pipeline.sched.max_interval,
-        adaptive: pipeline.sched.adaptive,
-    }
+    pipeline.sched
 }
 
 fn report(what: &str, e: impl std::fmt::Display) {

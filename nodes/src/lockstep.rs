@@ -687,7 +687,7 @@ mod tests {
     #[test]
     fn coordinator_decides_per_robot_and_mixes_when_all_are_in() {
         let schedule = Schedule {
-            interval: 2,
+            max_interval: 2,
             adaptive: false,
         };
         let mut core = CoordinatorCore::new(LIMITS, schedule);

@@ -16,6 +16,8 @@ use gmah_msgs::{SubgoalReason, SubgoalStatus};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use gmah_env::splitmix64 as mix;
+
 /// The low level a robot node runs.
 pub trait RobotPolicy: Send {
     /// Called at the first observation of each episode the robot receives. `first_obs` is that
@@ -52,14 +54,6 @@ pub trait SubgoalPolicy: Send {
 /// The goal mixer: `Q_tot` from the global state and the per-robot values of their subgoals.
 pub trait GoalMixer: Send {
     fn q_tot(&mut self, state: &[f32], agent_q: &[f32]) -> f32;
-}
-
-/// SplitMix64 finaliser, to spread structured seeds.
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 /// The random stream of (seed, role, episode, agent).
@@ -153,44 +147,29 @@ pub fn argmax(values: &[f32]) -> u8 {
     best as u8
 }
 
-/// The subgoal schedule (SPEC 3.2): what the coordinator commands for a robot's status.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Schedule {
-    /// C: a subgoal is replaced after this many steps (16 in the paper).
-    pub interval: u32,
-    /// Whether the adaptive trigger may replace a subgoal ("GMAH-adapt"; off = "GMAH-no").
-    pub adaptive: bool,
-}
-
-impl Default for Schedule {
-    fn default() -> Self {
-        Schedule {
-            interval: 16,
-            adaptive: false,
-        }
-    }
-}
+/// The subgoal schedule (SPEC 3.2): C (`max_interval`) and whether the adaptive trigger may
+/// replace a subgoal. The trainer's type, so the nodes and the trainer share one rule.
+pub use gmah_trainer::gmah::scheduler::SchedulerConfig as Schedule;
+use gmah_trainer::gmah::scheduler::{switch_reason, SwitchReason};
 
 /// Whether the robot's status calls for a new subgoal, and why (`None`: the current one goes
-/// on). The same rule, in the same priority, as `gmah_trainer`'s `SubgoalScheduler::after_step`:
-/// `status.steps_active` counts the steps taken under the subgoal and `status.achieved` is its
-/// bit in the last step's achieved mask.
+/// on): `Initial` without a subgoal, otherwise the trainer's [`switch_reason`] on
+/// `status.achieved` (its bit in the last step's mask) and `status.steps_active` (steps taken
+/// under it).
 pub fn decide(
     schedule: &Schedule,
     status: &SubgoalStatus,
     triggered: bool,
 ) -> Option<SubgoalReason> {
     if status.subgoal == SubgoalStatus::NO_SUBGOAL {
-        Some(SubgoalReason::Initial)
-    } else if status.achieved {
-        Some(SubgoalReason::Achieved)
-    } else if status.steps_active >= schedule.interval {
-        Some(SubgoalReason::Interval)
-    } else if schedule.adaptive && triggered {
-        Some(SubgoalReason::Adaptive)
-    } else {
-        None
+        return Some(SubgoalReason::Initial);
     }
+    switch_reason(schedule, status.achieved, status.steps_active, triggered).map(|r| match r {
+        SwitchReason::Initial => SubgoalReason::Initial,
+        SwitchReason::Achieved => SubgoalReason::Achieved,
+        SwitchReason::Interval => SubgoalReason::Interval,
+        SwitchReason::Adaptive => SubgoalReason::Adaptive,
+    })
 }
 
 /// Which policy a node runs (the `policy` parameter).
@@ -260,7 +239,7 @@ mod tests {
     #[test]
     fn schedule_reasons_in_priority_order() {
         let schedule = Schedule {
-            interval: 4,
+            max_interval: 4,
             adaptive: true,
         };
         let status = |subgoal, achieved, steps_active| SubgoalStatus {

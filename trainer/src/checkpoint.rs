@@ -9,8 +9,16 @@
 //! | `metrics.csv` | one row per update (see `logger`) |
 //!
 //! Every file is written atomically (temp file, fsync, rename). `meta.json` is written last and
-//! the safetensors files carry the checkpoint's `global_step` in their metadata, so a run killed
-//! between two writes is detected instead of resumed from mixed states.
+//! the safetensors files (and any blob such as QMIX's `replay.bin`) carry the checkpoint's
+//! `global_step`, so the files of one checkpoint can be told from another's.
+//!
+//! A checkpoint is atomic as a whole: before its files are replaced, the previous checkpoint's
+//! files are hard-linked into `.prev/` ([`RunDir::begin_checkpoint`]), and `.prev/` goes only
+//! once the new set is complete ([`RunDir::end_checkpoint`]). If a save fails half-way (a full
+//! disk, a `kill -9`), the next open finds `.prev/` and a set whose step tags disagree, and puts
+//! the previous checkpoint back ([`RunDir::recover`]); a set that is complete wins. Stray
+//! `.tmp` files of an interrupted write are removed then too. Non-finite tensors (NaN, Inf) are
+//! refused on load, naming the file and the tensor.
 
 use std::collections::HashMap;
 use std::io::Write;
@@ -30,11 +38,19 @@ pub const OPTIM_FILE: &str = "optimizer.safetensors";
 pub const META_FILE: &str = "meta.json";
 pub const CONFIG_FILE: &str = "config.json";
 pub const METRICS_FILE: &str = "metrics.csv";
+/// Where the previous checkpoint waits while a new one is written.
+pub const PREV_DIR: &str = ".prev";
+/// Files a checkpoint may consist of (the blob files of [`crate::harness::Blob`] included).
+const CHECKPOINT_FILES: [&str; 4] = [MODEL_FILE, OPTIM_FILE, "replay.bin", META_FILE];
 
 /// Everything besides tensors that a resumed run needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Meta {
-    /// `ppo`, `a2c`, `gmah-low`, `gmah-high`.
+    /// Layout version: absent (0) in folders written before the shared harness, which
+    /// [`crate::harness::legacy`] upgrades on load; [`crate::harness::legacy::FORMAT`] now.
+    #[serde(default)]
+    pub format: u32,
+    /// A [`crate::registry`] name: `ppo`, `a2c`, `gmah-low`, `gmah-trash-mix`, `qmix`, ...
     pub algorithm: String,
     /// `doorkey`, `trash-grid`.
     pub env: String,
@@ -44,8 +60,9 @@ pub struct Meta {
     pub update: u64,
     pub seed: u64,
     pub obs_norm: Option<RunningMeanStd>,
-    /// Adam's step counter.
-    pub optimizer_step: u64,
+    /// Format 0 only: Adam's step counter (now `extra.optimizer_steps`, one per optimiser).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub optimizer_step: Option<u64>,
     /// The training RNG (action sampling, minibatch shuffles).
     pub rng: RngState,
     /// Where every training env is mid-episode.
@@ -68,10 +85,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         "{}.tmp",
         path.extension().and_then(|e| e.to_str()).unwrap_or("")
     ));
-    let mut f = std::fs::File::create(&tmp).map_err(|e| TrainerError::io(&tmp, e))?;
-    f.write_all(bytes).map_err(|e| TrainerError::io(&tmp, e))?;
-    f.sync_all().map_err(|e| TrainerError::io(&tmp, e))?;
-    drop(f);
+    let written = std::fs::File::create(&tmp).and_then(|mut f| {
+        f.write_all(bytes)?;
+        f.sync_all()
+    });
+    if let Err(e) = written {
+        // A full disk must not leave a partial temp file behind.
+        let _ = std::fs::remove_file(&tmp);
+        return Err(TrainerError::io(&tmp, e));
+    }
     std::fs::rename(&tmp, path).map_err(|e| TrainerError::io(path, e))
 }
 
@@ -130,6 +152,13 @@ pub fn load_tensors(path: &Path) -> Result<(HashMap<String, Tensor>, HashMap<Str
         }
         let t = candle_core::safetensors::Load::load(&view, &Device::Cpu)
             .map_err(|e| corrupt(format!("tensor `{name}`: {e}")))?;
+        let values = t.flatten_all()?.to_vec1::<f32>()?;
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(corrupt(format!(
+                "tensor `{name}` holds a non-finite value ({} at index {i})",
+                values[i]
+            )));
+        }
         out.insert(name, t);
     }
     Ok((out, metadata))
@@ -189,6 +218,32 @@ pub fn load_into_varmap(
     Ok(())
 }
 
+/// The `global_step` tag of a safetensors file, read from its header only.
+fn tensor_step(path: &Path) -> Option<String> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).ok()?;
+    let mut n = [0u8; 8];
+    f.read_exact(&mut n).ok()?;
+    let len = u64::from_le_bytes(n);
+    // A header larger than the file (or than any header of ours) is corrupt.
+    if len > f.metadata().ok()?.len() || len > 64 << 20 {
+        return None;
+    }
+    let mut header = vec![0u8; len as usize];
+    f.read_exact(&mut header).ok()?;
+    let v: serde_json::Value = serde_json::from_slice(&header).ok()?;
+    v["__metadata__"]["global_step"]
+        .as_str()
+        .map(str::to_string)
+}
+
+/// fsync of a directory, so the renames in it are durable.
+fn sync_dir(path: &Path) -> Result<()> {
+    std::fs::File::open(path)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| TrainerError::io(path, e))
+}
+
 /// A run folder.
 #[derive(Debug, Clone)]
 pub struct RunDir {
@@ -196,6 +251,22 @@ pub struct RunDir {
 }
 
 impl Meta {
+    /// The saved observation normaliser, checked against the model's input width `dim` (a
+    /// normaliser of another length is refused, naming the run's `meta.json`).
+    pub fn obs_norm_for(&self, dim: usize, run: &RunDir) -> Result<Option<RunningMeanStd>> {
+        match &self.obs_norm {
+            Some(n) if n.mean.len() != dim || n.var.len() != dim => Err(TrainerError::BadRun {
+                path: run.file(META_FILE),
+                msg: format!(
+                    "obs_norm has {} means and {} variances, the model's input has {dim}",
+                    n.mean.len(),
+                    n.var.len()
+                ),
+            }),
+            n => Ok(n.clone()),
+        }
+    }
+
     /// The RNG a resumed run continues with; an unreadable state is an error naming the run's
     /// `meta.json`.
     pub fn resume_rng(&self, run: &RunDir) -> Result<rand_chacha::ChaCha8Rng> {
@@ -207,16 +278,24 @@ impl Meta {
 }
 
 impl RunDir {
-    /// Creates the folder if needed.
+    /// Creates the folder if needed (recovering an interrupted checkpoint save in it).
     pub fn create(path: &Path) -> Result<Self> {
         std::fs::create_dir_all(path).map_err(|e| TrainerError::io(path, e))?;
-        Ok(RunDir {
+        let dir = RunDir {
             path: path.to_path_buf(),
-        })
+        };
+        dir.recover()?;
+        Ok(dir)
     }
 
     /// An existing run folder.
     pub fn open(path: &Path) -> Result<Self> {
+        if path.join(PREV_DIR).is_dir() {
+            RunDir {
+                path: path.to_path_buf(),
+            }
+            .recover()?;
+        }
         if !path.join(META_FILE).is_file() {
             return Err(TrainerError::BadRun {
                 path: path.to_path_buf(),
@@ -257,8 +336,87 @@ impl RunDir {
         write_json(&self.file(META_FILE), meta)
     }
 
+    /// The checkpoint's `meta.json`, in the current key convention (older folders upgraded).
     pub fn meta(&self) -> Result<Meta> {
-        read_json(&self.file(META_FILE))
+        let mut meta: Meta = read_json(&self.file(META_FILE))?;
+        crate::harness::legacy::upgrade_meta(&mut meta);
+        Ok(meta)
+    }
+
+    /// Keeps the current checkpoint's files (hard links, or copies where links fail) in
+    /// `.prev/` while a new checkpoint is written.
+    pub fn begin_checkpoint(&self) -> Result<()> {
+        let prev = self.file(PREV_DIR);
+        if prev.exists() {
+            std::fs::remove_dir_all(&prev).map_err(|e| TrainerError::io(&prev, e))?;
+        }
+        std::fs::create_dir(&prev).map_err(|e| TrainerError::io(&prev, e))?;
+        for name in CHECKPOINT_FILES {
+            let (from, to) = (self.file(name), prev.join(name));
+            if from.is_file() && std::fs::hard_link(&from, &to).is_err() {
+                std::fs::copy(&from, &to).map_err(|e| TrainerError::io(&to, e))?;
+            }
+        }
+        sync_dir(&prev)
+    }
+
+    /// The new checkpoint is complete: drops `.prev/`.
+    pub fn end_checkpoint(&self) -> Result<()> {
+        sync_dir(&self.path)?;
+        let prev = self.file(PREV_DIR);
+        std::fs::remove_dir_all(&prev).map_err(|e| TrainerError::io(&prev, e))
+    }
+
+    /// After an interrupted save (`.prev/` still there): keeps the current files if they form a
+    /// complete checkpoint, otherwise puts the previous checkpoint back (or, if the interrupted
+    /// save was the first, removes its partial files). Removes stray `.tmp` files.
+    pub fn recover(&self) -> Result<()> {
+        let prev = self.file(PREV_DIR);
+        if prev.is_dir() {
+            if self.consistent() {
+                std::fs::remove_dir_all(&prev).map_err(|e| TrainerError::io(&prev, e))?;
+            } else {
+                for name in CHECKPOINT_FILES {
+                    let (kept, cur) = (prev.join(name), self.file(name));
+                    if kept.is_file() {
+                        std::fs::rename(&kept, &cur).map_err(|e| TrainerError::io(&cur, e))?;
+                    } else if cur.is_file() {
+                        std::fs::remove_file(&cur).map_err(|e| TrainerError::io(&cur, e))?;
+                    }
+                }
+                std::fs::remove_dir_all(&prev).map_err(|e| TrainerError::io(&prev, e))?;
+                log::warn!(
+                    "{}: the last checkpoint save was interrupted; restored the checkpoint before it",
+                    self.path.display()
+                );
+            }
+        }
+        let entries = std::fs::read_dir(&self.path).map_err(|e| TrainerError::io(&self.path, e))?;
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.extension().is_some_and(|x| x == "tmp") && p.is_file() {
+                let _ = std::fs::remove_file(&p);
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether the current files are one checkpoint: `meta.json` reads and every tensor file
+    /// and blob present is tagged with its step.
+    fn consistent(&self) -> bool {
+        let Ok(meta) = read_json::<Meta>(&self.file(META_FILE)) else {
+            return false;
+        };
+        let step = meta.global_step.to_string();
+        let model_ok = tensor_step(&self.file(MODEL_FILE)).as_deref() == Some(step.as_str());
+        let optim = self.file(OPTIM_FILE);
+        let optim_ok = !optim.is_file() || tensor_step(&optim).as_deref() == Some(step.as_str());
+        let blob = self.file("replay.bin");
+        let blob_ok = !blob.is_file()
+            || std::fs::read(&blob)
+                .ok()
+                .is_some_and(|b| b.len() >= 16 && b[8..16] == meta.global_step.to_le_bytes());
+        model_ok && optim_ok && blob_ok
     }
 
     /// Loads a tensor file of this checkpoint and checks it belongs to `meta`'s step.

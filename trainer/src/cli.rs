@@ -5,12 +5,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context};
 use clap::{Parser, Subcommand, ValueEnum};
 use gmah_env::doorkey::{DoorKey, DoorKeyConfig};
-use serde::de::DeserializeOwned;
 
 use crate::algos::{a2c, ppo};
 use crate::checkpoint::RunDir;
 use crate::core::rng::rng_for;
 use crate::eval::{evaluate, report, FlatController};
+use crate::harness::config::load as load_config_file;
 use crate::harness::RunOpts;
 
 #[derive(Debug, Parser)]
@@ -125,15 +125,12 @@ pub enum ExperimentEnv {
     Trash(crate::trash::experiment::TrashExperimentArgs),
 }
 
-fn load_config<C: DeserializeOwned + Default>(path: &Option<PathBuf>) -> anyhow::Result<C> {
-    match path {
-        None => Ok(C::default()),
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            serde_json::from_str(&text).with_context(|| format!("parsing config {}", p.display()))
-        }
-    }
+/// The command's config: `path` (if given) deep-merged over `defaults`.
+fn load_config<C: serde::Serialize + serde::de::DeserializeOwned>(
+    path: &Option<PathBuf>,
+    defaults: C,
+) -> anyhow::Result<C> {
+    Ok(load_config_file(path.as_deref(), defaults)?)
 }
 
 /// DoorKey factory for a horizon.
@@ -174,22 +171,25 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 ..DoorKeyConfig::default()
             };
             env_cfg.validate().context("--max-steps")?;
+            if frames == Some(0) {
+                bail!("--frames must be at least 1");
+            }
             let make = doorkey_factory(max_steps);
             let summary = match algo {
                 DoorKeyAlgo::Ppo => {
-                    let mut c: ppo::PpoConfig = load_config(&config)?;
+                    let mut c = load_config(&config, ppo::PpoConfig::default())?;
                     frames.inspect(|&f| c.total_frames = f);
                     seed.inspect(|&s| c.seed = s);
                     ppo::train(&c, "doorkey", &make, &out, &opts(quiet, "ppo", &env_cfg))
                 }
                 DoorKeyAlgo::A2c => {
-                    let mut c: a2c::A2cConfig = load_config(&config)?;
+                    let mut c = load_config(&config, a2c::A2cConfig::default())?;
                     frames.inspect(|&f| c.total_frames = f);
                     seed.inspect(|&s| c.seed = s);
                     a2c::train(&c, "doorkey", &make, &out, &opts(quiet, "a2c", &env_cfg))
                 }
                 DoorKeyAlgo::Low => {
-                    let mut c: crate::gmah::low::LowConfig = load_config(&config)?;
+                    let mut c = load_config(&config, crate::gmah::low::LowConfig::default())?;
                     frames.inspect(|&f| c.ppo.total_frames = f);
                     seed.inspect(|&s| c.ppo.seed = s);
                     crate::gmah::low::train(
@@ -201,7 +201,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     )
                 }
                 DoorKeyAlgo::High => {
-                    let mut c: crate::gmah::high::HighConfig = load_config(&config)?;
+                    let mut c = load_config(&config, crate::gmah::high::HighConfig::default())?;
                     frames.inspect(|&f| c.ppo.total_frames = f);
                     seed.inspect(|&s| c.ppo.seed = s);
                     if no_adapt {
@@ -313,40 +313,22 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             json,
         } => {
-            // DoorKey runs first: their folders (and the experiment's seed folders) also hold a
-            // `low/` run, which the Trash-Grid pipeline detection would otherwise claim.
-            let doorkey = run.as_deref().is_some_and(is_doorkey_run);
-            if let Some(dir) = run
-                .as_deref()
-                .filter(|d| !doorkey && crate::marl::cli::is_marl_run(d))
-            {
-                return crate::marl::cli::eval(dir, episodes, greedy, seed, json);
+            if episodes == 0 {
+                bail!("--episodes must be at least 1");
             }
-            if policy.is_some()
-                || (!doorkey && run.as_deref().is_some_and(crate::trash::cli::is_trash_run))
-            {
-                return crate::trash::cli::eval(
+            match (run, policy) {
+                (Some(dir), None) => crate::registry::evaluate(&dir, episodes, greedy, seed, json),
+                (run, Some(policy)) => crate::trash::cli::eval(
                     run.as_deref(),
-                    policy.as_deref(),
+                    Some(&policy),
                     env.as_deref(),
                     episodes,
                     greedy,
                     seed,
                     json,
-                );
+                ),
+                (None, None) => bail!("give --run DIR or --policy scripted|random --env trash"),
             }
-            let run = run.context("--run is required")?;
-            let rep = eval_run(&run, episodes, greedy, seed)?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&rep)?);
-            } else {
-                println!(
-                    "{}: {} over {} episodes: mean return {:.4}, median {:.4}, min {:.4}, success {:.1}%, mean length {:.1}",
-                    rep.run, rep.algorithm, rep.episodes, rep.mean_return, rep.median_return,
-                    rep.min_return, 100.0 * rep.success_rate, rep.mean_length
-                );
-            }
-            Ok(())
         }
     }
 }
@@ -366,13 +348,6 @@ fn command_line() -> String {
         })
         .collect::<Vec<_>>()
         .join(" ")
-}
-
-/// Whether `path` is a run folder whose checkpoint was trained on DoorKey.
-pub fn is_doorkey_run(path: &Path) -> bool {
-    RunDir::open(path)
-        .and_then(|d| d.meta())
-        .is_ok_and(|m| m.env == "doorkey")
 }
 
 /// Evaluates the policy of a run folder.

@@ -20,6 +20,7 @@ pub mod logger;
 pub mod marl;
 pub mod plot;
 pub mod pool;
+pub mod registry;
 pub mod rollout;
 pub mod stats;
 pub mod trash;

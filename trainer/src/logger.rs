@@ -41,7 +41,40 @@ pub struct Row {
     pub steps_per_s: f64,
 }
 
+/// The loss terms of one update (host floats, for logging).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LossStats {
+    pub policy_loss: f64,
+    pub value_loss: f64,
+    pub entropy: f64,
+    pub approx_kl: f64,
+    pub clip_frac: f64,
+}
+
 impl Row {
+    /// The row of an update: the window's episode statistics and the update's losses.
+    pub fn of_update(
+        global_step: u64,
+        window: &EpisodeWindow,
+        losses: &LossStats,
+        learning_rate: f64,
+        steps_per_s: f64,
+    ) -> Self {
+        let (episodic_return, episodic_length, success_rate) = window.stats();
+        Row {
+            global_step,
+            episodic_return,
+            episodic_length,
+            success_rate,
+            value_loss: losses.value_loss,
+            policy_loss: losses.policy_loss,
+            entropy: losses.entropy,
+            approx_kl: losses.approx_kl,
+            learning_rate,
+            steps_per_s,
+        }
+    }
+
     fn values(&self) -> [f64; 10] {
         [
             self.global_step as f64,
@@ -146,7 +179,8 @@ impl CsvLog {
         if keep.is_empty() {
             keep = COLUMNS.join(",") + "\n";
         }
-        std::fs::write(path, keep).map_err(io)?;
+        // Atomically: a full disk must not truncate the rows already logged.
+        crate::checkpoint::write_atomic(path, keep.as_bytes())?;
         let file = std::fs::OpenOptions::new()
             .append(true)
             .open(path)

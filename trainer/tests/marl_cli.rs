@@ -2,7 +2,8 @@
 //! refused with a clear message, and a tiny run of every algorithm is evaluable with the
 //! Trash-Grid keys.
 
-use gmah_trainer::marl::cli::{eval_run, is_marl_run, train, MarlAlgo};
+use gmah_trainer::marl::cli::{eval_run, train, MarlAlgo};
+use gmah_trainer::registry::{recognise, Family, Recognised};
 
 fn tmp(name: &str) -> std::path::PathBuf {
     let d = std::env::temp_dir().join(format!("gmah-marl-cli-{name}-{}", std::process::id()));
@@ -95,7 +96,7 @@ fn every_algorithm_trains_a_little_and_evaluates() {
         let s = train(algo, None, Some(1024), Some(1), true, &d).unwrap();
         assert_eq!(s.algorithm, algo.name());
         assert!(s.env_steps >= 1024 && s.steps_per_s > 0.0);
-        assert!(is_marl_run(&d));
+        assert!(matches!(recognise(&d).unwrap(), Recognised::Run(a) if a.family == Family::Marl));
         for f in [
             "config.json",
             "meta.json",

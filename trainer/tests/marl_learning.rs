@@ -6,7 +6,8 @@
 use std::path::{Path, PathBuf};
 
 use gmah_env::trash_grid::TrashGridConfig;
-use gmah_trainer::marl::cli::{eval_run, is_marl_run, train, MarlAlgo};
+use gmah_trainer::marl::cli::{eval_run, train, MarlAlgo};
+use gmah_trainer::registry::{recognise, Family, Recognised};
 use gmah_trainer::trash::eval::eval_random;
 
 const EPISODES: usize = 50;
@@ -43,7 +44,7 @@ fn check(algo: MarlAlgo, steps: u64, config: Option<&str>) {
     });
     let s = train(algo, cfg_file.as_deref(), Some(steps), Some(3), true, &d).unwrap();
     assert!(s.env_steps >= steps, "{s:?}");
-    assert!(is_marl_run(&d));
+    assert!(matches!(recognise(&d).unwrap(), Recognised::Run(a) if a.family == Family::Marl));
     let c = curve(&d);
     let (first, last) = (c[0], c[c.len() - 1]);
     assert!(

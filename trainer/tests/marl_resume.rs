@@ -1,24 +1,20 @@
-//! Checkpoints of the multi-agent baselines (MAPPO, IPPO, COMA, QMIX): a run stopped after k
-//! updates and resumed ends bit-identical to an uninterrupted run (every network and target
-//! network, Adam moments, RNG, env positions, `metrics.csv` learning columns, `team.csv`, and
-//! QMIX's replay buffer), a finished folder returns its summary without retraining, a changed
-//! config is refused naming the field, and corrupt or wrong-shape files are refused naming the
-//! file and the tensor, on resume and in `gmah-train eval --run`.
+//! Checkpoints of the multi-agent baselines (MAPPO, IPPO, COMA, QMIX; their exact resume is in
+//! the table of `resume.rs`): a finished folder returns its summary without retraining, a
+//! changed config is refused naming the field, QMIX's target networks and replay buffer are
+//! stored, and corrupt or wrong-shape files are refused naming the file and the tensor, on
+//! resume and in `gmah-train eval --run`.
 
 mod common;
 
 use std::path::{Path, PathBuf};
 
 use gmah_env::trash_grid::TrashGridConfig;
-use gmah_trainer::checkpoint::{
-    load_tensors, save_tensors, RunDir, METRICS_FILE, MODEL_FILE, OPTIM_FILE,
-};
+use gmah_trainer::checkpoint::{load_tensors, save_tensors, METRICS_FILE, MODEL_FILE, OPTIM_FILE};
 use gmah_trainer::harness::RunOpts;
 use gmah_trainer::marl::cli::eval_run;
-use gmah_trainer::marl::coma::ComaConfig;
-use gmah_trainer::marl::mappo::{CriticInput, MappoConfig, RewardMode};
+use gmah_trainer::marl::mappo::MappoConfig;
 use gmah_trainer::marl::qmix::QmixConfig;
-use gmah_trainer::marl::{coma, ippo, mappo, qmix, MarlSummary, REPLAY_FILE, TEAM_FILE};
+use gmah_trainer::marl::{mappo, qmix, REPLAY_FILE};
 
 fn tmp(name: &str) -> PathBuf {
     common::tmp(&format!("marl-resume-{name}"))
@@ -41,72 +37,6 @@ fn env() -> TrashGridConfig {
     }
 }
 
-fn assert_same_run(a: &Path, b: &Path) {
-    for f in [MODEL_FILE, OPTIM_FILE] {
-        let (ta, _) = load_tensors(&a.join(f)).unwrap();
-        let (tb, _) = load_tensors(&b.join(f)).unwrap();
-        let mut names: Vec<&String> = ta.keys().collect();
-        names.sort();
-        assert_eq!(names.len(), tb.len(), "{f}: tensor count");
-        for k in names {
-            let x = ta[k].flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            let y = tb[k].flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            assert_eq!(x, y, "{f}: tensor {k} differs after resume");
-        }
-    }
-    assert_eq!(
-        common::learning_columns(a),
-        common::learning_columns(b),
-        "metrics.csv"
-    );
-    let team = |d: &Path| std::fs::read_to_string(d.join(TEAM_FILE)).unwrap();
-    assert_eq!(team(a), team(b), "team.csv");
-    let (ma, mb) = (
-        RunDir::open(a).unwrap().meta().unwrap(),
-        RunDir::open(b).unwrap().meta().unwrap(),
-    );
-    assert_eq!(
-        (ma.global_step, ma.update, ma.optimizer_step),
-        (mb.global_step, mb.update, mb.optimizer_step)
-    );
-    assert_eq!(ma.rng, mb.rng, "rng");
-    assert_eq!(ma.pool, mb.pool, "env positions");
-    let mut xa = ma.extra.clone();
-    let mut xb = mb.extra.clone();
-    assert_eq!(xa["team_window"], xb["team_window"], "episode window");
-    xa.as_object_mut().unwrap().remove("team_window");
-    xb.as_object_mut().unwrap().remove("team_window");
-    assert_eq!(xa, xb, "meta extra (counters, optimiser steps, normaliser)");
-    assert!(ma.finished && mb.finished);
-}
-
-/// Trains `a` uninterrupted and `b` stopped after `k` updates then resumed; checks `b`'s stop
-/// and returns the two summaries.
-fn kill_and_resume(
-    name: &str,
-    k: u64,
-    train: &dyn Fn(&Path, &RunOpts) -> MarlSummary,
-) -> (PathBuf, PathBuf) {
-    let (a, b) = (tmp(&format!("{name}-a")), tmp(&format!("{name}-b")));
-    let full = train(&a, &opts(None));
-    assert!(full.finished && full.updates > k, "{full:?}");
-    let part = train(&b, &opts(Some(k)));
-    assert_eq!(part.updates, k);
-    assert!(!part.finished, "{part:?}");
-    assert!(!RunDir::open(&b).unwrap().meta().unwrap().finished);
-    let rest = train(&b, &opts(None));
-    assert_eq!(
-        (rest.env_steps, rest.updates),
-        (full.env_steps, full.updates)
-    );
-    assert_eq!(
-        serde_json::to_value(&rest.final_window).unwrap(),
-        serde_json::to_value(&full.final_window).unwrap()
-    );
-    assert_same_run(&a, &b);
-    (a, b)
-}
-
 fn small_mappo() -> MappoConfig {
     MappoConfig {
         env: env(),
@@ -120,21 +50,6 @@ fn small_mappo() -> MappoConfig {
         anneal_lr: true,
         save_every: 1000,
         ..MappoConfig::default()
-    }
-}
-
-fn small_coma() -> ComaConfig {
-    ComaConfig {
-        env: env(),
-        total_steps: 6 * 2 * 16,
-        n_envs: 2,
-        actor_hidden: vec![16],
-        critic_hidden: vec![16],
-        critic_steps: 4,
-        // Every 2 updates: target updates before and after the resume point.
-        target_update_episodes: 4,
-        save_every: 1000,
-        ..ComaConfig::default()
     }
 }
 
@@ -154,48 +69,6 @@ fn small_qmix() -> QmixConfig {
         save_every: 1000,
         ..QmixConfig::default()
     }
-}
-
-#[test]
-fn mappo_and_ippo_resume_after_kill_are_identical() {
-    let cfg = small_mappo();
-    kill_and_resume("mappo", 3, &|d, o| mappo::train_opts(&cfg, d, o).unwrap());
-    let icfg = MappoConfig {
-        critic: CriticInput::Local,
-        reward: RewardMode::Individual,
-        ..small_mappo()
-    };
-    kill_and_resume("ippo", 2, &|d, o| ippo::train_opts(&icfg, d, o).unwrap());
-}
-
-#[test]
-fn coma_resume_after_kill_is_identical() {
-    let cfg = small_coma();
-    kill_and_resume("coma", 3, &|d, o| coma::train_opts(&cfg, d, o).unwrap());
-}
-
-#[test]
-fn qmix_resume_after_kill_is_identical_replay_buffer_included() {
-    let cfg = small_qmix();
-    let (a, b) = kill_and_resume("qmix", 3, &|d, o| qmix::train_opts(&cfg, d, o).unwrap());
-    let (ra, rb) = (
-        std::fs::read(a.join(REPLAY_FILE)).unwrap(),
-        std::fs::read(b.join(REPLAY_FILE)).unwrap(),
-    );
-    assert!(ra == rb, "replay buffers differ after resume");
-    // The buffer holds `buffer_episodes` episodes of T = 16: report its size per episode.
-    let per_episode = (ra.len() - 28) as f64 / 5.0;
-    println!(
-        "qmix replay.bin: {} bytes, {per_episode:.0} per T = 16 episode",
-        ra.len()
-    );
-    assert!(per_episode < 6000.0, "{per_episode} bytes per episode");
-    // The target networks are stored next to the online ones.
-    let (t, _) = load_tensors(&a.join(MODEL_FILE)).unwrap();
-    assert!(
-        t.contains_key("target.agent.fc2.0.weight")
-            && t.contains_key("target.mixer.hyper_v.1.weight")
-    );
 }
 
 #[test]

@@ -1,17 +1,48 @@
-//! Checkpoints: a run stopped after k updates and resumed ends bit-identical to an uninterrupted
-//! run (weights, optimiser, metrics); corrupt and wrong-shape checkpoints give clear errors.
+//! Exact resume for every trainer, table-driven: a run stopped after k updates and resumed
+//! ends bit-identical to an uninterrupted one (every tensor of the model and optimiser files,
+//! the `metrics.csv` learning columns, `team.csv`, RNG, env positions, normaliser, counters and
+//! the algorithm's own state). Each row also resumes a folder written by the code before the
+//! shared harness (`tests/fixtures/v1/`, format 0) and must reach the same end state, so old
+//! run folders keep working. Corrupt and wrong-shape checkpoints give clear errors.
 
 mod common;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
+use gmah_env::trash_grid::TrashGridConfig;
 use gmah_trainer::algos::{a2c, ppo};
 use gmah_trainer::checkpoint::{load_tensors, save_tensors, RunDir, MODEL_FILE, OPTIM_FILE};
 use gmah_trainer::cli::doorkey_factory;
 use gmah_trainer::gmah::{high, low};
 use gmah_trainer::harness::RunOpts;
+use gmah_trainer::marl::coma::ComaConfig;
+use gmah_trainer::marl::mappo::{CriticInput, MappoConfig, RewardMode};
+use gmah_trainer::marl::qmix::QmixConfig;
+use gmah_trainer::marl::{coma, ippo, mappo, qmix, REPLAY_FILE, TEAM_FILE};
+use gmah_trainer::trash::pipeline::TrashConfig;
 
 const T: u32 = 64;
+
+/// The committed format-0 folders (written by commit d6d8eed with the configs below).
+fn fixture(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/v1")
+        .join(name)
+}
+
+/// A copy of `src` in a fresh temp folder (tests must not write into the fixtures).
+fn copy_dir(src: &Path, dst: &Path) {
+    std::fs::create_dir_all(dst).unwrap();
+    for e in std::fs::read_dir(src).unwrap() {
+        let e = e.unwrap();
+        let to = dst.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &to);
+        } else {
+            std::fs::copy(e.path(), to).unwrap();
+        }
+    }
+}
 
 fn small_ppo() -> ppo::PpoConfig {
     ppo::PpoConfig {
@@ -19,103 +50,321 @@ fn small_ppo() -> ppo::PpoConfig {
         n_envs: 4,
         n_steps: 32,
         checkpoint_every: 1000,
+        hidden: vec![8],
         ..Default::default()
     }
 }
 
-fn assert_same_run(a: &Path, b: &Path) {
-    for f in [MODEL_FILE, OPTIM_FILE] {
-        let (ta, _) = load_tensors(&a.join(f)).unwrap();
-        let (tb, _) = load_tensors(&b.join(f)).unwrap();
-        assert_eq!(ta.len(), tb.len());
-        for (k, v) in &ta {
-            let x = v.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            let y = tb[k].flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            assert_eq!(x, y, "{f}: tensor {k} differs after resume");
-        }
-    }
-    assert_eq!(common::learning_columns(a), common::learning_columns(b));
-    let (ma, mb) = (
-        RunDir::open(a).unwrap().meta().unwrap(),
-        RunDir::open(b).unwrap().meta().unwrap(),
-    );
-    assert_eq!(ma.global_step, mb.global_step);
-    assert_eq!(ma.rng, mb.rng);
-    assert_eq!(ma.obs_norm, mb.obs_norm);
-    assert_eq!(ma.pool, mb.pool);
-    assert!(ma.finished && mb.finished);
-}
-
-fn stopped(k: u64) -> RunOpts {
-    RunOpts {
-        stop_after_updates: Some(k),
-        ..common::opts(T)
-    }
-}
-
-#[test]
-fn ppo_resume_after_kill_is_identical() {
-    let (a, b) = (common::tmp("ppo-a"), common::tmp("ppo-b"));
-    let make = doorkey_factory(T);
-    let cfg = small_ppo();
-    ppo::train(&cfg, "doorkey", &make, &a, &common::opts(T)).unwrap();
-    let s = ppo::train(&cfg, "doorkey", &make, &b, &stopped(3)).unwrap();
-    assert_eq!(s.updates, 3);
-    assert!(!s.finished);
-    let s = ppo::train(&cfg, "doorkey", &make, &b, &common::opts(T)).unwrap();
-    assert!(s.finished && s.updates == 6);
-    assert_same_run(&a, &b);
-    // The finished folder evaluates through the CLI's entry point.
-    assert!(gmah_trainer::cli::is_doorkey_run(&b));
-    let rep = gmah_trainer::cli::eval_run(&b, 3, false, 1).unwrap();
-    assert_eq!((rep.algorithm.as_str(), rep.episodes), ("ppo", 3));
-}
-
-#[test]
-fn a2c_resume_after_kill_is_identical() {
-    let (a, b) = (common::tmp("a2c-a"), common::tmp("a2c-b"));
-    let make = doorkey_factory(T);
-    let cfg = a2c::A2cConfig {
-        total_frames: 20 * 4 * 8,
-        n_envs: 4,
-        n_steps: 8,
-        checkpoint_every: 1000,
-        ..Default::default()
-    };
-    a2c::train(&cfg, "doorkey", &make, &a, &common::opts(T)).unwrap();
-    a2c::train(&cfg, "doorkey", &make, &b, &stopped(7)).unwrap();
-    a2c::train(&cfg, "doorkey", &make, &b, &common::opts(T)).unwrap();
-    assert_same_run(&a, &b);
-}
-
-#[test]
-fn gmah_low_and_high_resume_after_kill_are_identical() {
-    let make = doorkey_factory(T);
-    let lc = low::LowConfig {
+fn small_low() -> low::LowConfig {
+    low::LowConfig {
         ppo: ppo::PpoConfig {
             n_minibatches: 4,
             epochs: 2,
             ..small_ppo()
         },
         ..Default::default()
-    };
-    let (a, b) = (common::tmp("low-a"), common::tmp("low-b"));
-    low::train(&lc, "doorkey", &make, &a, &common::opts(T)).unwrap();
-    low::train(&lc, "doorkey", &make, &b, &stopped(2)).unwrap();
-    low::train(&lc, "doorkey", &make, &b, &common::opts(T)).unwrap();
-    assert_same_run(&a, &b);
+    }
+}
 
+fn small_high() -> high::HighConfig {
     let mut hc = high::HighConfig {
         ppo: small_ppo(),
         ..Default::default()
     };
     hc.trigger.pretrain_frames = 512;
     hc.trigger.epochs = 2;
-    let (ha, hb) = (common::tmp("high-a"), common::tmp("high-b"));
-    high::train(&hc, "doorkey", &make, &a, &ha, &common::opts(T)).unwrap();
-    high::train(&hc, "doorkey", &make, &a, &hb, &stopped(4)).unwrap();
-    high::train(&hc, "doorkey", &make, &a, &hb, &common::opts(T)).unwrap();
-    assert_same_run(&ha, &hb);
+    hc
+}
+
+/// The Trash-Grid GMAH configs of the fixtures (`tests/fixtures/v1/trash-config.json`).
+fn small_trash() -> TrashConfig {
+    let text = std::fs::read_to_string(fixture("../v1/trash-config.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+fn tenv() -> TrashGridConfig {
+    TrashGridConfig {
+        max_steps: 16,
+        ..TrashGridConfig::default()
+    }
+}
+
+fn small_mappo() -> MappoConfig {
+    MappoConfig {
+        env: tenv(),
+        // 6 updates of 2 envs x 12 steps: checkpoints fall mid-episode (T = 16).
+        total_steps: 6 * 2 * 12,
+        n_envs: 2,
+        n_steps: 12,
+        hidden: vec![16],
+        epochs: 2,
+        minibatches: 2,
+        anneal_lr: true,
+        save_every: 1000,
+        ..MappoConfig::default()
+    }
+}
+
+fn small_coma() -> ComaConfig {
+    ComaConfig {
+        env: tenv(),
+        total_steps: 6 * 2 * 16,
+        n_envs: 2,
+        actor_hidden: vec![16],
+        critic_hidden: vec![16],
+        critic_steps: 4,
+        // Every 2 updates: target updates before and after the resume point.
+        target_update_episodes: 4,
+        save_every: 1000,
+        ..ComaConfig::default()
+    }
+}
+
+fn small_qmix() -> QmixConfig {
+    QmixConfig {
+        env: tenv(),
+        total_steps: 6 * 2 * 16,
+        n_envs: 2,
+        hidden: 16,
+        mixing_embed: 8,
+        hypernet_embed: 16,
+        batch_size: 3,
+        // The ring buffer wraps before the kill (4 episodes after 2 iterations, 6 at the kill).
+        buffer_episodes: 5,
+        epsilon_anneal_steps: 150,
+        target_update_episodes: 4,
+        save_every: 1000,
+        ..QmixConfig::default()
+    }
+}
+
+fn opts(stop: Option<u64>) -> RunOpts {
+    RunOpts {
+        stop_after_updates: stop,
+        ..common::opts(T)
+    }
+}
+
+/// One trainer: how to train into a folder (optionally stopping after k updates), where it
+/// stops, when it is "uninterrupted" (`full`: `None`, or a stop for trainers whose budget is
+/// larger than a test can afford), and its format-0 fixture.
+struct Case {
+    name: &'static str,
+    train: Box<dyn Fn(&Path, Option<u64>)>,
+    stop: u64,
+    full: Option<u64>,
+    fixture: &'static str,
+}
+
+/// Every file of two finished folders holds the same state.
+fn assert_same_run(name: &str, a: &Path, b: &Path) {
+    for f in [MODEL_FILE, OPTIM_FILE] {
+        let (ta, _) = load_tensors(&a.join(f)).unwrap();
+        let (tb, _) = load_tensors(&b.join(f)).unwrap();
+        let mut names: Vec<&String> = ta.keys().collect();
+        names.sort();
+        assert_eq!(names.len(), tb.len(), "{name}: {f}: tensor count");
+        for k in names {
+            let x = ta[k].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let y = tb[k].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            assert_eq!(x, y, "{name}: {f}: tensor {k} differs after resume");
+        }
+    }
+    assert_eq!(
+        common::learning_columns(a),
+        common::learning_columns(b),
+        "{name}: metrics.csv"
+    );
+    if a.join(TEAM_FILE).is_file() {
+        let team = |d: &Path| std::fs::read_to_string(d.join(TEAM_FILE)).unwrap();
+        assert_eq!(team(a), team(b), "{name}: team.csv");
+    }
+    if a.join(REPLAY_FILE).is_file() {
+        let r = |d: &Path| std::fs::read(d.join(REPLAY_FILE)).unwrap();
+        assert!(r(a) == r(b), "{name}: replay buffers differ after resume");
+    }
+    let (ma, mb) = (
+        RunDir::open(a).unwrap().meta().unwrap(),
+        RunDir::open(b).unwrap().meta().unwrap(),
+    );
+    assert_eq!(
+        (ma.global_step, ma.update, ma.finished),
+        (mb.global_step, mb.update, mb.finished),
+        "{name}: counters"
+    );
+    assert_eq!(ma.rng, mb.rng, "{name}: rng");
+    assert_eq!(ma.obs_norm, mb.obs_norm, "{name}: obs_norm");
+    assert_eq!(ma.pool, mb.pool, "{name}: env positions");
+    assert_eq!(ma.recent, mb.recent, "{name}: episode window");
+    // Everything in `extra` but wall-clock figures and per-session diagnostics.
+    let strip = |mut x: serde_json::Value| {
+        let o = x.as_object_mut().unwrap();
+        for k in [
+            "timing",
+            "her_segments_last_session",
+            "her_rows_last_session",
+            "trigger_pretrain",
+            "trigger_pretrain_losses",
+            "low_run",
+        ] {
+            o.remove(k);
+        }
+        x
+    };
+    assert_eq!(strip(ma.extra), strip(mb.extra), "{name}: meta.json extra");
+}
+
+fn cases(trash_low: PathBuf) -> Vec<Case> {
+    let make = || doorkey_factory(T);
+    let low_full = common::tmp("resume-low-full");
+    low::train(&small_low(), "doorkey", &make(), &low_full, &opts(None)).unwrap();
+    let tc = small_trash();
+    let te = serde_json::to_value(&tc.env).unwrap();
+    let trash_opts = move |stop| RunOpts {
+        quiet: true,
+        stop_after_updates: stop,
+        label: String::new(),
+        env_config: te.clone(),
+    };
+    let (tc1, tc2, to1, to2) = (tc.clone(), tc, trash_opts.clone(), trash_opts);
+    vec![
+        Case {
+            name: "ppo",
+            train: Box::new(move |d, s| {
+                ppo::train(&small_ppo(), "doorkey", &make(), d, &opts(s)).unwrap();
+            }),
+            stop: 3,
+            full: None,
+            fixture: "ppo",
+        },
+        Case {
+            name: "a2c",
+            train: Box::new(move |d, s| {
+                let cfg = a2c::A2cConfig {
+                    total_frames: 20 * 4 * 8,
+                    n_envs: 4,
+                    n_steps: 8,
+                    checkpoint_every: 1000,
+                    hidden: vec![8],
+                    ..Default::default()
+                };
+                a2c::train(&cfg, "doorkey", &make(), d, &opts(s)).unwrap();
+            }),
+            stop: 7,
+            full: None,
+            fixture: "a2c",
+        },
+        Case {
+            name: "gmah-low (DoorKey)",
+            train: Box::new(move |d, s| {
+                low::train(&small_low(), "doorkey", &make(), d, &opts(s)).unwrap();
+            }),
+            stop: 2,
+            full: None,
+            fixture: "gmah-low",
+        },
+        Case {
+            name: "gmah-high (DoorKey)",
+            train: Box::new(move |d, s| {
+                high::train(&small_high(), "doorkey", &make(), &low_full, d, &opts(s)).unwrap();
+            }),
+            stop: 4,
+            full: None,
+            fixture: "gmah-high",
+        },
+        Case {
+            name: "gmah-trash-low",
+            train: Box::new(move |d, s| {
+                gmah_trainer::trash::low::train(&tc1.low, &tc1.env, d, &to1(s)).unwrap();
+            }),
+            stop: 1,
+            full: None,
+            fixture: "trash-low",
+        },
+        Case {
+            name: "gmah-trash-high",
+            train: Box::new(move |d, s| {
+                gmah_trainer::trash::high::train(&tc2.high, &tc2.env, &trash_low, d, &to2(s))
+                    .unwrap();
+            }),
+            stop: 1,
+            full: None,
+            fixture: "trash-high",
+        },
+        Case {
+            name: "mappo",
+            train: Box::new(|d, s| {
+                mappo::train_opts(&small_mappo(), d, &opts(s)).unwrap();
+            }),
+            stop: 3,
+            full: None,
+            fixture: "mappo",
+        },
+        Case {
+            name: "ippo",
+            train: Box::new(|d, s| {
+                let cfg = MappoConfig {
+                    critic: CriticInput::Local,
+                    reward: RewardMode::Individual,
+                    ..small_mappo()
+                };
+                ippo::train_opts(&cfg, d, &opts(s)).unwrap();
+            }),
+            stop: 2,
+            full: None,
+            fixture: "ippo",
+        },
+        Case {
+            name: "coma",
+            train: Box::new(|d, s| {
+                coma::train_opts(&small_coma(), d, &opts(s)).unwrap();
+            }),
+            stop: 3,
+            full: None,
+            fixture: "coma",
+        },
+        Case {
+            name: "qmix",
+            train: Box::new(|d, s| {
+                qmix::train_opts(&small_qmix(), d, &opts(s)).unwrap();
+            }),
+            stop: 3,
+            full: None,
+            fixture: "qmix",
+        },
+    ]
+}
+
+#[test]
+fn every_trainer_resumes_exactly_also_from_old_folders() {
+    // The Trash-Grid high level trains on the fixture's finished low level (read-only).
+    let trash = common::tmp("resume-trash-pipeline");
+    copy_dir(&fixture("trash"), &trash);
+    for case in cases(trash.join("low")) {
+        let slug = case.name.replace([' ', '(', ')'], "");
+        let (a, b, c) = (
+            common::tmp(&format!("resume-{slug}-a")),
+            common::tmp(&format!("resume-{slug}-b")),
+            common::tmp(&format!("resume-{slug}-c")),
+        );
+        (case.train)(&a, case.full);
+        (case.train)(&b, Some(case.stop));
+        let mb = RunDir::open(&b).unwrap().meta().unwrap();
+        assert_eq!(mb.update, case.stop, "{}: stopped", case.name);
+        assert!(!mb.finished, "{}", case.name);
+        (case.train)(&b, case.full);
+        assert_same_run(case.name, &a, &b);
+        // The format-0 folder, stopped at the same update, continues to the same end.
+        copy_dir(&fixture(case.fixture), &c);
+        let old = RunDir::open(&c).unwrap().meta().unwrap();
+        assert_eq!(old.update, case.stop, "{}: fixture", case.name);
+        (case.train)(&c, case.full);
+        assert_same_run(&format!("{} (format-0 folder)", case.name), &a, &c);
+        for d in [a, b, c] {
+            let _ = std::fs::remove_dir_all(d);
+        }
+    }
+    let _ = std::fs::remove_dir_all(trash);
 }
 
 #[test]
@@ -123,7 +372,7 @@ fn corrupt_and_wrong_shape_checkpoints_are_refused_with_names() {
     let make = doorkey_factory(T);
     let cfg = small_ppo();
     let d = common::tmp("corrupt");
-    ppo::train(&cfg, "doorkey", &make, &d, &stopped(1)).unwrap();
+    ppo::train(&cfg, "doorkey", &make, &d, &opts(Some(1))).unwrap();
     let model = d.join(MODEL_FILE);
     let good = std::fs::read(&model).unwrap();
 
@@ -131,7 +380,7 @@ fn corrupt_and_wrong_shape_checkpoints_are_refused_with_names() {
     std::fs::write(&model, &good[..good.len() / 2]).unwrap();
     let e = format!(
         "{:#}",
-        ppo::train(&cfg, "doorkey", &make, &d, &common::opts(T)).unwrap_err()
+        ppo::train(&cfg, "doorkey", &make, &d, &opts(None)).unwrap_err()
     );
     assert!(
         e.contains("model.safetensors") && e.contains("corrupt"),
@@ -151,13 +400,13 @@ fn corrupt_and_wrong_shape_checkpoints_are_refused_with_names() {
     save_tensors(&model, &t, md).unwrap();
     let e = format!(
         "{:#}",
-        ppo::train(&cfg, "doorkey", &make, &d, &common::opts(T)).unwrap_err()
+        ppo::train(&cfg, "doorkey", &make, &d, &opts(None)).unwrap_err()
     );
     assert!(
         e.contains("model.safetensors") && e.contains("actor.0.weight"),
         "{e}"
     );
-    assert!(e.contains("[32, 148]") && e.contains("[64, 148]"), "{e}");
+    assert!(e.contains("[32, 148]") && e.contains("[8, 148]"), "{e}");
     let e = format!(
         "{:#}",
         ppo::load_flat_policy(&RunDir::open(&d).unwrap())
@@ -174,7 +423,7 @@ fn corrupt_and_wrong_shape_checkpoints_are_refused_with_names() {
     };
     let e = format!(
         "{:#}",
-        ppo::train(&other, "doorkey", &make, &d, &common::opts(T)).unwrap_err()
+        ppo::train(&other, "doorkey", &make, &d, &opts(None)).unwrap_err()
     );
     assert!(e.contains("different configuration"), "{e}");
 }

@@ -3,7 +3,7 @@
 
 use gmah_env::trash_grid::{TrashGrid, TrashGridConfig, TrashInfo, TrashLayout};
 use gmah_env::{ParallelEnv, Status, StepInfo};
-use gmah_trainer::trash::her::{intrinsic_reward, relabel_failed, smdp, Relabel};
+use gmah_trainer::gmah::her::{intrinsic_reward, relabel_failed, smdp, Relabel};
 use gmah_trainer::trash::high::{smdp_rollout, smdp_transitions, HighReward};
 use gmah_trainer::trash::team::StepRecord;
 

@@ -55,7 +55,7 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
         .parse()
         .map_err(anyhow::Error::msg)?;
     let mut schedule = Schedule {
-        interval: setup.params.get_or("subgoal_interval", 16u32)?,
+        max_interval: setup.params.get_or("subgoal_interval", 16u32)?,
         adaptive: setup.params.get_or("adaptive", false)?,
     };
     let (mut policy, mut mixer): (Box<dyn SubgoalPolicy>, Box<dyn GoalMixer>) = match kind {
@@ -74,7 +74,7 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
             )
         }
     };
-    anyhow::ensure!(schedule.interval >= 1, "subgoal_interval must be >= 1");
+    anyhow::ensure!(schedule.max_interval >= 1, "subgoal_interval must be >= 1");
 
     let mut node = RosNode::start(setup)?;
     let (tx, mut inbox) = mpsc::unbounded_channel();
@@ -106,7 +106,7 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
     let q_pub: Publisher<JointGoalValue> = node.publisher(topics::Q_TOT, tools_qos())?;
     node.log.info(&format!(
         "coordinator for {n} robots ({kind:?} policy, seed {seed}, C = {}, adaptive {})",
-        schedule.interval, schedule.adaptive
+        schedule.max_interval, schedule.adaptive
     ));
 
     let mut core = CoordinatorCore::new(graph.limits, schedule);

@@ -10,20 +10,15 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use gmah_env::ParallelEnv;
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::algos::ppo::{build_policy, normalize_advantages, FlatPolicy};
-use crate::checkpoint::{load_into_varmap, varmap_tensors, Meta, MODEL_FILE, OPTIM_FILE};
+use crate::algos::ppo::{normalize_advantages, FlatPolicy, FlatState};
 use crate::core::dist::log_prob_and_entropy;
-use crate::core::normalize::RunningMeanStd;
-use crate::core::optim::{linear_lr, Adam, AdamParams};
-use crate::core::rng::{derive, rng_for, RngState};
+use crate::core::optim::{linear_lr, Adam};
 use crate::error::{Result, TrainerError};
-use crate::harness::{open_run, RunOpts, RunSummary};
-use crate::logger::{EpisodeWindow, Row};
-use crate::pool::EnvPool;
-use crate::rollout::{collect, Rollout, Timing};
+use crate::harness::{Opened, Run, RunOpts, RunSpec, RunSummary};
+use crate::logger::Row;
+use crate::rollout::{collect, Rollout};
 
 /// A2C hyper-parameters. Defaults follow SB3's A2C (`n_steps` 5, `gae_lambda` 1, `ent_coef`
 /// 0.0 -> ours 0.01 as the paper uses the same hyper-parameters for all methods, `vf_coef` 0.5,
@@ -156,121 +151,56 @@ pub fn train<E: ParallelEnv>(
     opts: &RunOpts,
 ) -> Result<RunSummary> {
     cfg.validate()?;
-    let label = if opts.label.is_empty() {
-        "a2c"
-    } else {
-        &opts.label
-    };
-    let (run, meta, mut log, progress) =
-        open_run(out, cfg, "a2c", opts.quiet, cfg.total_frames, label)?;
-    let envs = (0..cfg.n_envs)
-        .map(|_| make_env())
-        .collect::<Result<Vec<E>>>()?;
-    let spec = envs[0].spec();
-    if spec.n_agents != 1 {
-        return Err(TrainerError::Config("a2c here is single-agent".into()));
-    }
-    let mut pool = EnvPool::new(envs, derive(cfg.seed, &[1]))?;
-    let mut policy = build_policy(spec.observation_dim, spec.n_actions, &cfg.hidden, cfg.seed)?;
-    policy.norm = cfg
-        .norm_obs
-        .then(|| RunningMeanStd::new(spec.observation_dim));
-    let mut opt = Adam::new(
-        &policy.varmap,
-        AdamParams {
-            max_grad_norm: Some(cfg.max_grad_norm),
-            ..Default::default()
-        },
-    )?;
-    let mut rng = rng_for(cfg.seed, 2);
-    let mut window = EpisodeWindow::new(cfg.log_window);
-    let (mut global_step, mut update, mut wall_before) = (0u64, 0u64, 0.0f64);
-    let mut timing = Timing::default();
-    if let Some(meta) = &meta {
-        let model = run.load_checked(MODEL_FILE, meta)?;
-        load_into_varmap(&policy.varmap, &model, &run.file(MODEL_FILE), false)?;
-        opt.load_state(&run.load_checked(OPTIM_FILE, meta)?, &run.file(OPTIM_FILE))?;
-        opt.step_t = meta.optimizer_step;
-        policy.norm = meta.obs_norm.clone();
-        rng = meta.resume_rng(&run)?;
-        if let Some(ps) = &meta.pool {
-            pool.restore(ps)?;
-        }
-        window.extend(&meta.recent);
-        global_step = meta.global_step;
-        update = meta.update;
-        wall_before = meta.wall_time_s;
-        if let Ok(t) = serde_json::from_value::<Timing>(meta.extra["timing"].clone()) {
-            timing = t;
-        }
-    }
     let n_updates = cfg.n_updates();
-    let start = Instant::now();
-    let save = |update: u64,
-                global_step: u64,
-                finished: bool,
-                rng: &ChaCha8Rng,
-                opt: &Adam,
-                policy: &FlatPolicy,
-                pool: &EnvPool<E>,
-                window: &EpisodeWindow,
-                timing: &Timing|
-     -> Result<()> {
-        let meta = Meta {
-            algorithm: "a2c".into(),
-            env: env_name.into(),
-            global_step,
-            update,
-            seed: cfg.seed,
-            obs_norm: policy.norm.clone(),
-            optimizer_step: opt.step_t,
-            rng: RngState::of(rng),
-            pool: Some(pool.state()),
-            wall_time_s: wall_before + start.elapsed().as_secs_f64(),
-            finished,
-            recent: window.episodes(),
-            extra: serde_json::json!({ "timing": timing, "obs_dim": policy.net.spec.obs_dim,
-                                        "n_actions": policy.net.spec.n_actions,
-                                        "hidden": cfg.hidden,
-                                        "env_config": opts.env_config }),
-        };
-        run.save(
-            &varmap_tensors(&[&policy.varmap]),
-            Some(&opt.state_tensors()?),
-            &meta,
-        )
+    let spec = RunSpec::new(
+        "a2c",
+        env_name,
+        cfg.seed,
+        n_updates * (cfg.n_envs * cfg.n_steps) as u64,
+        opts.env_config.clone(),
+    );
+    let mut run = match Run::open(out, cfg, spec, opts)? {
+        Opened::Done(meta) => return Ok(RunSummary::of_finished(&meta, cfg.log_window)),
+        Opened::Train(run) => *run,
     };
+    let mut st = FlatState::new(
+        make_env,
+        cfg.n_envs,
+        &cfg.hidden,
+        cfg.norm_obs,
+        cfg.max_grad_norm,
+        cfg.log_window,
+        cfg.seed,
+        "a2c",
+    )?;
+    run.restore(&mut st)?;
+    // A2C updates are tiny: log a row every ~1k frames rather than every update.
     let log_every = (1024 / (cfg.n_envs * cfg.n_steps).max(1)).max(1) as u64;
     let mut t_block = Instant::now();
     let mut frames_block = 0u64;
-    while update < n_updates {
-        if opts.stop_after_updates.is_some_and(|s| update >= s) {
-            break;
-        }
-        let lr = linear_lr(cfg.lr, update, n_updates, cfg.anneal_lr);
+    while run.update < n_updates && !run.stop_requested() {
+        let lr = linear_lr(cfg.lr, run.update, n_updates, cfg.anneal_lr);
         let ro = collect(
-            &mut pool,
-            &policy.net,
-            &mut policy.norm,
-            &mut rng,
+            &mut st.pool,
+            &st.policy.net,
+            &mut st.policy.norm,
+            &mut st.rng,
             cfg.n_steps,
             cfg.gamma,
             cfg.gae_lambda,
-            &mut window,
-            &mut timing,
+            &mut st.window,
+            &mut run.timing,
         )?;
         let t0 = Instant::now();
-        let stats = a2c_update(&policy, &mut opt, &ro, cfg, lr)?;
-        timing.update += t0.elapsed().as_secs_f64();
-        update += 1;
-        global_step += ro.len() as u64;
+        let stats = a2c_update(&st.policy, &mut st.opt, &ro, cfg, lr)?;
+        run.timing.update += t0.elapsed().as_secs_f64();
+        run.update += 1;
+        run.global_step += ro.len() as u64;
         frames_block += ro.len() as u64;
-        let done = update >= n_updates;
-        // A2C updates are tiny: log a row every ~1k frames rather than every update.
-        if update % log_every == 0 || done {
-            let (ret, len, succ) = window.stats();
+        if run.update % log_every == 0 || run.update >= n_updates {
+            let (ret, len, succ) = st.window.stats();
             let row = Row {
-                global_step,
+                global_step: run.global_step,
                 episodic_return: ret,
                 episodic_length: len,
                 success_rate: succ,
@@ -281,49 +211,15 @@ pub fn train<E: ParallelEnv>(
                 learning_rate: lr,
                 steps_per_s: frames_block as f64 / t_block.elapsed().as_secs_f64(),
             };
-            log.write_with_min(&row, window.min_return())?;
-            progress.update(&row);
+            run.log(&row, st.window.min_return())?;
             t_block = Instant::now();
             frames_block = 0;
         }
-        if update % cfg.checkpoint_every.max(1) == 0 || done {
-            save(
-                update,
-                global_step,
-                done,
-                &rng,
-                &opt,
-                &policy,
-                &pool,
-                &window,
-                &timing,
-            )?;
+        if run.due(cfg.checkpoint_every) && run.update < n_updates {
+            run.checkpoint(&mut st, false)?;
         }
     }
-    if opts.stop_after_updates.is_some() && update < n_updates {
-        save(
-            update,
-            global_step,
-            false,
-            &rng,
-            &opt,
-            &policy,
-            &pool,
-            &window,
-            &timing,
-        )?;
-    }
-    progress.finish();
-    let wall = wall_before + start.elapsed().as_secs_f64();
-    let (ret, _, succ) = window.stats();
-    Ok(RunSummary {
-        global_step,
-        updates: update,
-        final_return: ret,
-        final_success_rate: succ,
-        wall_time_s: wall,
-        frames_per_s: global_step as f64 / wall.max(1e-9),
-        timing,
-        finished: update >= n_updates,
-    })
+    let finished = run.update >= n_updates;
+    run.finish(&mut st, finished)?;
+    Ok(run.summary(&st.window, finished))
 }

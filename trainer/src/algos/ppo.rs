@@ -18,17 +18,17 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{load_into_varmap, varmap_tensors, Meta, MODEL_FILE, OPTIM_FILE};
+use crate::checkpoint::{load_into_varmap, Meta, MODEL_FILE};
 use crate::core::dist::log_prob_and_entropy;
 use crate::core::nn::{ActorCritic, PolicySpec};
 use crate::core::normalize::RunningMeanStd;
 use crate::core::optim::{linear_lr, Adam, AdamParams};
-use crate::core::rng::{derive, rng_for, RngState};
+use crate::core::rng::{derive, rng_for};
 use crate::error::{Result, TrainerError};
-use crate::harness::{open_run, RunOpts, RunSummary};
+use crate::harness::{Net, Opened, Optim, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
 use crate::logger::{EpisodeWindow, Row};
 use crate::pool::EnvPool;
-use crate::rollout::{collect, Rollout, Timing};
+use crate::rollout::{collect, Rollout};
 
 // ------------------------------------------------------------------------------------------
 // Config
@@ -152,15 +152,7 @@ impl PpoConfig {
 // Loss
 // ------------------------------------------------------------------------------------------
 
-/// The loss terms of one minibatch (host floats, for logging).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct LossStats {
-    pub policy_loss: f64,
-    pub value_loss: f64,
-    pub entropy: f64,
-    pub approx_kl: f64,
-    pub clip_frac: f64,
-}
+pub use crate::logger::LossStats;
 
 /// One minibatch, as tensors: `actions [mb] u32`, the rest `[mb] f32`.
 pub struct MiniBatch {
@@ -362,8 +354,86 @@ pub fn load_flat_policy(run: &crate::checkpoint::RunDir) -> Result<(FlatPolicy, 
     let mut policy = build_policy(obs_dim as usize, n_actions as usize, &hidden, 0)?;
     let model = run.load_checked(MODEL_FILE, &meta)?;
     load_into_varmap(&policy.varmap, &model, &run.file(MODEL_FILE), false)?;
-    policy.norm = meta.obs_norm.clone();
+    policy.norm = meta.obs_norm_for(obs_dim as usize, run)?;
     Ok((policy, meta))
+}
+
+/// The training state of a flat policy (PPO and A2C): network, optimiser, normaliser, RNG,
+/// env pool and episode window.
+pub struct FlatState<E: ParallelEnv> {
+    pub policy: FlatPolicy,
+    pub opt: Adam,
+    pub rng: ChaCha8Rng,
+    pub pool: EnvPool<E>,
+    pub window: EpisodeWindow,
+    hidden: Vec<usize>,
+}
+
+impl<E: ParallelEnv> FlatState<E> {
+    /// `n_envs` single-agent envs from `make_env` and a fresh policy seeded from `seed`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        make_env: &dyn Fn() -> Result<E>,
+        n_envs: usize,
+        hidden: &[usize],
+        norm_obs: bool,
+        max_grad_norm: f64,
+        log_window: usize,
+        seed: u64,
+        algorithm: &str,
+    ) -> Result<Self> {
+        let envs = (0..n_envs)
+            .map(|_| make_env())
+            .collect::<Result<Vec<E>>>()?;
+        let spec = envs[0].spec();
+        if spec.n_agents != 1 {
+            return Err(TrainerError::Config(format!(
+                "{algorithm} here is single-agent; the env has {} agents",
+                spec.n_agents
+            )));
+        }
+        let pool = EnvPool::new(envs, derive(seed, &[1]))?;
+        let mut policy = build_policy(spec.observation_dim, spec.n_actions, hidden, seed)?;
+        policy.norm = norm_obs.then(|| RunningMeanStd::new(spec.observation_dim));
+        let opt = Adam::new(
+            &policy.varmap,
+            AdamParams {
+                max_grad_norm: Some(max_grad_norm),
+                ..Default::default()
+            },
+        )?;
+        Ok(FlatState {
+            policy,
+            opt,
+            rng: rng_for(seed, 2),
+            pool,
+            window: EpisodeWindow::new(log_window),
+            hidden: hidden.to_vec(),
+        })
+    }
+}
+
+impl<E: ParallelEnv> TrainState for FlatState<E> {
+    fn parts(&mut self) -> Parts<'_> {
+        Parts {
+            nets: vec![Net::plain(&self.policy.varmap)],
+            targets: Vec::new(),
+            optims: vec![Optim::plain(&mut self.opt)],
+            rng: &mut self.rng,
+            obs_norm: Some(&mut self.policy.norm),
+            pool: Some(&mut self.pool),
+            window: Some(&mut self.window),
+        }
+    }
+
+    /// What [`load_flat_policy`] rebuilds the network from.
+    fn extra(&self) -> serde_json::Value {
+        serde_json::json!({
+            "obs_dim": self.policy.net.spec.obs_dim,
+            "n_actions": self.policy.net.spec.n_actions,
+            "hidden": self.hidden,
+        })
+    }
 }
 
 /// Trains PPO on envs from `make_env` into the run folder `out` (resuming it if it holds a
@@ -376,180 +446,63 @@ pub fn train<E: ParallelEnv>(
     opts: &RunOpts,
 ) -> Result<RunSummary> {
     cfg.validate()?;
-    let label = if opts.label.is_empty() {
-        "ppo"
-    } else {
-        &opts.label
-    };
-    let (run, meta, mut log, progress) =
-        open_run(out, cfg, "ppo", opts.quiet, cfg.total_frames, label)?;
-    let envs = (0..cfg.n_envs)
-        .map(|_| make_env())
-        .collect::<Result<Vec<E>>>()?;
-    let spec = envs[0].spec();
-    if spec.n_agents != 1 {
-        return Err(TrainerError::Config(format!(
-            "ppo here is single-agent; the env has {} agents",
-            spec.n_agents
-        )));
-    }
-    let mut pool = EnvPool::new(envs, derive(cfg.seed, &[1]))?;
-    let mut policy = build_policy(spec.observation_dim, spec.n_actions, &cfg.hidden, cfg.seed)?;
-    policy.norm = cfg
-        .norm_obs
-        .then(|| RunningMeanStd::new(spec.observation_dim));
-    let mut opt = Adam::new(
-        &policy.varmap,
-        AdamParams {
-            max_grad_norm: Some(cfg.max_grad_norm),
-            ..Default::default()
-        },
-    )?;
-    let mut rng = rng_for(cfg.seed, 2);
-    let mut window = EpisodeWindow::new(cfg.log_window);
-    let (mut global_step, mut update, mut wall_before) = (0u64, 0u64, 0.0f64);
-    let mut timing = Timing::default();
-
-    if let Some(meta) = &meta {
-        // Resume: weights, optimiser, normaliser, RNG, env positions, counters.
-        let model = run.load_checked(MODEL_FILE, meta)?;
-        load_into_varmap(&policy.varmap, &model, &run.file(MODEL_FILE), false)?;
-        let optim = run.load_checked(OPTIM_FILE, meta)?;
-        opt.load_state(&optim, &run.file(OPTIM_FILE))?;
-        opt.step_t = meta.optimizer_step;
-        policy.norm = meta.obs_norm.clone();
-        rng = meta.resume_rng(&run)?;
-        if let Some(ps) = &meta.pool {
-            pool.restore(ps)?;
-        }
-        window.extend(&meta.recent);
-        global_step = meta.global_step;
-        update = meta.update;
-        wall_before = meta.wall_time_s;
-        if let Ok(t) = serde_json::from_value::<Timing>(meta.extra["timing"].clone()) {
-            timing = t;
-        }
-    }
-
     let n_updates = cfg.n_updates();
-    let start = Instant::now();
-    let save = |update: u64,
-                global_step: u64,
-                finished: bool,
-                rng: &ChaCha8Rng,
-                opt: &Adam,
-                policy: &FlatPolicy,
-                pool: &EnvPool<E>,
-                window: &EpisodeWindow,
-                timing: &Timing|
-     -> Result<()> {
-        let meta = Meta {
-            algorithm: "ppo".into(),
-            env: env_name.into(),
-            global_step,
-            update,
-            seed: cfg.seed,
-            obs_norm: policy.norm.clone(),
-            optimizer_step: opt.step_t,
-            rng: RngState::of(rng),
-            pool: Some(pool.state()),
-            wall_time_s: wall_before + start.elapsed().as_secs_f64(),
-            finished,
-            recent: window.episodes(),
-            extra: serde_json::json!({ "timing": timing, "obs_dim": policy.net.spec.obs_dim,
-                                        "n_actions": policy.net.spec.n_actions,
-                                        "hidden": cfg.hidden,
-                                        "env_config": opts.env_config }),
-        };
-        run.save(
-            &varmap_tensors(&[&policy.varmap]),
-            Some(&opt.state_tensors()?),
-            &meta,
-        )
+    let spec = RunSpec::new(
+        "ppo",
+        env_name,
+        cfg.seed,
+        n_updates * cfg.batch() as u64,
+        opts.env_config.clone(),
+    );
+    let mut run = match Run::open(out, cfg, spec, opts)? {
+        Opened::Done(meta) => return Ok(RunSummary::of_finished(&meta, cfg.log_window)),
+        Opened::Train(run) => *run,
     };
-
-    let mut last_row = Row::default();
-    while update < n_updates {
-        if opts.stop_after_updates.is_some_and(|s| update >= s) {
-            break;
-        }
+    let mut st = FlatState::new(
+        make_env,
+        cfg.n_envs,
+        &cfg.hidden,
+        cfg.norm_obs,
+        cfg.max_grad_norm,
+        cfg.log_window,
+        cfg.seed,
+        "ppo",
+    )?;
+    run.restore(&mut st)?;
+    while run.update < n_updates && !run.stop_requested() {
         let t_update = Instant::now();
-        let lr = linear_lr(cfg.lr, update, n_updates, cfg.anneal_lr);
+        let lr = linear_lr(cfg.lr, run.update, n_updates, cfg.anneal_lr);
         let ro = collect(
-            &mut pool,
-            &policy.net,
-            &mut policy.norm,
-            &mut rng,
+            &mut st.pool,
+            &st.policy.net,
+            &mut st.policy.norm,
+            &mut st.rng,
             cfg.n_steps,
             cfg.gamma,
             cfg.gae_lambda,
-            &mut window,
-            &mut timing,
+            &mut st.window,
+            &mut run.timing,
         )?;
         let t0 = Instant::now();
-        let stats = ppo_update(&policy.net, &mut opt, &ro, cfg, lr, &mut rng)?;
-        timing.update += t0.elapsed().as_secs_f64();
-        update += 1;
-        global_step += ro.len() as u64;
-        let (ret, len, succ) = window.stats();
-        last_row = Row {
-            global_step,
-            episodic_return: ret,
-            episodic_length: len,
-            success_rate: succ,
-            value_loss: stats.value_loss,
-            policy_loss: stats.policy_loss,
-            entropy: stats.entropy,
-            approx_kl: stats.approx_kl,
-            learning_rate: lr,
-            steps_per_s: ro.len() as f64 / t_update.elapsed().as_secs_f64(),
-        };
-        log.write_with_min(&last_row, window.min_return())?;
-        progress.update(&last_row);
-        let done = update >= n_updates;
-        if update % cfg.checkpoint_every.max(1) == 0 || done {
-            let t0 = Instant::now();
-            save(
-                update,
-                global_step,
-                done,
-                &rng,
-                &opt,
-                &policy,
-                &pool,
-                &window,
-                &timing,
-            )?;
-            timing.other += t0.elapsed().as_secs_f64();
+        let stats = ppo_update(&st.policy.net, &mut st.opt, &ro, cfg, lr, &mut st.rng)?;
+        run.timing.update += t0.elapsed().as_secs_f64();
+        run.update += 1;
+        run.global_step += ro.len() as u64;
+        let row = Row::of_update(
+            run.global_step,
+            &st.window,
+            &stats,
+            lr,
+            ro.len() as f64 / t_update.elapsed().as_secs_f64(),
+        );
+        run.log(&row, st.window.min_return())?;
+        if run.due(cfg.checkpoint_every) && run.update < n_updates {
+            run.checkpoint(&mut st, false)?;
         }
     }
-    if opts.stop_after_updates.is_some() && update < n_updates {
-        save(
-            update,
-            global_step,
-            false,
-            &rng,
-            &opt,
-            &policy,
-            &pool,
-            &window,
-            &timing,
-        )?;
-    }
-    progress.finish();
-    let wall = wall_before + start.elapsed().as_secs_f64();
-    let (ret, _, succ) = window.stats();
-    let _ = last_row;
-    Ok(RunSummary {
-        global_step,
-        updates: update,
-        final_return: ret,
-        final_success_rate: succ,
-        wall_time_s: wall,
-        frames_per_s: global_step as f64 / wall.max(1e-9),
-        timing,
-        finished: update >= n_updates,
-    })
+    let finished = run.update >= n_updates;
+    run.finish(&mut st, finished)?;
+    Ok(run.summary(&st.window, finished))
 }
 
 #[cfg(test)]

@@ -12,6 +12,9 @@ use rand_chacha::ChaCha8Rng;
 use crate::core::init::orthogonal;
 use crate::error::{Result, TrainerError};
 
+/// The largest MLP this crate builds (64M parameters, 256 MB of f32).
+pub const MAX_PARAMS: u64 = 1 << 26;
+
 /// A multi-layer perceptron: Linear, ReLU, ..., Linear (no activation on the output).
 #[derive(Debug, Clone)]
 pub struct Mlp {
@@ -28,6 +31,19 @@ impl Mlp {
         if dims.len() < 2 || dims.contains(&0) {
             return Err(TrainerError::Config(format!(
                 "an MLP needs at least two non-zero layer sizes, got {dims:?}"
+            )));
+        }
+        // Refuse sizes that cannot be allocated (a corrupt or absurd config or meta.json)
+        // before asking for the memory: an allocation failure aborts the process.
+        let params = dims.windows(2).try_fold(0u64, |acc, w| {
+            (w[0] as u64)
+                .checked_mul(w[1] as u64)
+                .and_then(|p| p.checked_add(w[1] as u64))
+                .and_then(|p| p.checked_add(acc))
+        });
+        if params.is_none_or(|p| p > MAX_PARAMS) {
+            return Err(TrainerError::Config(format!(
+                "an MLP of layer sizes {dims:?} has more than {MAX_PARAMS} parameters"
             )));
         }
         let mut layers = Vec::new();

@@ -5,13 +5,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-/// SplitMix64 finaliser: turns structured inputs (seed, env index, episode) into spread-out seeds.
-pub fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
+/// SplitMix64 finaliser (`gmah_env`'s): turns structured inputs (seed, env index, episode) into
+/// spread-out seeds.
+pub use gmah_env::splitmix64 as mix;
 
 /// A seed derived from a run seed and a purpose / index path.
 pub fn derive(seed: u64, parts: &[u64]) -> u64 {

@@ -28,20 +28,22 @@ use serde::{Deserialize, Serialize};
 
 use crate::algos::ppo::{build_policy, ppo_update, FlatPolicy, PpoConfig};
 use crate::checkpoint::{
-    load_into_varmap, load_tensors, save_tensors, varmap_tensors, Meta, RunDir, CONFIG_FILE,
-    META_FILE, MODEL_FILE, OPTIM_FILE,
+    load_into_varmap, load_tensors, save_tensors, varmap_tensors, RunDir, CONFIG_FILE, META_FILE,
+    MODEL_FILE,
 };
 use crate::core::dist::{kl_rows, sample_row};
 use crate::core::gae::{gae, GaeInput};
 use crate::core::normalize::RunningMeanStd;
 use crate::core::optim::{linear_lr, Adam, AdamParams};
-use crate::core::rng::{derive, rng_for, RngState};
+use crate::core::rng::{derive, rng_for};
 use crate::error::{Result, TrainerError};
 use crate::eval::Controller;
 use crate::gmah::low::GoalPolicy;
 use crate::gmah::scheduler::{adaptive_fires, SchedulerConfig, SubgoalScheduler, SwitchReason};
 use crate::gmah::trigger::{Autoencoder, TriggerConfig};
-use crate::harness::{open_run, RunOpts, RunSummary};
+use crate::harness::{
+    Extra, Net, Opened, Optim, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState,
+};
 use crate::logger::{EpisodeWindow, Row};
 use crate::pool::EnvPool;
 use crate::rollout::{forward_host, values_host, Rollout, Timing};
@@ -435,6 +437,56 @@ fn copy_low(low_run: &Path, dest: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The high level's training state (the frozen low level and trigger live beside it).
+struct HighState<E: ParallelEnv> {
+    high: FlatPolicy,
+    opt: Adam,
+    rng: ChaCha8Rng,
+    pool: EnvPool<E>,
+    window: EpisodeWindow,
+    envs: HighEnvState,
+    counts: SwitchCounts,
+    hidden: Vec<usize>,
+    adaptive: bool,
+    pretrain_frames: u64,
+    pretrain_losses: serde_json::Value,
+}
+
+impl<E: ParallelEnv> TrainState for HighState<E> {
+    fn parts(&mut self) -> Parts<'_> {
+        Parts {
+            nets: vec![Net::plain(&self.high.varmap)],
+            targets: Vec::new(),
+            optims: vec![Optim::plain(&mut self.opt)],
+            rng: &mut self.rng,
+            obs_norm: Some(&mut self.high.norm),
+            pool: Some(&mut self.pool),
+            window: Some(&mut self.window),
+        }
+    }
+
+    fn extra(&self) -> serde_json::Value {
+        serde_json::json!({
+            "obs_dim": self.high.net.spec.obs_dim,
+            "n_actions": self.high.net.spec.n_actions,
+            "hidden": self.hidden,
+            "env_state": self.envs,
+            "switches": self.counts,
+            "adaptive": self.adaptive,
+            "trigger_pretrain_frames": self.pretrain_frames,
+            "trigger_pretrain_losses": self.pretrain_losses,
+        })
+    }
+
+    fn restore_extra(&mut self, extra: &Extra) -> Result<()> {
+        self.envs = extra.get("env_state")?;
+        self.counts = extra.get("switches")?;
+        self.pretrain_frames = extra.get("trigger_pretrain_frames")?;
+        self.pretrain_losses = extra.raw("trigger_pretrain_losses");
+        Ok(())
+    }
+}
+
 /// Trains the high level into `out` on top of the low-level run `low_run` (resuming `out`'s
 /// checkpoint if present; then the copy in `out/low/` is used).
 pub fn train<E: ParallelEnv>(
@@ -447,16 +499,20 @@ pub fn train<E: ParallelEnv>(
 ) -> Result<RunSummary> {
     let p = &cfg.ppo;
     p.validate()?;
-    let algo = "gmah-high";
-    let label = if opts.label.is_empty() {
-        algo
-    } else {
-        &opts.label
+    let n_updates = p.n_updates();
+    let spec = RunSpec::new(
+        "gmah-high",
+        env_name,
+        p.seed,
+        n_updates * p.batch() as u64,
+        opts.env_config.clone(),
+    );
+    let mut run = match Run::open(out, cfg, spec, opts)? {
+        Opened::Done(meta) => return Ok(RunSummary::of_finished(&meta, p.log_window)),
+        Opened::Train(run) => *run,
     };
-    let (run, meta, mut log, progress) =
-        open_run(out, cfg, algo, opts.quiet, p.total_frames, label)?;
-    let low_dir = run.file(LOW_DIR);
-    if meta.is_none() {
+    let low_dir = run.dir.file(LOW_DIR);
+    if !run.is_resume() {
         copy_low(low_run, &low_dir)?;
     }
     let (low, _) = GoalPolicy::load(&RunDir::open(&low_dir)?)?;
@@ -470,33 +526,39 @@ pub fn train<E: ParallelEnv>(
             msg: "the low level was trained for a different observation or subgoal size".into(),
         });
     }
-    let mut pool = EnvPool::new(envs, derive(p.seed, &[1]))?;
+    let pool = EnvPool::new(envs, derive(p.seed, &[1]))?;
     let mut high = build_policy(spec.observation_dim, spec.n_subgoals, &p.hidden, p.seed)?;
     high.norm = p
         .norm_obs
         .then(|| RunningMeanStd::new(spec.observation_dim));
-    let mut opt = Adam::new(
+    let opt = Adam::new(
         &high.varmap,
         AdamParams {
             max_grad_norm: Some(p.max_grad_norm),
             ..Default::default()
         },
     )?;
-    let mut rng = rng_for(p.seed, 2);
-    let mut window = EpisodeWindow::new(p.log_window);
-    let (mut global_step, mut update, mut wall_before) = (0u64, 0u64, 0.0f64);
-    let mut timing = Timing::default();
-    let mut counts = SwitchCounts::default();
-    let mut state = HighEnvState {
-        scheds: vec![SubgoalScheduler::new(); p.n_envs],
-        open: vec![None; p.n_envs],
+    let mut st = HighState {
+        high,
+        opt,
+        rng: rng_for(p.seed, 2),
+        pool,
+        window: EpisodeWindow::new(p.log_window),
+        envs: HighEnvState {
+            scheds: vec![SubgoalScheduler::new(); p.n_envs],
+            open: vec![None; p.n_envs],
+        },
+        counts: SwitchCounts::default(),
+        hidden: p.hidden.clone(),
+        adaptive: cfg.scheduler.adaptive,
+        pretrain_frames: 0,
+        pretrain_losses: serde_json::json!([null, null]),
     };
-    let mut pretrain_frames = 0u64;
-    let mut pretrain_losses = (f64::NAN, f64::NAN);
-    let trigger_path = run.file(TRIGGER_FILE);
+    // The trigger is frozen: pre-trained once into its own file, then loaded from it.
+    let trigger_path = run.dir.file(TRIGGER_FILE);
     let trigger = if !cfg.scheduler.adaptive {
         None
-    } else if meta.is_some() {
+    } else if run.is_resume() {
         let ae = Autoencoder::new(spec.observation_dim, &cfg.trigger, &mut rng_for(p.seed, 79))?;
         let (t, _) = load_tensors(&trigger_path)?;
         load_into_varmap(&ae.varmap, &t, &trigger_path, false)?;
@@ -508,170 +570,51 @@ pub fn train<E: ParallelEnv>(
             &varmap_tensors(&[&ae.varmap]),
             HashMap::new(),
         )?;
-        pretrain_frames = frames;
-        pretrain_losses = losses;
+        st.pretrain_frames = frames;
+        st.pretrain_losses = serde_json::json!([losses.0, losses.1]);
         Some(ae)
     };
     let frozen = Frozen { low, trigger };
-    if let Some(meta) = &meta {
-        let model = run.load_checked(MODEL_FILE, meta)?;
-        load_into_varmap(&high.varmap, &model, &run.file(MODEL_FILE), false)?;
-        opt.load_state(&run.load_checked(OPTIM_FILE, meta)?, &run.file(OPTIM_FILE))?;
-        opt.step_t = meta.optimizer_step;
-        high.norm = meta.obs_norm.clone();
-        let bad = |m: String| TrainerError::BadRun {
-            path: run.file(META_FILE),
-            msg: m,
-        };
-        rng = meta.resume_rng(&run)?;
-        if let Some(ps) = &meta.pool {
-            pool.restore(ps)?;
-        }
-        state = serde_json::from_value(meta.extra["env_state"].clone())
-            .map_err(|e| bad(format!("extra.env_state: {e}")))?;
-        counts = serde_json::from_value(meta.extra["switches"].clone()).unwrap_or_default();
-        pretrain_frames = meta.extra["trigger_pretrain_frames"].as_u64().unwrap_or(0);
-        window.extend(&meta.recent);
-        global_step = meta.global_step;
-        update = meta.update;
-        wall_before = meta.wall_time_s;
-        if let Ok(t) = serde_json::from_value::<Timing>(meta.extra["timing"].clone()) {
-            timing = t;
-        }
-    }
-    let n_updates = p.n_updates();
-    let start = Instant::now();
-    let save = |update: u64,
-                global_step: u64,
-                finished: bool,
-                rng: &ChaCha8Rng,
-                opt: &Adam,
-                high: &FlatPolicy,
-                pool: &EnvPool<E>,
-                window: &EpisodeWindow,
-                timing: &Timing,
-                state: &HighEnvState,
-                counts: &SwitchCounts|
-     -> Result<()> {
-        let meta = Meta {
-            algorithm: algo.into(),
-            env: env_name.into(),
-            global_step,
-            update,
-            seed: p.seed,
-            obs_norm: high.norm.clone(),
-            optimizer_step: opt.step_t,
-            rng: RngState::of(rng),
-            pool: Some(pool.state()),
-            wall_time_s: wall_before + start.elapsed().as_secs_f64(),
-            finished,
-            recent: window.episodes(),
-            extra: serde_json::json!({
-                "timing": timing,
-                "obs_dim": high.net.spec.obs_dim,
-                "n_actions": high.net.spec.n_actions,
-                "hidden": p.hidden,
-                "env_config": opts.env_config,
-                "env_state": state,
-                "switches": counts,
-                "adaptive": cfg.scheduler.adaptive,
-                "trigger_pretrain_frames": pretrain_frames,
-                "trigger_pretrain_losses": [pretrain_losses.0, pretrain_losses.1],
-            }),
-        };
-        run.save(
-            &varmap_tensors(&[&high.varmap]),
-            Some(&opt.state_tensors()?),
-            &meta,
-        )
-    };
-    while update < n_updates {
-        if opts.stop_after_updates.is_some_and(|s| update >= s) {
-            break;
-        }
+    run.restore(&mut st)?;
+    while run.update < n_updates && !run.stop_requested() {
         let t_update = Instant::now();
-        let lr = linear_lr(p.lr, update, n_updates, p.anneal_lr);
+        let lr = linear_lr(p.lr, run.update, n_updates, p.anneal_lr);
         let ro = collect_high(
-            &mut pool,
-            &mut high,
+            &mut st.pool,
+            &mut st.high,
             &frozen,
-            &mut state,
+            &mut st.envs,
             cfg,
-            &mut rng,
-            &mut window,
-            &mut counts,
-            &mut timing,
+            &mut st.rng,
+            &mut st.window,
+            &mut st.counts,
+            &mut run.timing,
         )?;
         let t0 = Instant::now();
         let stats = if ro.is_empty() {
             Default::default()
         } else {
-            ppo_update(&high.net, &mut opt, &ro, p, lr, &mut rng)?
+            ppo_update(&st.high.net, &mut st.opt, &ro, p, lr, &mut st.rng)?
         };
-        timing.update += t0.elapsed().as_secs_f64();
-        update += 1;
-        let frames = (p.n_envs * p.n_steps) as u64;
-        global_step += frames;
-        let (ret, len, succ) = window.stats();
-        let row = Row {
-            global_step,
-            episodic_return: ret,
-            episodic_length: len,
-            success_rate: succ,
-            value_loss: stats.value_loss,
-            policy_loss: stats.policy_loss,
-            entropy: stats.entropy,
-            approx_kl: stats.approx_kl,
-            learning_rate: lr,
-            steps_per_s: frames as f64 / t_update.elapsed().as_secs_f64(),
-        };
-        log.write_with_min(&row, window.min_return())?;
-        progress.update(&row);
-        let done = update >= n_updates;
-        if update % p.checkpoint_every.max(1) == 0 || done {
-            save(
-                update,
-                global_step,
-                done,
-                &rng,
-                &opt,
-                &high,
-                &pool,
-                &window,
-                &timing,
-                &state,
-                &counts,
-            )?;
+        run.timing.update += t0.elapsed().as_secs_f64();
+        run.update += 1;
+        let frames = p.batch() as u64;
+        run.global_step += frames;
+        let row = Row::of_update(
+            run.global_step,
+            &st.window,
+            &stats,
+            lr,
+            frames as f64 / t_update.elapsed().as_secs_f64(),
+        );
+        run.log(&row, st.window.min_return())?;
+        if run.due(p.checkpoint_every) && run.update < n_updates {
+            run.checkpoint(&mut st, false)?;
         }
     }
-    if opts.stop_after_updates.is_some() && update < n_updates {
-        save(
-            update,
-            global_step,
-            false,
-            &rng,
-            &opt,
-            &high,
-            &pool,
-            &window,
-            &timing,
-            &state,
-            &counts,
-        )?;
-    }
-    progress.finish();
-    let wall = wall_before + start.elapsed().as_secs_f64();
-    let (ret, _, succ) = window.stats();
-    Ok(RunSummary {
-        global_step,
-        updates: update,
-        final_return: ret,
-        final_success_rate: succ,
-        wall_time_s: wall,
-        frames_per_s: global_step as f64 / wall.max(1e-9),
-        timing,
-        finished: update >= n_updates,
-    })
+    let finished = run.update >= n_updates;
+    run.finish(&mut st, finished)?;
+    Ok(run.summary(&st.window, finished))
 }
 
 /// GMAH (high + low level, optional trigger) as an evaluation controller.

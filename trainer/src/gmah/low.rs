@@ -25,17 +25,18 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::ppo::{ppo_update, PpoConfig};
-use crate::checkpoint::{
-    load_into_varmap, varmap_tensors, Meta, RunDir, META_FILE, MODEL_FILE, OPTIM_FILE,
-};
+use crate::checkpoint::{load_into_varmap, Meta, RunDir, META_FILE, MODEL_FILE};
 use crate::core::dist::sample_row;
 use crate::core::gae::{gae, GaeInput};
 use crate::core::nn::{write_input_row, ActorCritic, PolicySpec};
 use crate::core::normalize::RunningMeanStd;
 use crate::core::optim::{linear_lr, Adam, AdamParams};
-use crate::core::rng::{derive, rng_for, RngState};
+use crate::core::rng::{derive, rng_for};
 use crate::error::{Result, TrainerError};
-use crate::harness::{open_run, RunOpts, RunSummary};
+use crate::gmah::her::intrinsic_reward;
+use crate::harness::{
+    Extra, Net, Opened, Optim, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState,
+};
 use crate::logger::{EpisodeWindow, Row};
 use crate::pool::{EnvPool, Episode};
 use crate::rollout::{forward_host, values_host, Rollout, Timing};
@@ -135,13 +136,8 @@ impl GoalPolicy {
         let p = GoalPolicy::new(spec.obs_dim, spec.n_goals, spec.n_actions, &spec.hidden, 0)?;
         let model = run.load_checked(MODEL_FILE, &meta)?;
         load_into_varmap(&p.varmap, &model, &run.file(MODEL_FILE), false)?;
-        Ok((
-            GoalPolicy {
-                norm: meta.obs_norm.clone(),
-                ..p
-            },
-            meta,
-        ))
+        let norm = meta.obs_norm_for(spec.obs_dim, run)?;
+        Ok((GoalPolicy { norm, ..p }, meta))
     }
 }
 
@@ -201,7 +197,7 @@ pub fn her_relabel(
                 out.actions.push(ro.actions[i]);
                 let hit = t == k;
                 out.rewards.push(if hit {
-                    1.0 - beta * env_t[i] as f32 / horizon as f32
+                    intrinsic_reward(beta, env_t[i], horizon)
                 } else {
                     0.0
                 });
@@ -294,7 +290,7 @@ fn collect_low<E: ParallelEnv>(
             }
             let hit = bits & (1 << goals[e]) != 0;
             let r = if hit {
-                1.0 - cfg.beta * env_t[i] as f32 / horizon as f32
+                intrinsic_reward(cfg.beta, env_t[i], horizon)
             } else {
                 0.0
             };
@@ -425,6 +421,48 @@ fn collect_low<E: ParallelEnv>(
     Ok((ro, finished, her_counts))
 }
 
+/// The low level's training state.
+struct LowState<E: ParallelEnv> {
+    policy: GoalPolicy,
+    opt: Adam,
+    rng: ChaCha8Rng,
+    pool: EnvPool<E>,
+    window: EpisodeWindow,
+    /// Each env's current subgoal.
+    goals: Vec<usize>,
+    /// HER segments and rows added in this session (diagnostics).
+    her: [u64; 2],
+}
+
+impl<E: ParallelEnv> TrainState for LowState<E> {
+    fn parts(&mut self) -> Parts<'_> {
+        Parts {
+            nets: vec![Net::plain(&self.policy.varmap)],
+            targets: Vec::new(),
+            optims: vec![Optim::plain(&mut self.opt)],
+            rng: &mut self.rng,
+            obs_norm: Some(&mut self.policy.norm),
+            pool: Some(&mut self.pool),
+            window: Some(&mut self.window),
+        }
+    }
+
+    fn extra(&self) -> serde_json::Value {
+        serde_json::json!({
+            "policy": self.policy.net.spec,
+            "env_state": LowEnvState { goals: self.goals.clone() },
+            "her_segments_last_session": self.her[0],
+            "her_rows_last_session": self.her[1],
+        })
+    }
+
+    fn restore_extra(&mut self, extra: &Extra) -> Result<()> {
+        let st: LowEnvState = extra.get("env_state")?;
+        self.goals = st.goals;
+        Ok(())
+    }
+}
+
 /// Trains the low level into `out` (resuming a checkpoint there).
 pub fn train<E: ParallelEnv>(
     cfg: &LowConfig,
@@ -435,13 +473,19 @@ pub fn train<E: ParallelEnv>(
 ) -> Result<RunSummary> {
     let p = &cfg.ppo;
     p.validate()?;
-    let label = if opts.label.is_empty() {
-        "gmah-low"
-    } else {
-        &opts.label
+    let n_updates = p.n_updates();
+    let window = p.log_window.max(400);
+    let spec = RunSpec::new(
+        "gmah-low",
+        env_name,
+        p.seed,
+        n_updates * p.batch() as u64,
+        opts.env_config.clone(),
+    );
+    let mut run = match Run::open(out, cfg, spec, opts)? {
+        Opened::Done(meta) => return Ok(RunSummary::of_finished(&meta, window)),
+        Opened::Train(run) => *run,
     };
-    let (run, meta, mut log, progress) =
-        open_run(out, cfg, "gmah-low", opts.quiet, p.total_frames, label)?;
     let envs = (0..p.n_envs)
         .map(|_| make_env())
         .collect::<Result<Vec<E>>>()?;
@@ -451,7 +495,7 @@ pub fn train<E: ParallelEnv>(
             "the DoorKey low level needs a single-agent env with subgoals".into(),
         ));
     }
-    let mut pool = EnvPool::new(envs, derive(p.seed, &[1]))?;
+    let pool = EnvPool::new(envs, derive(p.seed, &[1]))?;
     let mut policy = GoalPolicy::new(
         spec.observation_dim,
         spec.n_subgoals,
@@ -462,7 +506,7 @@ pub fn train<E: ParallelEnv>(
     policy.norm = p
         .norm_obs
         .then(|| RunningMeanStd::new(spec.observation_dim));
-    let mut opt = Adam::new(
+    let opt = Adam::new(
         &policy.varmap,
         AdamParams {
             max_grad_norm: Some(p.max_grad_norm),
@@ -470,165 +514,55 @@ pub fn train<E: ParallelEnv>(
         },
     )?;
     let mut rng = rng_for(p.seed, 2);
-    let mut goals: Vec<usize> = (0..p.n_envs)
+    let goals: Vec<usize> = (0..p.n_envs)
         .map(|_| rng.gen_range(0..spec.n_subgoals))
         .collect();
-    let mut window = EpisodeWindow::new(p.log_window.max(400));
-    let (mut global_step, mut update, mut wall_before) = (0u64, 0u64, 0.0f64);
-    let mut timing = Timing::default();
-    if let Some(meta) = &meta {
-        let model = run.load_checked(MODEL_FILE, meta)?;
-        load_into_varmap(&policy.varmap, &model, &run.file(MODEL_FILE), false)?;
-        opt.load_state(&run.load_checked(OPTIM_FILE, meta)?, &run.file(OPTIM_FILE))?;
-        opt.step_t = meta.optimizer_step;
-        policy.norm = meta.obs_norm.clone();
-        rng = meta.resume_rng(&run)?;
-        if let Some(ps) = &meta.pool {
-            pool.restore(ps)?;
-        }
-        let st: LowEnvState =
-            serde_json::from_value(meta.extra["env_state"].clone()).map_err(|e| {
-                TrainerError::BadRun {
-                    path: run.file(META_FILE),
-                    msg: format!("extra.env_state: {e}"),
-                }
-            })?;
-        goals = st.goals;
-        window.extend(&meta.recent);
-        global_step = meta.global_step;
-        update = meta.update;
-        wall_before = meta.wall_time_s;
-        if let Ok(t) = serde_json::from_value::<Timing>(meta.extra["timing"].clone()) {
-            timing = t;
-        }
-    }
-    let n_updates = p.n_updates();
-    let start = Instant::now();
-    let mut her_total = [0u64; 2];
-    let save = |update: u64,
-                global_step: u64,
-                finished: bool,
-                rng: &ChaCha8Rng,
-                opt: &Adam,
-                policy: &GoalPolicy,
-                pool: &EnvPool<E>,
-                window: &EpisodeWindow,
-                timing: &Timing,
-                goals: &[usize],
-                her: [u64; 2]|
-     -> Result<()> {
-        let meta = Meta {
-            algorithm: "gmah-low".into(),
-            env: env_name.into(),
-            global_step,
-            update,
-            seed: p.seed,
-            obs_norm: policy.norm.clone(),
-            optimizer_step: opt.step_t,
-            rng: RngState::of(rng),
-            pool: Some(pool.state()),
-            wall_time_s: wall_before + start.elapsed().as_secs_f64(),
-            finished,
-            recent: window.episodes(),
-            extra: serde_json::json!({
-                "timing": timing,
-                "policy": policy.net.spec,
-                "env_config": opts.env_config,
-                "env_state": LowEnvState { goals: goals.to_vec() },
-                "her_segments_last_session": her[0],
-                "her_rows_last_session": her[1],
-            }),
-        };
-        run.save(
-            &varmap_tensors(&[&policy.varmap]),
-            Some(&opt.state_tensors()?),
-            &meta,
-        )
+    let mut st = LowState {
+        policy,
+        opt,
+        rng,
+        pool,
+        window: EpisodeWindow::new(window),
+        goals,
+        her: [0; 2],
     };
-    while update < n_updates {
-        if opts.stop_after_updates.is_some_and(|s| update >= s) {
-            break;
-        }
+    run.restore(&mut st)?;
+    while run.update < n_updates && !run.stop_requested() {
         let t_update = Instant::now();
-        let lr = linear_lr(p.lr, update, n_updates, p.anneal_lr);
+        let lr = linear_lr(p.lr, run.update, n_updates, p.anneal_lr);
         let (ro, finished, her) = collect_low(
-            &mut pool,
-            &mut policy,
-            &mut goals,
+            &mut st.pool,
+            &mut st.policy,
+            &mut st.goals,
             cfg,
-            &mut rng,
+            &mut st.rng,
             spec.max_steps,
-            &mut timing,
+            &mut run.timing,
         )?;
-        window.extend(&finished);
-        her_total[0] += her[0];
-        her_total[1] += her[1];
+        st.window.extend(&finished);
+        st.her[0] += her[0];
+        st.her[1] += her[1];
         let t0 = Instant::now();
-        let stats = ppo_update(&policy.net, &mut opt, &ro, p, lr, &mut rng)?;
-        timing.update += t0.elapsed().as_secs_f64();
-        update += 1;
-        let frames = (p.n_envs * p.n_steps) as u64;
-        global_step += frames;
-        let (ret, len, succ) = window.stats();
-        let row = Row {
-            global_step,
-            episodic_return: ret,
-            episodic_length: len,
-            success_rate: succ,
-            value_loss: stats.value_loss,
-            policy_loss: stats.policy_loss,
-            entropy: stats.entropy,
-            approx_kl: stats.approx_kl,
-            learning_rate: lr,
-            steps_per_s: frames as f64 / t_update.elapsed().as_secs_f64(),
-        };
-        log.write_with_min(&row, window.min_return())?;
-        progress.update(&row);
-        let done = update >= n_updates;
-        if update % p.checkpoint_every.max(1) == 0 || done {
-            save(
-                update,
-                global_step,
-                done,
-                &rng,
-                &opt,
-                &policy,
-                &pool,
-                &window,
-                &timing,
-                &goals,
-                her_total,
-            )?;
+        let stats = ppo_update(&st.policy.net, &mut st.opt, &ro, p, lr, &mut st.rng)?;
+        run.timing.update += t0.elapsed().as_secs_f64();
+        run.update += 1;
+        let frames = p.batch() as u64;
+        run.global_step += frames;
+        let row = Row::of_update(
+            run.global_step,
+            &st.window,
+            &stats,
+            lr,
+            frames as f64 / t_update.elapsed().as_secs_f64(),
+        );
+        run.log(&row, st.window.min_return())?;
+        if run.due(p.checkpoint_every) && run.update < n_updates {
+            run.checkpoint(&mut st, false)?;
         }
     }
-    if opts.stop_after_updates.is_some() && update < n_updates {
-        save(
-            update,
-            global_step,
-            false,
-            &rng,
-            &opt,
-            &policy,
-            &pool,
-            &window,
-            &timing,
-            &goals,
-            her_total,
-        )?;
-    }
-    progress.finish();
-    let wall = wall_before + start.elapsed().as_secs_f64();
-    let (ret, _, succ) = window.stats();
-    Ok(RunSummary {
-        global_step,
-        updates: update,
-        final_return: ret,
-        final_success_rate: succ,
-        wall_time_s: wall,
-        frames_per_s: global_step as f64 / wall.max(1e-9),
-        timing,
-        finished: update >= n_updates,
-    })
+    let finished = run.update >= n_updates;
+    run.finish(&mut st, finished)?;
+    Ok(run.summary(&st.window, finished))
 }
 
 #[cfg(test)]

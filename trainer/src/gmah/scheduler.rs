@@ -94,15 +94,29 @@ impl SubgoalScheduler {
     ) -> Option<SwitchReason> {
         let goal = self.goal?;
         self.steps_active += 1;
-        if goal < 8 && achieved & (1 << goal) != 0 {
-            Some(SwitchReason::Achieved)
-        } else if self.steps_active >= cfg.max_interval {
-            Some(SwitchReason::Interval)
-        } else if cfg.adaptive && adaptive_fired {
-            Some(SwitchReason::Adaptive)
-        } else {
-            None
-        }
+        let hit = goal < 8 && achieved & (1 << goal) != 0;
+        switch_reason(cfg, hit, self.steps_active, adaptive_fired)
+    }
+}
+
+/// The switching rule itself, on a snapshot of an active subgoal: whether the last step
+/// achieved it, how many steps it has been active (that step included), and the adaptive
+/// trigger's verdict. [`SubgoalScheduler::after_step`] and the ROS coordinator (which sees a
+/// robot's `SubgoalStatus`, not a scheduler) both decide with it.
+pub fn switch_reason(
+    cfg: &SchedulerConfig,
+    achieved: bool,
+    steps_active: u32,
+    adaptive_fired: bool,
+) -> Option<SwitchReason> {
+    if achieved {
+        Some(SwitchReason::Achieved)
+    } else if steps_active >= cfg.max_interval {
+        Some(SwitchReason::Interval)
+    } else if cfg.adaptive && adaptive_fired {
+        Some(SwitchReason::Adaptive)
+    } else {
+        None
     }
 }
 

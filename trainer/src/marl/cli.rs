@@ -55,25 +55,13 @@ impl MarlAlgo {
     }
 }
 
-/// `defaults` overlaid with the fields of the JSON file at `path` (unknown fields are refused).
+/// `defaults` with the JSON file at `path` deep-merged over them (see
+/// [`crate::harness::config`]).
 pub fn load_over<C: Serialize + DeserializeOwned>(
     defaults: C,
     path: Option<&Path>,
 ) -> anyhow::Result<C> {
-    let Some(p) = path else { return Ok(defaults) };
-    let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-    let over: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("parsing config {}", p.display()))?;
-    let Some(over) = over.as_object() else {
-        bail!("{}: the config must be a JSON object", p.display())
-    };
-    let mut base = serde_json::to_value(defaults)?;
-    if let Some(b) = base.as_object_mut() {
-        for (k, v) in over {
-            b.insert(k.clone(), v.clone());
-        }
-    }
-    serde_json::from_value(base).with_context(|| format!("config {}", p.display()))
+    Ok(crate::harness::config::load(path, defaults)?)
 }
 
 /// Runs `gmah-train trash <algo> ...` and returns its summary.
@@ -85,6 +73,7 @@ pub fn train(
     quiet: bool,
     out: &Path,
 ) -> anyhow::Result<MarlSummary> {
+    anyhow::ensure!(steps != Some(0), "--steps must be at least 1");
     let ctx = || format!("training {} into {}", algo.name(), out.display());
     Ok(match algo {
         MarlAlgo::Mappo | MarlAlgo::Ippo => {
@@ -129,14 +118,6 @@ pub fn run(
     let s = train(algo, config, steps, seed, quiet, out)?;
     println!("{}", serde_json::to_string_pretty(&s)?);
     Ok(())
-}
-
-/// Whether `path` is a MARL run folder (its `meta.json` names one of the four algorithms).
-pub fn is_marl_run(path: &Path) -> bool {
-    RunDir::open(path)
-        .and_then(|d| d.meta())
-        .map(|m| m.env == crate::trash::ENV_NAME && MarlAlgo::from_name(&m.algorithm).is_some())
-        .unwrap_or(false)
 }
 
 /// A trained team, acting from the environment's observations.

@@ -11,19 +11,10 @@
 //! episodes of `n_envs` parallel envs, the critic is updated first, then the actors with the
 //! advantages of the updated critic (EPyMARL's order).
 //!
-//! Measured on Trash-Grid (seed 1; random team -4.48): one actor step per 8 episodes is slow,
-//! and with EPyMARL's single critic step per batch the actors did not move in 200k steps
-//! (collisions ~10 per episode throughout); with the critic stepped once per time step (as
-//! EPyMARL's `_train_critic`) and normalised advantages, collisions fall from 11.5 to 0.5 per
-//! episode by ~120k steps and the team settles near "never collide, never deliver" (-3.89 to
-//! -4.04 at 200k, 0-0.05 trash delivered) with entropy bonus 0.01 (the policy's entropy falls
-//! 1.12 -> 0.77 and stays there). With 0.1, the default here (as MAPPO's, a deviation from
-//! EPyMARL's 0.01), the team first sits on that plateau too (80k-230k steps), then the bonus
-//! pushes the entropy back up (0.69 -> 1.03), deliveries reappear, the critic learns them and
-//! the actors follow: seed 1 leaves the plateau at ~290k steps, seed 2 at ~340k; sampled
-//! evaluation -2.61 / -2.99 at 400k (3.14 delivered), -1.32 / 4.96 delivered at 1M (seed 1).
-//! The greedy team stays at -3.84 (a turn is the argmax far from reward), so COMA is evaluated
-//! sampled, like MAPPO.
+//! The critic steps once per time step (EPyMARL's `_train_critic`), advantages are normalised
+//! and the entropy bonus is 0.1 (EPyMARL: 0.01, which stays on "never collide, never deliver");
+//! evaluation samples, as the greedy team turns in place. Measurements:
+//! `trainer/results/marl_tuning.md`.
 //!
 //! Deviations: advantage normalisation (above), MLP actors rather than EPyMARL's GRU agents (the observation is nearly complete),
 //! no last-action input to the critic, truncation at T treated as terminal in the TD(lambda)
@@ -229,11 +220,11 @@ pub fn train_opts(cfg: &ComaConfig, out: &Path, opts: &RunOpts) -> Result<MarlSu
     macro_rules! parts {
         () => {
             Parts {
-                nets: &[&actor_vm, &critic_vm],
-                targets: &[&target_vm],
-                optims: &[&actor_opt, &critic_opt],
-                rng: &rng,
-                envs: &envs,
+                nets: vec![&actor_vm, &critic_vm],
+                targets: vec![&target_vm],
+                optims: vec![&mut actor_opt, &mut critic_opt],
+                rng: &mut rng,
+                envs: &mut envs,
                 extra: serde_json::json!({
                     "episodes_done": episodes_done,
                     "last_target_update": last_target_update,
@@ -247,7 +238,7 @@ pub fn train_opts(cfg: &ComaConfig, out: &Path, opts: &RunOpts) -> Result<MarlSu
     let mut logps = vec![0.0f32; n_envs * n];
     let dev = Device::Cpu;
 
-    while run.env_steps < cfg.total_steps && !run.stop_requested() {
+    while run.global_step < cfg.total_steps && !run.stop_requested() {
         // ---- collect one episode per env; samples are (t, env, agent) of live steps ----
         let mut s_actor: Vec<f32> = Vec::new();
         let mut s_critic: Vec<f32> = Vec::new();
@@ -293,7 +284,7 @@ pub fn train_opts(cfg: &ComaConfig, out: &Path, opts: &RunOpts) -> Result<MarlSu
             }
             envs.step(&actions)?;
             for e in (0..n_envs).filter(|&e| live[e]) {
-                run.env_steps += 1;
+                run.global_step += 1;
                 rew[e].push(envs.rewards[e * n..(e + 1) * n].iter().sum());
             }
             run.window.extend(&envs.finished);
@@ -389,13 +380,13 @@ pub fn train_opts(cfg: &ComaConfig, out: &Path, opts: &RunOpts) -> Result<MarlSu
             last_target_update = episodes_done;
         }
         envs.reset_all();
-        run.updates += 1;
+        run.update += 1;
         run.log(&stats)?;
         if run.due(cfg.save_every) {
-            run.checkpoint(&parts!(), false)?;
+            run.checkpoint(parts!(), false)?;
         }
     }
-    run.finish(&parts!())
+    run.finish(parts!())
 }
 
 #[cfg(test)]

@@ -9,16 +9,9 @@
 //! [`CriticInput::Local`] is IPPO (see [`crate::marl::ippo`]): the same code with a critic on
 //! each agent's own observation.
 //!
-//! Measured on Trash-Grid (seed 1, `gmah-train eval` 100 sampled episodes; random team -4.48,
-//! scripted 8.14): with the paper's entropy bonus 0.01, MAPPO and IPPO settle within ~40k steps
-//! on turning in place (team return -3.84, 0 collisions, 0 deliveries, entropy 1.11 -> 0.6): the
-//! collision penalty is frequent and immediate, while a random team delivers ~0.03 trash per
-//! episode, so the policy stops exploring before it sees the delivery reward. The standard
-//! remedy, a larger entropy bonus (0.1, now the default), keeps exploring: MAPPO reaches team
-//! return +0.64, 6.9 trash delivered per episode, 3% full clears after 1M steps; IPPO leaves the
-//! -3.84 plateau at ~250k steps (-1.81, 4.3 delivered at 300k). The greedy (argmax) policy is
-//! much worse than the sampled one (-4.80 at 1M: a deterministic agent walks into the same
-//! obstacle again and again), so evaluation samples unless `--greedy`.
+//! Entropy bonus 0.1 (the paper: 0.01): with 0.01 MAPPO and IPPO settle on turning in place
+//! before they see a delivery; evaluation samples unless `--greedy` (argmax walks into the same
+//! obstacle again and again). Measurements: `trainer/results/marl_tuning.md`.
 //!
 //! Deviations from the MAPPO code: MLP actor and critic (the paper's MLP variant, not rMAPPO's
 //! GRU; Trash-Grid's observation is nearly complete), no value clipping, no layer-norm on inputs
@@ -281,7 +274,7 @@ pub fn run_with(
         ret_norm = serde_json::from_value(extra["ret_norm"].clone()).map_err(|e| {
             TrainerError::BadRun {
                 path: run.dir.file(crate::checkpoint::META_FILE),
-                msg: format!("extra.algo.ret_norm: {e}"),
+                msg: format!("extra.ret_norm: {e}"),
             }
         })?;
     }
@@ -345,18 +338,18 @@ pub fn run_with(
     macro_rules! parts {
         () => {
             Parts {
-                nets: &[&actor_vm, &critic_vm],
-                targets: &[],
-                optims: &[&actor_opt, &critic_opt],
-                rng: &rng,
-                envs: &envs,
+                nets: vec![&actor_vm, &critic_vm],
+                targets: vec![],
+                optims: vec![&mut actor_opt, &mut critic_opt],
+                rng: &mut rng,
+                envs: &mut envs,
                 extra: serde_json::json!({ "ret_norm": ret_norm }),
                 blob: None,
             }
         };
     }
-    while run.updates < n_updates && !run.stop_requested() {
-        let update = run.updates;
+    while run.update < n_updates && !run.stop_requested() {
+        let update = run.update;
         let lr = linear_lr(cfg.lr, update, n_updates, cfg.anneal_lr);
         // ---- rollout ----
         for t in 0..cfg.n_steps {
@@ -388,7 +381,7 @@ pub fn run_with(
                 }
             }
             envs.step(&actions)?;
-            run.env_steps += n_envs as u64;
+            run.global_step += n_envs as u64;
             run.window.extend(&envs.finished);
             let truncated: Vec<bool> = envs
                 .status
@@ -562,13 +555,13 @@ pub fn run_with(
             stats.entropy /= n_mb;
             stats.approx_kl /= n_mb;
         }
-        run.updates += 1;
+        run.update += 1;
         run.log(&stats)?;
         if run.due(cfg.save_every) {
-            run.checkpoint(&parts!(), false)?;
+            run.checkpoint(parts!(), false)?;
         }
     }
-    run.finish(&parts!())
+    run.finish(parts!())
 }
 
 #[cfg(test)]

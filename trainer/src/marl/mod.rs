@@ -20,47 +20,20 @@
 //!
 //! ## Checkpoints and resuming
 //!
-//! Training into a folder that holds a checkpoint resumes it ([`MarlRun::open`], through the
-//! shared [`crate::harness::open_run`]): the stored `config.json` must equal the new config
-//! except `total_steps` (which may be raised to train longer), or the error names the first
-//! differing field (`env.max_steps: stored 16, now 20`); another algorithm's folder is refused.
-//! A finished folder (`meta.json` `finished` and its step count at the budget) returns its
-//! summary without building or training anything, so `gmah-train experiment` can skip it.
-//!
-//! A resumed run continues bit-identically to an uninterrupted one (same tensors, `metrics.csv`
-//! learning columns, `team.csv`, RNG and env positions; `tests/marl_resume.rs`), because the
-//! checkpoint holds everything the next update reads:
-//!
-//! | state | where |
-//! |---|---|
-//! | online networks | `model.safetensors` under their names (`actor.*`, `critic.*`, `agent.*`, `mixer.*`) |
-//! | target networks (COMA critic, QMIX agent + mixer) | `model.safetensors` as `target.<name>` |
-//! | Adam moments / step counts (each optimiser) | `optimizer.safetensors` / `meta.json` `extra.optimizer_steps` |
-//! | training RNG (sampling, shuffles, epsilon draws, replay batches) | `meta.json` `rng` |
-//! | env batch: each env's episode index and the joint actions of its current episode (replayed on resume: the env is deterministic given its seed) | `meta.json` `pool` |
-//! | env steps, updates, wall time | `meta.json` `global_step`, `update`, `wall_time_s` |
-//! | episode-statistics window (last 100 episodes) | `meta.json` `extra.team_window` |
-//! | MAPPO/IPPO return normaliser | `meta.json` `extra.algo.ret_norm` |
-//! | COMA/QMIX target-update schedule | `meta.json` `extra.algo.{episodes_done, last_target_update}` |
-//! | QMIX epsilon schedule | a function of `global_step` (nothing else to store) |
-//! | QMIX episode replay buffer (ring position included) | `replay.bin`, see below |
+//! [`MarlRun`] is the shared [`crate::harness::Run`] plus `team.csv` and the team-episode
+//! window; the files follow the harness's one key convention ([`crate::harness::state`]):
+//! online networks under their names (`actor.*`, `critic.*`, `agent.*`, `mixer.*`), target
+//! networks (COMA critic, QMIX agent + mixer) as `target.<name>`, the env batch's positions in
+//! `pool` (each env's episode index and the joint actions of its current episode, replayed on
+//! resume), the algorithm's counters in `extra` (`ret_norm`; `episodes_done`,
+//! `last_target_update`), and QMIX's replay buffer in `replay.bin`. QMIX's epsilon schedule is
+//! a function of the step count, so nothing else is stored. A resumed run continues
+//! bit-identically (`tests/resume.rs`); a finished folder returns its summary without building
+//! anything, so `gmah-train experiment` can skip it.
 //!
 //! `replay.bin` stores the buffer as it is held in memory: observations and states as i8
 //! (their values are the env's small integers), action masks 8 per byte, actions as u8, team
-//! rewards as f32, so it is exact. A T = 128 episode takes 37,332 bytes (22,446 observations,
-//! 13,674 states), so at the default `buffer_episodes` 1000 a QMIX checkpoint is ~37.3 MB of
-//! replay plus 0.47 MB model (online + target) and 0.47 MB optimiser. The others are small:
-//! MAPPO 79 KB model + 159 KB optimiser, IPPO 68 KB + 136 KB, COMA 364 KB (actor, critic,
-//! target critic) + 399 KB, plus a `meta.json` of 3-60 KB (the episode window and, for the
-//! PPO baselines, up to one episode of actions per env: 48 KB measured mid-episode). Measured
-//! with `gmah-train trash <algo> --steps 1024` at default settings.
-//!
-//! Every file is written atomically, `meta.json` last; the tensor files and `replay.bin` carry
-//! the checkpoint's step, so a run killed while saving is detected, not resumed from mixed
-//! states. Checkpoints are written every `save_every` updates and at the end (also when
-//! `RunOpts::stop_after_updates` stops a test run early); a killed run resumes from the last
-//! one and redoes the updates after it (identically). Not restored, by design: the progress bar
-//! and the `perf/steps_per_s` column (wall-clock).
+//! rewards as f32, so it is exact (about 37 KB per T = 128 episode).
 
 pub mod cli;
 pub mod coma;
@@ -68,10 +41,9 @@ pub mod ippo;
 pub mod mappo;
 pub mod qmix;
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::VecDeque;
 use std::io::Write;
 use std::path::Path;
-use std::time::Instant;
 
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{VarBuilder, VarMap};
@@ -80,16 +52,16 @@ use gmah_env::{Action, ParallelEnv, Status};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{
-    load_into_varmap, varmap_tensors, write_atomic, Meta, RunDir, META_FILE, MODEL_FILE, OPTIM_FILE,
-};
+use crate::checkpoint::{RunDir, META_FILE, MODEL_FILE};
 use crate::core::dist::{argmax_row, sample_row};
 use crate::core::nn::Mlp;
 use crate::core::optim::Adam;
-use crate::core::rng::{derive, RngState};
+use crate::core::rng::derive;
 use crate::error::{Result, TrainerError};
-use crate::harness::{open_run, RunOpts};
-use crate::logger::{CsvLog, Progress, Row};
+use crate::harness::{
+    Blob, Extra, Net, Opened as Opened2, Optim, Pool, Run, RunOpts, RunSpec, TrainState, Window,
+};
+use crate::logger::Row;
 use crate::pool::PoolState;
 use crate::trash::eval::{report, TeamEpisode, TrashReport};
 
@@ -547,24 +519,81 @@ pub struct MarlSummary {
 
 /// Name of QMIX's replay-buffer file in a run folder (see [`qmix`]).
 pub const REPLAY_FILE: &str = "replay.bin";
-/// First bytes of a [`MarlRun::write_blob`] file (then the checkpoint's `global_step`, u64 LE).
-const BLOB_MAGIC: &[u8; 8] = b"GMAHBLB1";
-/// Prefix of the target networks' tensors in `model.safetensors`.
-const TARGET_PREFIX: &str = "target.";
 
-/// An algorithm's training state, borrowed for a checkpoint (and, mutably, for a resume).
+impl Window for TeamWindow {
+    fn key(&self) -> &'static str {
+        "team_window"
+    }
+    fn save(&self) -> serde_json::Value {
+        serde_json::to_value(&self.eps).unwrap_or_default()
+    }
+    fn restore(&mut self, saved: &serde_json::Value) -> std::result::Result<(), String> {
+        let eps: Vec<TeamEpisode> =
+            serde_json::from_value(saved.clone()).map_err(|e| e.to_string())?;
+        self.extend(&eps);
+        Ok(())
+    }
+}
+
+impl Pool for TeamEnvs {
+    fn state(&self) -> PoolState {
+        TeamEnvs::state(self)
+    }
+    fn restore(&mut self, saved: &PoolState) -> Result<()> {
+        TeamEnvs::restore(self, saved)
+    }
+}
+
+/// An algorithm's training state, lent by its training loop for a checkpoint (the baselines
+/// keep their state in locals; each builds this with a `parts!()` macro).
 pub struct Parts<'a> {
     /// Online networks, saved under their own names (`actor.*`, `critic.*`, `agent.*`, ...).
-    pub nets: &'a [&'a VarMap],
+    pub nets: Vec<&'a VarMap>,
     /// Target networks, saved as `target.<name>` in the same file.
-    pub targets: &'a [&'a VarMap],
-    pub optims: &'a [&'a Adam],
-    pub rng: &'a ChaCha8Rng,
-    pub envs: &'a TeamEnvs,
-    /// Algorithm-specific counters and normalisers (`meta.json` `extra.algo`).
+    pub targets: Vec<&'a VarMap>,
+    pub optims: Vec<&'a mut Adam>,
+    pub rng: &'a mut ChaCha8Rng,
+    pub envs: &'a mut TeamEnvs,
+    /// Algorithm-specific counters and normalisers (`meta.json` `extra.<key>`).
     pub extra: serde_json::Value,
     /// Algorithm-specific binary state and the file it goes to (QMIX's replay buffer).
-    pub blob: Option<(&'a str, Vec<u8>)>,
+    pub blob: Option<(&'static str, Vec<u8>)>,
+}
+
+/// [`Parts`] with the run's episode window: the harness's [`TrainState`].
+struct Lent<'a, 'w> {
+    parts: Parts<'a>,
+    window: &'w mut TeamWindow,
+    /// On restore: the saved `extra` object.
+    restored: serde_json::Value,
+}
+
+impl TrainState for Lent<'_, '_> {
+    fn parts(&mut self) -> crate::harness::Parts<'_> {
+        let p = &mut self.parts;
+        crate::harness::Parts {
+            nets: p.nets.iter().map(|v| Net::plain(v)).collect(),
+            targets: p.targets.iter().map(|v| Net::plain(v)).collect(),
+            optims: p.optims.iter_mut().map(|o| Optim::plain(o)).collect(),
+            rng: p.rng,
+            obs_norm: None,
+            pool: Some(p.envs),
+            window: Some(self.window),
+        }
+    }
+    fn extra(&self) -> serde_json::Value {
+        self.parts.extra.clone()
+    }
+    fn restore_extra(&mut self, extra: &Extra) -> Result<()> {
+        self.restored = extra.value.clone();
+        Ok(())
+    }
+    fn blob(&self) -> Option<Blob> {
+        self.parts.blob.as_ref().map(|(file, bytes)| Blob {
+            file,
+            bytes: bytes.clone(),
+        })
+    }
 }
 
 /// What [`MarlRun::open`] found in the output folder.
@@ -575,30 +604,33 @@ pub enum Opened {
     Train(Box<MarlRun>),
 }
 
-/// A run folder being written: config, logs, progress bar, checkpoints.
+/// A MARL run folder being written: the shared [`Run`] (config, `metrics.csv`, progress,
+/// checkpoints) plus `team.csv` and the team-episode window. Derefs to the [`Run`], whose
+/// `global_step` counts joint env steps.
 pub struct MarlRun {
-    pub dir: RunDir,
+    run: Run,
     algorithm: String,
-    seed: u64,
-    total: u64,
-    env_config: TrashGridConfig,
-    log: CsvLog,
     team: std::fs::File,
-    progress: Progress,
     pub window: TeamWindow,
-    start: Instant,
-    wall_before: f64,
-    stop_after_updates: Option<u64>,
-    resumed: Option<Meta>,
-    pub env_steps: u64,
-    pub updates: u64,
+}
+
+impl std::ops::Deref for MarlRun {
+    type Target = Run;
+    fn deref(&self) -> &Run {
+        &self.run
+    }
+}
+
+impl std::ops::DerefMut for MarlRun {
+    fn deref_mut(&mut self) -> &mut Run {
+        &mut self.run
+    }
 }
 
 impl MarlRun {
-    /// Opens `out` as a run folder through [`crate::harness::open_run`] (which refuses a folder
-    /// of another algorithm or a different config, naming the differing field; `total_steps`
-    /// may be raised). A finished run's summary comes back as [`Opened::Done`]; a checkpoint
-    /// to continue sets the counters, the episode window and the log files back to it.
+    /// Opens `out` as a run folder through [`Run::open`] (which refuses a folder of another
+    /// algorithm or a different config, naming the differing field; `total_steps` may be
+    /// raised). A finished run's summary comes back as [`Opened::Done`].
     pub fn open<C: Serialize + serde::de::DeserializeOwned>(
         out: &Path,
         cfg: &C,
@@ -608,22 +640,22 @@ impl MarlRun {
         total: u64,
         opts: &RunOpts,
     ) -> Result<Opened> {
-        let label = if opts.label.is_empty() {
-            algorithm
-        } else {
-            &opts.label
+        let spec = RunSpec {
+            algorithm,
+            env: crate::trash::ENV_NAME,
+            seed,
+            total,
+            env_config: serde_json::to_value(env_config).unwrap_or_default(),
         };
-        let (dir, meta, log, progress) = open_run(out, cfg, algorithm, opts.quiet, total, label)?;
         let mut window = TeamWindow::new(100);
-        if let Some(m) = &meta {
-            let eps: Vec<TeamEpisode> = serde_json::from_value(m.extra["team_window"].clone())
-                .map_err(|e| TrainerError::BadRun {
-                    path: dir.file(META_FILE),
-                    msg: format!("extra.team_window: {e}"),
-                })?;
-            window.extend(&eps);
-            if m.finished && m.global_step >= total {
-                progress.finish();
+        let run = match Run::open(out, cfg, spec, opts)? {
+            Opened2::Done(m) => {
+                window
+                    .restore(&m.extra["team_window"])
+                    .map_err(|e| TrainerError::BadRun {
+                        path: out.join(META_FILE),
+                        msg: format!("extra.team_window: {e}"),
+                    })?;
                 return Ok(Opened::Done(MarlSummary {
                     algorithm: algorithm.into(),
                     env_steps: m.global_step,
@@ -634,175 +666,61 @@ impl MarlRun {
                     finished: true,
                 }));
             }
-        }
-        let team = open_team_csv(&dir.file(TEAM_FILE), meta.as_ref().map(|m| m.global_step))?;
+            Opened2::Train(run) => *run,
+        };
+        let team = open_team_csv(
+            &run.dir.file(TEAM_FILE),
+            run.resumed().map(|m| m.global_step),
+        )?;
         Ok(Opened::Train(Box::new(MarlRun {
-            dir,
+            run,
             algorithm: algorithm.into(),
-            seed,
-            total,
-            env_config: env_config.clone(),
-            log,
             team,
-            progress,
             window,
-            start: Instant::now(),
-            wall_before: meta.as_ref().map_or(0.0, |m| m.wall_time_s),
-            stop_after_updates: opts.stop_after_updates,
-            env_steps: meta.as_ref().map_or(0, |m| m.global_step),
-            updates: meta.as_ref().map_or(0, |m| m.update),
-            resumed: meta,
         })))
     }
 
-    /// Wall-clock seconds of training, summed over resumes.
-    pub fn elapsed(&self) -> f64 {
-        self.wall_before + self.start.elapsed().as_secs_f64()
-    }
-
-    /// Whether `RunOpts::stop_after_updates` says to stop now (tests simulating a kill).
-    pub fn stop_requested(&self) -> bool {
-        self.stop_after_updates.is_some_and(|s| self.updates >= s)
-    }
-
-    /// Whether a periodic checkpoint is due after this update.
-    pub fn due(&self, every: u64) -> bool {
-        every > 0 && self.updates.is_multiple_of(every)
-    }
-
-    /// On a resumed run, loads the checkpoint into `parts`' networks and optimisers, puts the
-    /// envs back mid-episode and returns the RNG and `extra.algo`; on a fresh run, `None`.
-    /// Every tensor must be present with its shape (errors name file and tensor).
+    /// On a resumed run, loads the checkpoint into the networks, optimisers and envs (every
+    /// tensor must be present with its shape; errors name file and tensor) and returns the
+    /// RNG and the saved `extra` (the algorithm's own keys); on a fresh run, `None`.
     pub fn restore(
-        &self,
+        &mut self,
         nets: &[&VarMap],
         targets: &[&VarMap],
         optims: &mut [&mut Adam],
         envs: &mut TeamEnvs,
     ) -> Result<Option<(ChaCha8Rng, serde_json::Value)>> {
-        let Some(meta) = &self.resumed else {
+        let mut rng = crate::core::rng::rng_for(0, 0);
+        let mut lent = Lent {
+            parts: Parts {
+                nets: nets.to_vec(),
+                targets: targets.to_vec(),
+                optims: optims.iter_mut().map(|o| &mut **o).collect(),
+                rng: &mut rng,
+                envs,
+                extra: serde_json::Value::Null,
+                blob: None,
+            },
+            window: &mut self.window,
+            restored: serde_json::Value::Null,
+        };
+        if !self.run.restore(&mut lent)? {
             return Ok(None);
-        };
-        let path = self.dir.file(MODEL_FILE);
-        let model = self.dir.load_checked(MODEL_FILE, meta)?;
-        let target_model: HashMap<String, Tensor> = model
-            .iter()
-            .filter_map(|(k, v)| Some((k.strip_prefix(TARGET_PREFIX)?.to_string(), v.clone())))
-            .collect();
-        for vm in nets {
-            load_into_varmap(vm, &model, &path, true)?;
         }
-        for vm in targets {
-            load_into_varmap(vm, &target_model, &path, true).map_err(|e| match e {
-                TrainerError::WrongShape {
-                    path,
-                    tensor,
-                    expected,
-                    found,
-                } => TrainerError::WrongShape {
-                    path,
-                    tensor: format!("{TARGET_PREFIX}{tensor}"),
-                    expected,
-                    found,
-                },
-                TrainerError::MissingTensor { path, tensor } => TrainerError::MissingTensor {
-                    path,
-                    tensor: format!("{TARGET_PREFIX}{tensor}"),
-                },
-                e => e,
-            })?;
-        }
-        let owned = |vms: &[&VarMap], k: &str| {
-            vms.iter().any(|vm| {
-                vm.data()
-                    .lock()
-                    .expect("var map lock poisoned")
-                    .contains_key(k)
-            })
-        };
-        let mut names: Vec<&String> = model.keys().collect();
-        names.sort();
-        if let Some(extra) = names
-            .into_iter()
-            .find(|k| match k.strip_prefix(TARGET_PREFIX) {
-                Some(t) => !owned(targets, t),
-                None => !owned(nets, k),
-            })
-        {
-            return Err(TrainerError::UnexpectedTensor {
-                path,
-                tensor: extra.clone(),
-            });
-        }
-        let opath = self.dir.file(OPTIM_FILE);
-        let ostate = self.dir.load_checked(OPTIM_FILE, meta)?;
-        let steps: Vec<u64> =
-            serde_json::from_value(meta.extra["optimizer_steps"].clone()).unwrap_or_default();
-        if steps.len() != optims.len() {
-            return Err(TrainerError::BadRun {
-                path: self.dir.file(META_FILE),
-                msg: format!(
-                    "extra.optimizer_steps lists {} optimisers, {} expected",
-                    steps.len(),
-                    optims.len()
-                ),
-            });
-        }
-        for (o, s) in optims.iter_mut().zip(steps) {
-            o.load_state(&ostate, &opath)?;
-            o.step_t = s;
-        }
-        let pool = meta.pool.as_ref().ok_or_else(|| TrainerError::BadRun {
-            path: self.dir.file(META_FILE),
-            msg: "no saved env positions (`pool`)".into(),
-        })?;
-        envs.restore(pool).map_err(|e| TrainerError::BadRun {
-            path: self.dir.file(META_FILE),
-            msg: e.to_string(),
-        })?;
-        Ok(Some((
-            meta.resume_rng(&self.dir)?,
-            meta.extra["algo"].clone(),
-        )))
+        let extra = lent.restored;
+        Ok(Some((rng, extra)))
     }
 
-    /// Writes `bytes` to the run's file `name`, tagged with the current step (atomically).
-    fn write_blob(&self, name: &str, bytes: &[u8]) -> Result<()> {
-        let mut all = Vec::with_capacity(bytes.len() + 16);
-        all.extend_from_slice(BLOB_MAGIC);
-        all.extend_from_slice(&self.env_steps.to_le_bytes());
-        all.extend_from_slice(bytes);
-        write_atomic(&self.dir.file(name), &all)
-    }
-
-    /// Reads a file written by `MarlRun::write_blob` for the checkpoint being resumed (its step
-    /// tag must match `meta.json`'s).
+    /// Reads the blob `name` of the checkpoint being resumed (its step tag must match).
     pub fn read_blob(&self, name: &str) -> Result<Vec<u8>> {
-        let path = self.dir.file(name);
-        let step = self.resumed.as_ref().map_or(0, |m| m.global_step);
-        let all = std::fs::read(&path).map_err(|e| TrainerError::io(&path, e))?;
-        let bad = |msg: String| TrainerError::BadRun {
-            path: path.clone(),
-            msg,
-        };
-        if all.len() < 16 || &all[..8] != BLOB_MAGIC {
-            return Err(bad("not a checkpoint state file (bad header)".into()));
-        }
-        let at = u64::from_le_bytes(all[8..16].try_into().expect("8 bytes"));
-        if at != step {
-            return Err(bad(format!(
-                "written at step {at} but {META_FILE} is at step {step} (the run was killed \
-                 while saving; delete the folder or restore a backup)"
-            )));
-        }
-        Ok(all[16..].to_vec())
+        self.run.read_blob(name)
     }
 
     /// Logs one update (`metrics.csv`, `team.csv`, progress bar).
     pub fn log(&mut self, s: &UpdateStats) -> Result<()> {
         let r = self.window.report(&self.algorithm);
         let row = Row {
-            global_step: self.env_steps,
+            global_step: self.run.global_step,
             episodic_return: r.team_return,
             episodic_length: r.episode_length,
             success_rate: r.full_clear_rate,
@@ -811,14 +729,14 @@ impl MarlRun {
             entropy: s.entropy,
             approx_kl: s.approx_kl,
             learning_rate: s.learning_rate,
-            steps_per_s: self.env_steps as f64 / self.elapsed().max(1e-9),
+            steps_per_s: self.run.global_step as f64 / self.run.elapsed().max(1e-9),
         };
-        self.log.write(&row)?;
-        let p = self.dir.file(TEAM_FILE);
+        self.run.log(&row, f64::NAN)?;
+        let p = self.run.dir.file(TEAM_FILE);
         writeln!(
             self.team,
             "{},{},{},{},{},{},{}",
-            self.env_steps,
+            self.run.global_step,
             r.team_return,
             r.trash_delivered,
             r.full_clear_rate,
@@ -826,76 +744,49 @@ impl MarlRun {
             r.episode_length,
             s.epsilon
         )
-        .map_err(|e| TrainerError::io(&p, e))?;
-        self.progress.update(&row);
-        Ok(())
+        .map_err(|e| TrainerError::io(&p, e))
     }
 
-    /// Writes a whole checkpoint: the blob, `model.safetensors` (online and target networks),
-    /// `optimizer.safetensors`, then `meta.json` (each atomically).
-    pub fn checkpoint(&self, parts: &Parts, finished: bool) -> Result<()> {
-        if let Some((name, bytes)) = &parts.blob {
-            self.write_blob(name, bytes)?;
-        }
-        let mut model = varmap_tensors(parts.nets);
-        for (k, v) in varmap_tensors(parts.targets) {
-            model.insert(format!("{TARGET_PREFIX}{k}"), v);
-        }
-        let mut optim = HashMap::new();
-        for o in parts.optims {
-            optim.extend(o.state_tensors()?);
-        }
-        let meta = Meta {
-            algorithm: self.algorithm.clone(),
-            env: crate::trash::ENV_NAME.into(),
-            global_step: self.env_steps,
-            update: self.updates,
-            seed: self.seed,
-            obs_norm: None,
-            optimizer_step: parts.optims.first().map_or(0, |o| o.step_t),
-            rng: RngState::of(parts.rng),
-            pool: Some(parts.envs.state()),
-            wall_time_s: self.elapsed(),
-            finished,
-            recent: Vec::new(),
-            extra: serde_json::json!({
-                "env_config": self.env_config,
-                "team_window": self.window.eps,
-                "optimizer_steps": parts.optims.iter().map(|o| o.step_t).collect::<Vec<_>>(),
-                "algo": parts.extra,
-            }),
+    /// Writes a whole checkpoint (see [`Run::checkpoint`]).
+    pub fn checkpoint(&mut self, parts: Parts, finished: bool) -> Result<()> {
+        let mut lent = Lent {
+            parts,
+            window: &mut self.window,
+            restored: serde_json::Value::Null,
         };
-        self.dir.save(&model, Some(&optim), &meta)
+        self.run.checkpoint(&mut lent, finished)
     }
 
     /// Final checkpoint (also when stopped early) and summary.
-    pub fn finish(self, parts: &Parts) -> Result<MarlSummary> {
-        let finished = self.env_steps >= self.total;
-        self.checkpoint(parts, finished)?;
-        self.progress.finish();
-        let wall = self.elapsed();
+    pub fn finish(mut self, parts: Parts) -> Result<MarlSummary> {
+        let finished = self.run.global_step >= self.run.total();
+        let mut lent = Lent {
+            parts,
+            window: &mut self.window,
+            restored: serde_json::Value::Null,
+        };
+        self.run.finish(&mut lent, finished)?;
+        let wall = self.run.elapsed();
         Ok(MarlSummary {
             algorithm: self.algorithm.clone(),
-            env_steps: self.env_steps,
-            updates: self.updates,
+            env_steps: self.run.global_step,
+            updates: self.run.update,
             wall_time_s: wall,
-            steps_per_s: self.env_steps as f64 / wall.max(1e-9),
+            steps_per_s: self.run.global_step as f64 / wall.max(1e-9),
             final_window: self.window.report(&self.algorithm),
             finished,
         })
     }
 }
 
-/// `(episodes_done, last_target_update)` of COMA's and QMIX's `extra.algo` (the target
-/// networks' update schedule).
+/// `(episodes_done, last_target_update)` of COMA's and QMIX's `extra` (the target networks'
+/// update schedule).
 pub fn episode_counters(run: &MarlRun, extra: &serde_json::Value) -> Result<(u64, u64)> {
-    let get = |k: &str| {
-        extra[k].as_u64().ok_or_else(|| TrainerError::BadRun {
-            path: run.dir.file(META_FILE),
-            msg: format!("extra.algo.{k} missing"),
-        })
+    let e = Extra {
+        value: extra,
+        path: &run.dir.file(META_FILE),
     };
-    Ok((get("episodes_done")?, get("last_target_update")?))
+    Ok((e.get("episodes_done")?, e.get("last_target_update")?))
 }
 
 /// Opens `team.csv` for appending: a fresh file with its header, or (resuming at `resume_step`)
@@ -919,7 +810,7 @@ fn open_team_csv(path: &Path, resume_step: Option<u64>) -> Result<std::fs::File>
             }
         }
     }
-    std::fs::write(path, keep).map_err(io)?;
+    crate::checkpoint::write_atomic(path, keep.as_bytes())?;
     std::fs::OpenOptions::new()
         .append(true)
         .open(path)

@@ -15,18 +15,9 @@
 //!
 //! Truncation at T bootstraps: every stored episode keeps its final observation and state.
 //!
-//! Tuning on Trash-Grid (random team -4.48; greedy evaluation, 50 episodes; runs and commands in
-//! trainer/results/marl_tuning.md). With EPyMARL's parallel-runner settings (one gradient step per 8
-//! episodes, epsilon annealed over 50k steps, target copied every 200 episodes) the team learns
-//! only "turn in place, never collide": -3.99 after 200k steps, 0 delivered (the plateau is
-//! -3.84, the step penalty alone). The delivery reward does reach the buffer (a near-random
-//! masked team delivers ~0.45 per episode), but 977 gradient steps in 1M env steps, with a target
-//! copy every 25 of them, carry the value of a delivery back about one step per copy: too slowly
-//! for a 10-20-step pickup-carry-putdown chain before epsilon is low and the early deliveries have
-//! left the buffer. A longer anneal alone (200k) did not help (-4.11, 0.14 delivered at 300k);
-//! 8 gradient steps per iteration alone was not robust (seed 1 -3.79, seed 2 -4.63). All three
-//! together, the defaults here (`train_steps` 8, anneal 200k, target every 50 episodes): -0.71 /
-//! 4.68 delivered (seed 1) and -0.91 / 4.76 (seed 2) at 300k steps, still rising.
+//! Defaults (`train_steps` 8, epsilon anneal 200k, target copy every 50 episodes) differ from
+//! EPyMARL's: with EPyMARL's settings the team learns only "turn in place, never collide"; the
+//! measurements are in `trainer/results/marl_tuning.md`.
 
 use std::path::Path;
 
@@ -528,15 +519,15 @@ pub fn train_opts(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSu
         replay = Replay::decode(&bytes, cfg.buffer_episodes, d, &run.dir.file(REPLAY_FILE))?;
     }
     // What a checkpoint holds (a macro: the borrows must end before the next batch). The
-    // epsilon schedule is a function of `run.env_steps`, restored with the counters.
+    // epsilon schedule is a function of `run.global_step`, restored with the counters.
     macro_rules! parts {
         () => {
             Parts {
-                nets: &[&vm],
-                targets: &[&tvm],
-                optims: &[&opt],
-                rng: &rng,
-                envs: &envs,
+                nets: vec![&vm],
+                targets: vec![&tvm],
+                optims: vec![&mut opt],
+                rng: &mut rng,
+                envs: &mut envs,
                 extra: serde_json::json!({
                     "episodes_done": episodes_done,
                     "last_target_update": last_target_update,
@@ -548,7 +539,7 @@ pub fn train_opts(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSu
     let mut actions = vec![0 as Action; n_envs * n];
     let mut x = vec![0.0f32; n_envs * n * aw];
 
-    while run.env_steps < cfg.total_steps && !run.stop_requested() {
+    while run.global_step < cfg.total_steps && !run.stop_requested() {
         // ---- collect one episode per env ----
         let mut bufs: Vec<StoredEpisode> = (0..n_envs)
             .map(|_| StoredEpisode {
@@ -563,7 +554,7 @@ pub fn train_opts(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSu
             .collect();
         let mut h = agent.zero_hidden(n_envs * n)?;
         let mut last: Vec<Option<Action>> = vec![None; n_envs * n];
-        let epsilon = cfg.epsilon(run.env_steps);
+        let epsilon = cfg.epsilon(run.global_step);
         for _ in 0..t_max {
             if envs.all_done() {
                 break;
@@ -602,7 +593,7 @@ pub fn train_opts(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSu
             }
             envs.step(&actions)?;
             for e in (0..n_envs).filter(|&e| live[e]) {
-                run.env_steps += 1;
+                run.global_step += 1;
                 let b = &mut bufs[e];
                 b.len += 1;
                 b.reward.push(envs.rewards[e * n..(e + 1) * n].iter().sum());
@@ -654,13 +645,13 @@ pub fn train_opts(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSu
             hard_update(&tvars, &vars)?;
             last_target_update = episodes_done;
         }
-        run.updates += 1;
+        run.update += 1;
         run.log(&stats)?;
         if run.due(cfg.save_every) {
-            run.checkpoint(&parts!(), false)?;
+            run.checkpoint(parts!(), false)?;
         }
     }
-    run.finish(&parts!())
+    run.finish(parts!())
 }
 
 /// One gradient step on the episodes `idx` of the buffer; returns the TD loss.

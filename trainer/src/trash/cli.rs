@@ -50,40 +50,10 @@ pub struct TrashArgs {
     pub out: PathBuf,
 }
 
-/// Reads a pipeline config file. The file is merged key by key onto the defaults, so
-/// `{"low": {"ppo": {"total_frames": 3000000}}}` changes only that field (a plain serde read
-/// would reset the rest of the nested `ppo` block to `PpoConfig`'s own defaults). Unknown keys
-/// are refused.
+/// Reads a pipeline config file, deep-merged over the defaults (see
+/// [`crate::harness::config`]).
 pub fn load_config(path: Option<&Path>) -> anyhow::Result<TrashConfig> {
-    match path {
-        None => Ok(TrashConfig::default()),
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            let user: serde_json::Value = serde_json::from_str(&text)
-                .with_context(|| format!("parsing config {}", p.display()))?;
-            let mut base = serde_json::to_value(TrashConfig::default())?;
-            merge(&mut base, user);
-            serde_json::from_value(base).with_context(|| format!("parsing config {}", p.display()))
-        }
-    }
-}
-
-/// Overlays `top` onto `base`: objects merge recursively, anything else replaces.
-pub fn merge(base: &mut serde_json::Value, top: serde_json::Value) {
-    match (base, top) {
-        (serde_json::Value::Object(b), serde_json::Value::Object(t)) => {
-            for (k, v) in t {
-                match b.get_mut(&k) {
-                    Some(slot) => merge(slot, v),
-                    None => {
-                        b.insert(k, v);
-                    }
-                }
-            }
-        }
-        (b, t) => *b = t,
-    }
+    Ok(crate::harness::config::load(path, TrashConfig::default())?)
 }
 
 /// Runs `gmah-train trash ...`.
@@ -111,6 +81,9 @@ pub fn run(args: TrashArgs) -> anyhow::Result<()> {
     if let Some(s) = args.seed {
         cfg = cfg.with_seed(s);
     }
+    if args.steps == Some(0) {
+        anyhow::bail!("--steps must be at least 1");
+    }
     if let Some(n) = args.steps {
         cfg = cfg.with_steps(stage, n);
     }
@@ -126,11 +99,6 @@ fn print_out(text: &str) -> anyhow::Result<()> {
         Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
         _ => Ok(()),
     }
-}
-
-/// Whether `path` is a Trash-Grid pipeline folder (or one of its stage folders).
-pub fn is_trash_run(path: &Path) -> bool {
-    crate::trash::deploy::find_pipeline(path).is_some()
 }
 
 /// `gmah-train eval` for Trash-Grid. `--greedy` makes every choice an argmax; without it the

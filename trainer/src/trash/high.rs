@@ -7,7 +7,7 @@
 //!   stays until it is achieved, `C` steps pass, or (GMAH-adapt) the adaptive trigger fires;
 //!   every closed segment of agent i is one SMDP transition
 //!   `<o_t, g_t, sum of r_i over the segment, o_{t+c}>` with discount `gamma^c`
-//!   ([`crate::trash::her::smdp`]); truncation bootstraps from `V(o_final)`.
+//!   ([`crate::gmah::her::smdp`]); truncation bootstraps from `V(o_final)`.
 //! - Reward: each agent's individual environment reward (the paper's setting: agents only see
 //!   their own rewards), or the team reward (`reward: "team"`).
 //! - The high level reads observations through the low level's frozen normaliser.
@@ -26,20 +26,18 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::ppo::PpoConfig;
-use crate::checkpoint::{
-    load_into_varmap, varmap_tensors, Meta, RunDir, META_FILE, MODEL_FILE, OPTIM_FILE,
-};
+use crate::checkpoint::{load_into_varmap, Meta, RunDir, META_FILE, MODEL_FILE};
 use crate::core::gae::{gae, GaeInput};
-use crate::core::optim::linear_lr;
-use crate::core::rng::{derive, rng_for, RngState};
+use crate::core::optim::{linear_lr, Adam};
+use crate::core::rng::{derive, rng_for};
 use crate::error::{Result, TrainerError};
+use crate::gmah::her::smdp;
 use crate::gmah::scheduler::SchedulerConfig;
 use crate::gmah::trigger::{Autoencoder, TriggerConfig};
-use crate::harness::{open_run, RunOpts, RunSummary};
+use crate::harness::{Extra, Net, Opened, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
 use crate::logger::{EpisodeWindow, Row};
 use crate::pool::Episode;
 use crate::rollout::{Rollout, Timing};
-use crate::trash::her::smdp;
 use crate::trash::low::update_nets;
 use crate::trash::nets::{AgentNets, NetsSpec};
 use crate::trash::team::{DecisionMode, StepRecord, SwitchCounts, Team};
@@ -333,7 +331,7 @@ pub fn load(run: &RunDir) -> Result<LoadedHigh> {
     let mut nets = AgentNets::new(&spec, 0)?;
     let model = run.load_checked(MODEL_FILE, &meta)?;
     nets.load(&model, "", &run.file(MODEL_FILE))?;
-    nets.norm = meta.obs_norm.clone();
+    nets.norm = meta.obs_norm_for(spec.obs_dim, run)?;
     let trigger = if model.keys().any(|k| k.starts_with("trigger.")) {
         let ae = Autoencoder::new(spec.obs_dim, &cfg.trigger, &mut rng_for(0, 0))?;
         load_into_varmap(&ae.varmap, &model, &run.file(MODEL_FILE), true)?;
@@ -349,7 +347,56 @@ pub fn load(run: &RunDir) -> Result<LoadedHigh> {
     })
 }
 
-/// Trains the high level into `out` on top of the low level in `low_dir`.
+/// The high level's training state (the frozen low level lives beside it).
+struct HighState<'c> {
+    nets: AgentNets,
+    optims: Vec<Adam>,
+    rng: ChaCha8Rng,
+    window: EpisodeWindow,
+    counts: SwitchCounts,
+    /// The frozen adaptive trigger, saved with the high level (`trigger.*` tensors).
+    trigger: Option<Autoencoder>,
+    pretrain: serde_json::Value,
+    cfg: &'c HighConfig,
+    low_run: String,
+}
+
+impl TrainState for HighState<'_> {
+    fn parts(&mut self) -> Parts<'_> {
+        let (mut nets, optims, norm) = self.nets.parts("", &mut self.optims);
+        if let Some(ae) = &self.trigger {
+            nets.push(Net::plain(&ae.varmap));
+        }
+        Parts {
+            nets,
+            targets: Vec::new(),
+            optims,
+            rng: &mut self.rng,
+            obs_norm: Some(norm),
+            pool: None,
+            window: Some(&mut self.window),
+        }
+    }
+
+    fn extra(&self) -> serde_json::Value {
+        serde_json::json!({
+            "nets": self.nets.spec,
+            "config": self.cfg,
+            "low_run": self.low_run,
+            "switches": self.counts,
+            "trigger_pretrain": self.pretrain,
+        })
+    }
+
+    fn restore_extra(&mut self, extra: &Extra) -> Result<()> {
+        self.counts = extra.get("switches")?;
+        self.pretrain = extra.raw("trigger_pretrain");
+        Ok(())
+    }
+}
+
+/// Trains the high level into `out` on top of the finished low level in `low_dir` (resuming a
+/// checkpoint in `out`).
 pub fn train(
     cfg: &HighConfig,
     env_cfg: &TrashGridConfig,
@@ -370,13 +417,17 @@ pub fn train(
             msg: "the low level has not finished training (run `trash low` first)".into(),
         });
     }
-    let label = if opts.label.is_empty() {
-        "trash-high"
-    } else {
-        &opts.label
+    let spec = RunSpec::new(
+        ALGORITHM,
+        ENV_NAME,
+        p.seed,
+        p.total_frames,
+        serde_json::to_value(env_cfg).unwrap_or_default(),
+    );
+    let mut run = match Run::open(out, cfg, spec, opts)? {
+        Opened::Done(meta) => return Ok(RunSummary::of_finished(&meta, p.log_window)),
+        Opened::Train(run) => *run,
     };
-    let (run, meta, mut log, progress) =
-        open_run(out, cfg, ALGORITHM, opts.quiet, p.total_frames, label)?;
     let mut envs = (0..p.n_envs)
         .map(|_| make_env(env_cfg))
         .collect::<Result<Vec<_>>>()?;
@@ -388,116 +439,64 @@ pub fn train(
         )));
     }
     let nets = high_nets(&low, &p.hidden, cfg.shared, p.seed)?;
-    let mut optims = nets.optimizers(p.max_grad_norm)?;
-    let mut rng = rng_for(p.seed, 2);
-    let mut window = EpisodeWindow::new(p.log_window);
-    let (mut global_step, mut update, mut wall_before) = (0u64, 0u64, 0.0f64);
-    let mut timing = Timing::default();
-    let mut counts = SwitchCounts::default();
-    let mut trigger: Option<Autoencoder> = None;
-    let mut pre = serde_json::json!(null);
-    if let Some(meta) = &meta {
-        let model = run.load_checked(MODEL_FILE, meta)?;
-        nets.load(&model, "", &run.file(MODEL_FILE))?;
-        if cfg.scheduler.adaptive {
-            let ae = Autoencoder::new(low.spec.obs_dim, &cfg.trigger, &mut rng_for(0, 0))?;
-            load_into_varmap(&ae.varmap, &model, &run.file(MODEL_FILE), true)?;
-            trigger = Some(ae);
+    let optims = nets.optimizers(p.max_grad_norm)?;
+    let mut st = HighState {
+        nets,
+        optims,
+        rng: rng_for(p.seed, 2),
+        window: EpisodeWindow::new(p.log_window),
+        counts: SwitchCounts::default(),
+        trigger: None,
+        pretrain: serde_json::Value::Null,
+        cfg,
+        low_run: low_dir.display().to_string(),
+    };
+    if cfg.scheduler.adaptive {
+        if run.is_resume() {
+            // Declared here, loaded with the rest of the checkpoint by `restore`.
+            st.trigger = Some(Autoencoder::new(
+                low.spec.obs_dim,
+                &cfg.trigger,
+                &mut rng_for(0, 0),
+            )?);
+        } else {
+            let t0 = Instant::now();
+            let (ae, frames, losses) = pretrain_trigger(&low, &st.nets, cfg, env_cfg, &mut st.rng)?;
+            st.pretrain = serde_json::json!({
+                "frames": frames, "reconstruction_loss": losses.0, "reward_loss": losses.1,
+                "seconds": t0.elapsed().as_secs_f64(),
+            });
+            st.trigger = Some(ae);
         }
-        let om = run.load_checked(OPTIM_FILE, meta)?;
-        nets.load_optimizers(&mut optims, &om, &run.file(OPTIM_FILE))?;
-        let steps: Vec<u64> =
-            serde_json::from_value(meta.extra["optimizer_steps"].clone()).unwrap_or_default();
-        for (o, s) in optims.iter_mut().zip(steps) {
-            o.step_t = s;
-        }
-        rng = meta.resume_rng(&run)?;
-        window.extend(&meta.recent);
-        global_step = meta.global_step;
-        update = meta.update;
-        wall_before = meta.wall_time_s;
-        timing = serde_json::from_value(meta.extra["timing"].clone()).unwrap_or_default();
-        counts = serde_json::from_value(meta.extra["switches"].clone()).unwrap_or_default();
-        pre = meta.extra["trigger_pretrain"].clone();
-    } else if cfg.scheduler.adaptive {
-        let t0 = Instant::now();
-        let (ae, frames, losses) = pretrain_trigger(&low, &nets, cfg, env_cfg, &mut rng)?;
-        pre = serde_json::json!({
-            "frames": frames, "reconstruction_loss": losses.0, "reward_loss": losses.1,
-            "seconds": t0.elapsed().as_secs_f64(),
-        });
-        trigger = Some(ae);
     }
-    let start = Instant::now();
-    let save = |update: u64,
-                global_step: u64,
-                finished: bool,
-                rng: &ChaCha8Rng,
-                optims: &[crate::core::optim::Adam],
-                window: &EpisodeWindow,
-                timing: &Timing,
-                counts: &SwitchCounts|
-     -> Result<()> {
-        let mut tensors = nets.tensors();
-        if let Some(ae) = &trigger {
-            tensors.extend(varmap_tensors(&[&ae.varmap]));
-        }
-        let meta = Meta {
-            algorithm: ALGORITHM.into(),
-            env: ENV_NAME.into(),
-            global_step,
-            update,
-            seed: p.seed,
-            obs_norm: nets.norm.clone(),
-            optimizer_step: optims.first().map_or(0, |o| o.step_t),
-            rng: RngState::of(rng),
-            pool: None,
-            wall_time_s: wall_before + start.elapsed().as_secs_f64(),
-            finished,
-            recent: window.episodes(),
-            extra: serde_json::json!({
-                "timing": timing,
-                "nets": nets.spec,
-                "config": cfg,
-                "env_config": env_cfg,
-                "low_run": low_dir.display().to_string(),
-                "optimizer_steps": optims.iter().map(|o| o.step_t).collect::<Vec<_>>(),
-                "switches": counts,
-                "trigger_pretrain": pre,
-            }),
-        };
-        run.save(&tensors, Some(&nets.optimizer_tensors(optims)?), &meta)
-    };
-    let team = Team {
-        low: &low,
-        low_greedy: cfg.low_greedy,
-        high: &nets,
-        trigger: trigger.as_ref(),
-        thresholds: cfg.trigger.thresholds,
-        sched: cfg.scheduler,
-        record: true,
-    };
-    let w = nets.input_dim();
-    while global_step < p.total_frames {
-        if opts.stop_after_updates.is_some_and(|s| update >= s) {
-            break;
-        }
+    run.restore(&mut st)?;
+    let w = st.nets.input_dim();
+    while run.global_step < p.total_frames && !run.stop_requested() {
         let t_update = Instant::now();
-        let lr = linear_lr(p.lr, global_step, p.total_frames, p.anneal_lr);
+        let lr = linear_lr(p.lr, run.global_step, p.total_frames, p.anneal_lr);
         let seeds: Vec<u64> = (0..envs.len())
-            .map(|e| derive(p.seed, &[20, update, e as u64]))
+            .map(|e| derive(p.seed, &[20, run.update, e as u64]))
             .collect();
+        let team = Team {
+            low: &low,
+            low_greedy: cfg.low_greedy,
+            high: &st.nets,
+            trigger: st.trigger.as_ref(),
+            thresholds: cfg.trigger.thresholds,
+            sched: cfg.scheduler,
+            record: true,
+        };
         let (recs, eps, c) = team.run(
             &mut envs,
             &seeds,
             DecisionMode::Sample,
-            &mut rng,
-            &mut timing,
+            &mut st.rng,
+            &mut run.timing,
         )?;
-        counts.add(&c);
+        st.counts.add(&c);
         let frames = recs.len() as u64;
         for (e, ep) in eps.iter().enumerate() {
-            window.push(Episode {
+            st.window.push(Episode {
                 env: e,
                 ret: ep.team_return as f32,
                 len: ep.length,
@@ -508,76 +507,39 @@ pub fn train(
         let ro = smdp_rollout(&tr, w, p.gae_lambda);
         let t0 = Instant::now();
         let stats = update_nets(
-            &nets,
-            &mut optims,
+            &st.nets,
+            &mut st.optims,
             &ro,
             &tr.agent,
             p,
             cfg.minibatch_size,
             lr,
-            &mut rng,
+            &mut st.rng,
         )?;
-        timing.update += t0.elapsed().as_secs_f64();
-        update += 1;
-        global_step += frames;
-        let (ret, len, succ) = window.stats();
-        let row = Row {
-            global_step,
-            episodic_return: ret,
-            episodic_length: len,
-            success_rate: succ,
-            value_loss: stats.value_loss,
-            policy_loss: stats.policy_loss,
-            entropy: stats.entropy,
-            approx_kl: stats.approx_kl,
-            learning_rate: lr,
-            steps_per_s: frames as f64 / t_update.elapsed().as_secs_f64(),
-        };
-        log.write(&row)?;
-        progress.update(&row);
-        if opts.quiet && update % 10 == 0 {
+        run.timing.update += t0.elapsed().as_secs_f64();
+        run.update += 1;
+        run.global_step += frames;
+        let (ret, len, succ) = st.window.stats();
+        let row = Row::of_update(
+            run.global_step,
+            &st.window,
+            &stats,
+            lr,
+            frames as f64 / t_update.elapsed().as_secs_f64(),
+        );
+        run.log(&row, f64::NAN)?;
+        if opts.quiet && run.update % 10 == 0 {
             let delivered = eps.iter().map(|e| e.delivered as f64).sum::<f64>() / eps.len() as f64;
             log::info!(
-                "high update {update} step {global_step}: team return {ret:.3}, clear {succ:.2}, len {len:.1}, delivered(last) {delivered:.2}, switches {counts:?}"
+                "high update {} step {}: team return {ret:.3}, clear {succ:.2}, len {len:.1}, delivered(last) {delivered:.2}, switches {:?}",
+                run.update, run.global_step, st.counts
             );
         }
-        let done = global_step >= p.total_frames;
-        if update % p.checkpoint_every.max(1) == 0 || done {
-            save(
-                update,
-                global_step,
-                done,
-                &rng,
-                &optims,
-                &window,
-                &timing,
-                &counts,
-            )?;
+        if run.due(p.checkpoint_every) && run.global_step < p.total_frames {
+            run.checkpoint(&mut st, false)?;
         }
     }
-    if opts.stop_after_updates.is_some() && global_step < p.total_frames {
-        save(
-            update,
-            global_step,
-            false,
-            &rng,
-            &optims,
-            &window,
-            &timing,
-            &counts,
-        )?;
-    }
-    progress.finish();
-    let wall = wall_before + start.elapsed().as_secs_f64();
-    let (ret, _, succ) = window.stats();
-    Ok(RunSummary {
-        global_step,
-        updates: update,
-        final_return: ret,
-        final_success_rate: succ,
-        wall_time_s: wall,
-        frames_per_s: global_step as f64 / wall.max(1e-9),
-        timing,
-        finished: global_step >= p.total_frames,
-    })
+    let finished = run.global_step >= p.total_frames;
+    run.finish(&mut st, finished)?;
+    Ok(run.summary(&st.window, finished))
 }

@@ -14,7 +14,7 @@
 //! - HER: a sub-episode that ends without its subgoal is copied once per other subgoal it
 //!   achieved, up to that subgoal's first achievement, relabelled (reward and termination
 //!   there); log-probs and values of the copies are recomputed under the relabelled goal with
-//!   the pre-update network ([`crate::trash::her::relabel_failed`]).
+//!   the pre-update network ([`crate::gmah::her::relabel_failed`]).
 //! - Rollouts are whole episodes: every update plays one episode in each of `n_envs`
 //!   environments (seeded `derive(seed, [10, update, env])`), so a checkpoint between updates
 //!   needs no environment positions.
@@ -31,18 +31,18 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::ppo::{ppo_update, LossStats, PpoConfig};
-use crate::checkpoint::{Meta, RunDir, META_FILE, MODEL_FILE, OPTIM_FILE};
+use crate::checkpoint::{Meta, RunDir, META_FILE, MODEL_FILE};
 use crate::core::dist::{log_softmax_row, sample_row};
 use crate::core::gae::{gae, GaeInput};
 use crate::core::normalize::RunningMeanStd;
-use crate::core::optim::linear_lr;
-use crate::core::rng::{derive, rng_for, RngState};
+use crate::core::optim::{linear_lr, Adam};
+use crate::core::rng::{derive, rng_for};
 use crate::error::{Result, TrainerError};
-use crate::harness::{open_run, RunOpts, RunSummary};
+use crate::gmah::her::{intrinsic_reward, relabel_failed};
+use crate::harness::{Extra, Opened, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
 use crate::logger::{EpisodeWindow, Row};
 use crate::pool::Episode;
 use crate::rollout::{Rollout, Timing};
-use crate::trash::her::{intrinsic_reward, relabel_failed};
 use crate::trash::nets::{AgentNets, NetsSpec, SlotKinds};
 use crate::trash::{feasible_goals, make_env, ENV_NAME};
 
@@ -648,8 +648,57 @@ pub fn load(run: &RunDir) -> Result<(AgentNets, Meta)> {
     let mut nets = AgentNets::new(&spec, 0)?;
     let model = run.load_checked(MODEL_FILE, &meta)?;
     nets.load(&model, "", &run.file(MODEL_FILE))?;
-    nets.norm = meta.obs_norm.clone();
+    nets.norm = meta.obs_norm_for(spec.obs_dim, run)?;
     Ok((nets, meta))
+}
+
+/// The low level's training state.
+struct LowState {
+    nets: AgentNets,
+    optims: Vec<Adam>,
+    rng: ChaCha8Rng,
+    window: EpisodeWindow,
+    goal_stats: SubgoalStats,
+}
+
+impl TrainState for LowState {
+    fn parts(&mut self) -> Parts<'_> {
+        let (nets, optims, norm) = self.nets.parts("", &mut self.optims);
+        Parts {
+            nets,
+            targets: Vec::new(),
+            optims,
+            rng: &mut self.rng,
+            obs_norm: Some(norm),
+            pool: None,
+            window: Some(&mut self.window),
+        }
+    }
+
+    fn extra(&self) -> serde_json::Value {
+        let summary: Vec<serde_json::Value> = self
+            .goal_stats
+            .summary()
+            .iter()
+            .enumerate()
+            .map(|(g, (rate, steps, n))| {
+                serde_json::json!({
+                    "subgoal": gmah_env::trash_grid::SUBGOAL_NAMES[g],
+                    "success_rate": rate, "mean_steps_to_achieve": steps, "sub_episodes": n
+                })
+            })
+            .collect();
+        serde_json::json!({
+            "nets": self.nets.spec,
+            "subgoals": self.goal_stats,
+            "subgoal_summary": summary,
+        })
+    }
+
+    fn restore_extra(&mut self, extra: &Extra) -> Result<()> {
+        self.goal_stats = extra.get("subgoals")?;
+        Ok(())
+    }
 }
 
 /// Trains the low level into `out` (resuming a checkpoint there).
@@ -665,13 +714,18 @@ pub fn train(
             "low: n_envs, epochs, minibatch_size and max_sub_steps must be at least 1".into(),
         ));
     }
-    let label = if opts.label.is_empty() {
-        "trash-low"
-    } else {
-        &opts.label
+    let window = p.log_window.max(400);
+    let spec = RunSpec::new(
+        ALGORITHM,
+        ENV_NAME,
+        p.seed,
+        p.total_frames,
+        serde_json::to_value(env_cfg).unwrap_or_default(),
+    );
+    let mut run = match Run::open(out, cfg, spec, opts)? {
+        Opened::Done(meta) => return Ok(RunSummary::of_finished(&meta, window)),
+        Opened::Train(run) => *run,
     };
-    let (run, meta, mut log, progress) =
-        open_run(out, cfg, ALGORITHM, opts.quiet, p.total_frames, label)?;
     let mut envs = (0..p.n_envs)
         .map(|_| make_env(env_cfg))
         .collect::<Result<Vec<_>>>()?;
@@ -700,177 +754,70 @@ pub fn train(
     };
     let mut nets = AgentNets::new(&nspec, p.seed)?;
     nets.norm = p.norm_obs.then(|| RunningMeanStd::new(nspec.obs_dim));
-    let mut optims = nets.optimizers(p.max_grad_norm)?;
-    let mut rng = rng_for(p.seed, 2);
-    let mut window = EpisodeWindow::new(p.log_window.max(400));
-    let mut goal_stats = SubgoalStats::new(N_SUBGOALS, cfg.subgoal_window);
-    let (mut global_step, mut update, mut wall_before) = (0u64, 0u64, 0.0f64);
-    let mut timing = Timing::default();
-    if let Some(meta) = &meta {
-        let model = run.load_checked(MODEL_FILE, meta)?;
-        nets.load(&model, "", &run.file(MODEL_FILE))?;
-        let om = run.load_checked(OPTIM_FILE, meta)?;
-        nets.load_optimizers(&mut optims, &om, &run.file(OPTIM_FILE))?;
-        let steps: Vec<u64> =
-            serde_json::from_value(meta.extra["optimizer_steps"].clone()).unwrap_or_default();
-        for (o, s) in optims.iter_mut().zip(steps) {
-            o.step_t = s;
-        }
-        nets.norm = meta.obs_norm.clone();
-        rng = meta.resume_rng(&run)?;
-        window.extend(&meta.recent);
-        if let Ok(g) = serde_json::from_value::<SubgoalStats>(meta.extra["subgoals"].clone()) {
-            goal_stats = g;
-        }
-        global_step = meta.global_step;
-        update = meta.update;
-        wall_before = meta.wall_time_s;
-        if let Ok(t) = serde_json::from_value::<Timing>(meta.extra["timing"].clone()) {
-            timing = t;
-        }
-    }
-    let start = Instant::now();
-    let mut her_rows = 0usize;
-    let save = |update: u64,
-                global_step: u64,
-                finished: bool,
-                rng: &ChaCha8Rng,
-                optims: &[crate::core::optim::Adam],
-                nets: &AgentNets,
-                window: &EpisodeWindow,
-                goal_stats: &SubgoalStats,
-                timing: &Timing|
-     -> Result<()> {
-        let summary: Vec<serde_json::Value> = goal_stats
-            .summary()
-            .iter()
-            .enumerate()
-            .map(|(g, (rate, steps, n))| {
-                serde_json::json!({
-                    "subgoal": gmah_env::trash_grid::SUBGOAL_NAMES[g],
-                    "success_rate": rate, "mean_steps_to_achieve": steps, "sub_episodes": n
-                })
-            })
-            .collect();
-        let meta = Meta {
-            algorithm: ALGORITHM.into(),
-            env: ENV_NAME.into(),
-            global_step,
-            update,
-            seed: p.seed,
-            obs_norm: nets.norm.clone(),
-            optimizer_step: optims.first().map_or(0, |o| o.step_t),
-            rng: RngState::of(rng),
-            pool: None,
-            wall_time_s: wall_before + start.elapsed().as_secs_f64(),
-            finished,
-            recent: window.episodes(),
-            extra: serde_json::json!({
-                "timing": timing,
-                "nets": nets.spec,
-                "env_config": env_cfg,
-                "optimizer_steps": optims.iter().map(|o| o.step_t).collect::<Vec<_>>(),
-                "subgoals": goal_stats,
-                "subgoal_summary": summary,
-            }),
-        };
-        run.save(
-            &nets.tensors(),
-            Some(&nets.optimizer_tensors(optims)?),
-            &meta,
-        )
+    let optims = nets.optimizers(p.max_grad_norm)?;
+    let mut st = LowState {
+        nets,
+        optims,
+        rng: rng_for(p.seed, 2),
+        window: EpisodeWindow::new(window),
+        goal_stats: SubgoalStats::new(N_SUBGOALS, cfg.subgoal_window),
     };
-    while global_step < p.total_frames {
-        if opts.stop_after_updates.is_some_and(|s| update >= s) {
-            break;
-        }
+    run.restore(&mut st)?;
+    while run.global_step < p.total_frames && !run.stop_requested() {
         let t_update = Instant::now();
-        let lr = linear_lr(p.lr, global_step, p.total_frames, p.anneal_lr);
-        let lro = collect(&mut envs, &mut nets, cfg, update, &mut rng, &mut timing)?;
-        window.extend(&lro.sub_episodes);
+        let lr = linear_lr(p.lr, run.global_step, p.total_frames, p.anneal_lr);
+        let lro = collect(
+            &mut envs,
+            &mut st.nets,
+            cfg,
+            run.update,
+            &mut st.rng,
+            &mut run.timing,
+        )?;
+        st.window.extend(&lro.sub_episodes);
         for &(g, ok, len) in &lro.per_goal {
-            goal_stats.push(g, ok, len);
+            st.goal_stats.push(g, ok, len);
         }
-        her_rows += lro.her_rows;
         let t0 = Instant::now();
         let stats = update_nets(
-            &nets,
-            &mut optims,
+            &st.nets,
+            &mut st.optims,
             &lro.rollout,
             &lro.row_agent,
             p,
             cfg.minibatch_size,
             lr,
-            &mut rng,
+            &mut st.rng,
         )?;
-        timing.update += t0.elapsed().as_secs_f64();
-        update += 1;
-        global_step += lro.frames;
-        let (ret, len, succ) = window.stats();
-        let row = Row {
-            global_step,
-            episodic_return: ret,
-            episodic_length: len,
-            success_rate: succ,
-            value_loss: stats.value_loss,
-            policy_loss: stats.policy_loss,
-            entropy: stats.entropy,
-            approx_kl: stats.approx_kl,
-            learning_rate: lr,
-            steps_per_s: lro.frames as f64 / t_update.elapsed().as_secs_f64(),
-        };
-        log.write(&row)?;
-        progress.update(&row);
-        if opts.quiet && update % 10 == 0 {
-            let s = goal_stats.summary();
+        run.timing.update += t0.elapsed().as_secs_f64();
+        run.update += 1;
+        run.global_step += lro.frames;
+        let succ = st.window.stats().2;
+        let row = Row::of_update(
+            run.global_step,
+            &st.window,
+            &stats,
+            lr,
+            lro.frames as f64 / t_update.elapsed().as_secs_f64(),
+        );
+        run.log(&row, f64::NAN)?;
+        if opts.quiet && run.update % 10 == 0 {
+            let s = st.goal_stats.summary();
             log::info!(
-                "low update {update} step {global_step}: success {succ:.3}, per goal {:?}, cuts {:?}",
+                "low update {} step {}: success {succ:.3}, per goal {:?}, cuts {:?}",
+                run.update,
+                run.global_step,
                 s.iter()
                     .map(|x| (x.0 * 100.0).round() / 100.0)
                     .collect::<Vec<_>>(),
                 lro.cut_reasons
             );
         }
-        let done = global_step >= p.total_frames;
-        if update % p.checkpoint_every.max(1) == 0 || done {
-            save(
-                update,
-                global_step,
-                done,
-                &rng,
-                &optims,
-                &nets,
-                &window,
-                &goal_stats,
-                &timing,
-            )?;
+        if run.due(p.checkpoint_every) && run.global_step < p.total_frames {
+            run.checkpoint(&mut st, false)?;
         }
     }
-    if opts.stop_after_updates.is_some() && global_step < p.total_frames {
-        save(
-            update,
-            global_step,
-            false,
-            &rng,
-            &optims,
-            &nets,
-            &window,
-            &goal_stats,
-            &timing,
-        )?;
-    }
-    let _ = her_rows;
-    progress.finish();
-    let wall = wall_before + start.elapsed().as_secs_f64();
-    let (ret, _, succ) = window.stats();
-    Ok(RunSummary {
-        global_step,
-        updates: update,
-        final_return: ret,
-        final_success_rate: succ,
-        wall_time_s: wall,
-        frames_per_s: global_step as f64 / wall.max(1e-9),
-        timing,
-        finished: global_step >= p.total_frames,
-    })
+    let finished = run.global_step >= p.total_frames;
+    run.finish(&mut st, finished)?;
+    Ok(run.summary(&st.window, finished))
 }

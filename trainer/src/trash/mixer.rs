@@ -37,20 +37,20 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, Module, Tensor, D};
 use candle_nn::{VarBuilder, VarMap};
-use gmah_env::trash_grid::{TrashGridConfig, N_SUBGOALS};
+use gmah_env::trash_grid::TrashGridConfig;
 use gmah_env::ParallelEnv;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{
-    load_into_varmap, varmap_tensors, Meta, RunDir, META_FILE, MODEL_FILE, OPTIM_FILE,
-};
+use crate::checkpoint::{load_into_varmap, Meta, RunDir, META_FILE, MODEL_FILE};
 use crate::core::nn::Mlp;
 use crate::core::optim::{hard_update, named_vars, Adam, AdamParams};
-use crate::core::rng::{derive, rng_for, RngState};
+use crate::core::rng::{derive, rng_for};
 use crate::error::{Result, TrainerError};
-use crate::harness::{open_run, RunOpts, RunSummary};
+use crate::harness::{
+    Extra, Net, Opened, Optim, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState,
+};
 use crate::logger::{EpisodeWindow, Row};
 use crate::pool::Episode;
 use crate::rollout::Timing;
@@ -445,7 +445,82 @@ pub fn evaluate_team(
     Ok(crate::trash::eval::report(label, seed, &all))
 }
 
-/// Fine-tunes the goal mixer and the high level of the pipeline folder `pipeline` into `out`.
+/// The fine-tuning's training state. The replay buffer is not checkpointed: a resumed run
+/// refills it from fresh episodes (so a resume is not bit-identical to an uninterrupted run).
+struct MixState {
+    mixer: GoalMixer,
+    high: AgentNets,
+    target_mixer: GoalMixer,
+    target_high: AgentNets,
+    opt_mix: Adam,
+    opt_high: Vec<Adam>,
+    rng: ChaCha8Rng,
+    window: EpisodeWindow,
+    /// TD gradient steps taken (the target-network schedule counts these).
+    grad_steps: u64,
+    eval_before: serde_json::Value,
+    eval_after: serde_json::Value,
+    high_config: serde_json::Value,
+}
+
+impl TrainState for MixState {
+    fn parts(&mut self) -> Parts<'_> {
+        let (high, high_optims, norm) = self.high.parts("high/", &mut self.opt_high);
+        let mut nets = vec![Net::plain(&self.mixer.varmap)];
+        nets.extend(high);
+        let mut targets = vec![Net::plain(&self.target_mixer.varmap)];
+        targets.extend(self.target_high.named("high/"));
+        let mut optims = vec![Optim::plain(&mut self.opt_mix)];
+        optims.extend(high_optims);
+        Parts {
+            nets,
+            targets,
+            optims,
+            rng: &mut self.rng,
+            obs_norm: Some(norm),
+            pool: None,
+            window: Some(&mut self.window),
+        }
+    }
+
+    fn extra(&self) -> serde_json::Value {
+        serde_json::json!({
+            "mixer": self.mixer.spec,
+            "nets": self.high.spec,
+            "high_config": self.high_config,
+            "grad_steps": self.grad_steps,
+            "eval_before": self.eval_before,
+            "eval_after": self.eval_after,
+        })
+    }
+
+    fn restore_extra(&mut self, extra: &Extra) -> Result<()> {
+        self.grad_steps = extra.get("grad_steps")?;
+        self.eval_before = extra.get("eval_before")?;
+        Ok(())
+    }
+}
+
+/// The team the fine-tuning runs: the frozen low level and trigger with the high level `high`.
+fn team_of<'a>(
+    low: &'a AgentNets,
+    high: &'a AgentNets,
+    trigger: Option<&'a crate::gmah::trigger::Autoencoder>,
+    hcfg: &crate::trash::high::HighConfig,
+) -> Team<'a> {
+    Team {
+        low,
+        low_greedy: hcfg.low_greedy,
+        high,
+        trigger,
+        thresholds: hcfg.trigger.thresholds,
+        sched: hcfg.scheduler,
+        record: true,
+    }
+}
+
+/// Fine-tunes the high level of the pipeline folder `pipeline` (finished `low/` and `high/`)
+/// with the goal mixer into `out` (resuming a checkpoint there).
 pub fn train(
     cfg: &MixConfig,
     env_cfg: &TrashGridConfig,
@@ -468,15 +543,18 @@ pub fn train(
         });
     }
     let hcfg = loaded.cfg.clone();
-    let high = loaded.nets;
     let trigger = loaded.trigger;
-    let label = if opts.label.is_empty() {
-        "trash-mix"
-    } else {
-        &opts.label
+    let spec = RunSpec::new(
+        ALGORITHM,
+        ENV_NAME,
+        cfg.seed,
+        cfg.total_frames,
+        serde_json::to_value(env_cfg).unwrap_or_default(),
+    );
+    let mut run = match Run::open(out, cfg, spec, opts)? {
+        Opened::Done(meta) => return Ok(RunSummary::of_finished(&meta, 100)),
+        Opened::Train(run) => *run,
     };
-    let (run, meta, mut log, progress) =
-        open_run(out, cfg, ALGORITHM, opts.quiet, cfg.total_frames, label)?;
     let mut envs = (0..cfg.n_envs)
         .map(|_| make_env(env_cfg))
         .collect::<Result<Vec<_>>>()?;
@@ -488,8 +566,6 @@ pub fn train(
         embed: cfg.embed,
     };
     let mixer = GoalMixer::new(&mspec, cfg.seed)?;
-    let target_mixer = mixer.deep_clone()?;
-    let target_high = high.deep_clone()?;
     let adam = |vm: &VarMap| {
         Adam::new(
             vm,
@@ -500,144 +576,55 @@ pub fn train(
             },
         )
     };
-    let mut opt_mix = adam(&mixer.varmap)?;
-    let mut opt_high: Vec<Adam> = high.varmaps.iter().map(adam).collect::<Result<_>>()?;
-    let mut rng = rng_for(cfg.seed, 2);
-    let mut window = EpisodeWindow::new(100);
-    let (mut global_step, mut update, mut grad_steps, mut wall_before) = (0u64, 0u64, 0u64, 0.0);
-    let mut timing = Timing::default();
-    let n_agents = spec.n_agents;
-    let team = Team {
-        low: &low,
-        low_greedy: hcfg.low_greedy,
-        high: &high,
-        trigger: trigger.as_ref(),
-        thresholds: hcfg.trigger.thresholds,
-        sched: hcfg.scheduler,
-        record: true,
+    let high = loaded.nets;
+    let mut st = MixState {
+        target_mixer: mixer.deep_clone()?,
+        target_high: high.deep_clone()?,
+        opt_mix: adam(&mixer.varmap)?,
+        opt_high: high.varmaps.iter().map(adam).collect::<Result<_>>()?,
+        mixer,
+        high,
+        rng: rng_for(cfg.seed, 2),
+        window: EpisodeWindow::new(100),
+        grad_steps: 0,
+        eval_before: serde_json::Value::Null,
+        eval_after: serde_json::Value::Null,
+        high_config: serde_json::to_value(&hcfg).unwrap_or_default(),
     };
+    let n_agents = spec.n_agents;
     let eval_seed = derive(cfg.seed, &[60]);
-    let eval_before = if let Some(meta) = &meta {
-        let model = run.load_checked(MODEL_FILE, meta)?;
-        mixer.load(&model, &run.file(MODEL_FILE))?;
-        high.load(&model, "high/", &run.file(MODEL_FILE))?;
-        let om = run.load_checked(OPTIM_FILE, meta)?;
-        let sub = |p: &str| -> HashMap<String, Tensor> {
-            om.iter()
-                .filter_map(|(k, v)| k.strip_prefix(p).map(|s| (s.to_string(), v.clone())))
-                .collect()
-        };
-        opt_mix.load_state(&sub("opt_mix/"), &run.file(OPTIM_FILE))?;
-        high.load_optimizers(&mut opt_high, &sub("opt_high/"), &run.file(OPTIM_FILE))?;
-        target_mixer.load(&sub("target/"), &run.file(OPTIM_FILE))?;
-        target_high.load(&sub("target/"), "high/", &run.file(OPTIM_FILE))?;
-        rng = meta.resume_rng(&run)?;
-        window.extend(&meta.recent);
-        global_step = meta.global_step;
-        update = meta.update;
-        grad_steps = meta.optimizer_step;
-        opt_mix.step_t = meta.extra["opt_mix_step"].as_u64().unwrap_or(grad_steps);
-        let hs: Vec<u64> =
-            serde_json::from_value(meta.extra["opt_high_steps"].clone()).unwrap_or_default();
-        for (o, s) in opt_high.iter_mut().zip(hs) {
-            o.step_t = s;
-        }
-        wall_before = meta.wall_time_s;
-        timing = serde_json::from_value(meta.extra["timing"].clone()).unwrap_or_default();
-        meta.extra["eval_before"].clone()
-    } else {
+    if !run.restore(&mut st)? {
         let rep = evaluate_team(
-            &team,
+            &team_of(&low, &st.high, trigger.as_ref(), &hcfg),
             env_cfg,
             cfg.eval_episodes,
             eval_seed,
             "gmah-before-mix",
         )?;
         log::info!("mix: before fine-tuning: {}", rep.line());
-        serde_json::to_value(&rep).unwrap_or_default()
-    };
+        st.eval_before = serde_json::to_value(&rep).unwrap_or_default();
+    }
     let mut replay = Replay {
         cap: cfg.buffer_size,
         items: Vec::new(),
         next: 0,
     };
-    let start = Instant::now();
     let mut last_loss = f64::NAN;
-    let save = |update: u64,
-                global_step: u64,
-                grad_steps: u64,
-                finished: bool,
-                rng: &ChaCha8Rng,
-                opt_mix: &Adam,
-                opt_high: &[Adam],
-                target_mixer: &GoalMixer,
-                target_high: &AgentNets,
-                window: &EpisodeWindow,
-                timing: &Timing,
-                eval_after: serde_json::Value|
-     -> Result<()> {
-        let mut tensors = varmap_tensors(&[&mixer.varmap]);
-        for (k, v) in high.tensors() {
-            tensors.insert(format!("high/{k}"), v);
-        }
-        let mut ot = HashMap::new();
-        for (k, v) in opt_mix.state_tensors()? {
-            ot.insert(format!("opt_mix/{k}"), v);
-        }
-        for (k, v) in high.optimizer_tensors(opt_high)? {
-            ot.insert(format!("opt_high/{k}"), v);
-        }
-        for (k, v) in varmap_tensors(&[&target_mixer.varmap]) {
-            ot.insert(format!("target/{k}"), v);
-        }
-        for (k, v) in target_high.tensors() {
-            ot.insert(format!("target/high/{k}"), v);
-        }
-        let meta = Meta {
-            algorithm: ALGORITHM.into(),
-            env: ENV_NAME.into(),
-            global_step,
-            update,
-            seed: cfg.seed,
-            obs_norm: high.norm.clone(),
-            optimizer_step: grad_steps,
-            rng: RngState::of(rng),
-            pool: None,
-            wall_time_s: wall_before + start.elapsed().as_secs_f64(),
-            finished,
-            recent: window.episodes(),
-            extra: serde_json::json!({
-                "timing": timing,
-                "mixer": mixer.spec,
-                "nets": high.spec,
-                "high_config": hcfg,
-                "env_config": env_cfg,
-                "opt_mix_step": opt_mix.step_t,
-                "opt_high_steps": opt_high.iter().map(|o| o.step_t).collect::<Vec<_>>(),
-                "eval_before": eval_before,
-                "eval_after": eval_after,
-            }),
-        };
-        run.save(&tensors, Some(&ot), &meta)
-    };
     let mut owed = 0.0f64;
-    while global_step < cfg.total_frames {
-        if opts.stop_after_updates.is_some_and(|s| update >= s) {
-            break;
-        }
+    while run.global_step < cfg.total_frames && !run.stop_requested() {
         let t_round = Instant::now();
         let seeds: Vec<u64> = (0..envs.len())
-            .map(|e| derive(cfg.seed, &[70, update, e as u64]))
+            .map(|e| derive(cfg.seed, &[70, run.update, e as u64]))
             .collect();
-        let (recs, eps, _) = team.run(
+        let (recs, eps, _) = team_of(&low, &st.high, trigger.as_ref(), &hcfg).run(
             &mut envs,
             &seeds,
             DecisionMode::EpsGreedy(cfg.epsilon),
-            &mut rng,
-            &mut timing,
+            &mut st.rng,
+            &mut run.timing,
         )?;
         for (e, ep) in eps.iter().enumerate() {
-            window.push(Episode {
+            st.window.push(Episode {
                 env: e,
                 ret: ep.team_return as f32,
                 len: ep.length,
@@ -658,25 +645,25 @@ pub fn train(
                 cfg.batch_size,
                 n_agents,
                 cfg.target == MixTarget::Persist,
-                &mut rng,
+                &mut st.rng,
             )?;
-            let y = td_target(&target_high, &target_mixer, &b, cfg.gamma as f64)?;
-            let q = q_tot_chosen(&high, &mixer, &b)?;
+            let y = td_target(&st.target_high, &st.target_mixer, &b, cfg.gamma as f64)?;
+            let q = q_tot_chosen(&st.high, &st.mixer, &b)?;
             let loss = (q - y)?.sqr()?.mean_all()?;
             let grads = loss.backward()?;
-            opt_mix.step(&grads, cfg.lr)?;
-            if grad_steps >= cfg.mixer_only_updates {
-                for o in opt_high.iter_mut() {
+            st.opt_mix.step(&grads, cfg.lr)?;
+            if st.grad_steps >= cfg.mixer_only_updates {
+                for o in st.opt_high.iter_mut() {
                     o.step(&grads, cfg.high_lr)?;
                 }
             }
-            grad_steps += 1;
-            if grad_steps % cfg.target_interval.max(1) == 0 {
+            st.grad_steps += 1;
+            if st.grad_steps % cfg.target_interval.max(1) == 0 {
                 hard_update(
-                    &named_vars(&target_mixer.varmap),
-                    &named_vars(&mixer.varmap),
+                    &named_vars(&st.target_mixer.varmap),
+                    &named_vars(&st.mixer.varmap),
                 )?;
-                for (d, s) in target_high.varmaps.iter().zip(&high.varmaps) {
+                for (d, s) in st.target_high.varmaps.iter().zip(&st.high.varmaps) {
                     hard_update(&named_vars(d), &named_vars(s))?;
                 }
             }
@@ -686,12 +673,12 @@ pub fn train(
         if k > 0.0 {
             last_loss = loss_sum / k;
         }
-        timing.update += t0.elapsed().as_secs_f64();
-        update += 1;
-        global_step += frames;
-        let (ret, len, succ) = window.stats();
+        run.timing.update += t0.elapsed().as_secs_f64();
+        run.update += 1;
+        run.global_step += frames;
+        let (ret, len, succ) = st.window.stats();
         let row = Row {
-            global_step,
+            global_step: run.global_step,
             episodic_return: ret,
             episodic_length: len,
             success_rate: succ,
@@ -700,69 +687,31 @@ pub fn train(
             steps_per_s: frames as f64 / t_round.elapsed().as_secs_f64(),
             ..Default::default()
         };
-        log.write(&row)?;
-        progress.update(&row);
-        if opts.quiet && update % 5 == 0 {
-            log::info!("mix round {update} step {global_step} grad {grad_steps}: td loss {last_loss:.4}, return {ret:.3}, clear {succ:.2}, len {len:.1}");
+        run.log(&row, f64::NAN)?;
+        if opts.quiet && run.update % 5 == 0 {
+            log::info!(
+                "mix round {} step {} grad {}: td loss {last_loss:.4}, return {ret:.3}, clear {succ:.2}, len {len:.1}",
+                run.update, run.global_step, st.grad_steps
+            );
         }
-        let done = global_step >= cfg.total_frames;
-        if done {
-            let rep = evaluate_team(
-                &team,
-                env_cfg,
-                cfg.eval_episodes,
-                eval_seed,
-                "gmah-after-mix",
-            )?;
-            log::info!("mix: after fine-tuning: {}", rep.line());
-            let ea = serde_json::to_value(&rep).unwrap_or_default();
-            save(
-                update,
-                global_step,
-                grad_steps,
-                true,
-                &rng,
-                &opt_mix,
-                &opt_high,
-                &target_mixer,
-                &target_high,
-                &window,
-                &timing,
-                ea,
-            )?;
-        } else if update % cfg.checkpoint_every.max(1) == 0
-            || opts.stop_after_updates.is_some_and(|s| update >= s)
-        {
-            save(
-                update,
-                global_step,
-                grad_steps,
-                false,
-                &rng,
-                &opt_mix,
-                &opt_high,
-                &target_mixer,
-                &target_high,
-                &window,
-                &timing,
-                serde_json::Value::Null,
-            )?;
+        if run.due(cfg.checkpoint_every) && run.global_step < cfg.total_frames {
+            run.checkpoint(&mut st, false)?;
         }
     }
-    progress.finish();
-    let _ = N_SUBGOALS;
-    let wall = wall_before + start.elapsed().as_secs_f64();
-    let (ret, _, succ) = window.stats();
-    Ok(RunSummary {
-        global_step,
-        updates: update,
-        final_return: ret,
-        final_success_rate: succ,
-        wall_time_s: wall,
-        frames_per_s: global_step as f64 / wall.max(1e-9),
-        timing,
-        finished: global_step >= cfg.total_frames,
-    })
+    let finished = run.global_step >= cfg.total_frames;
+    if finished {
+        let rep = evaluate_team(
+            &team_of(&low, &st.high, trigger.as_ref(), &hcfg),
+            env_cfg,
+            cfg.eval_episodes,
+            eval_seed,
+            "gmah-after-mix",
+        )?;
+        log::info!("mix: after fine-tuning: {}", rep.line());
+        st.eval_after = serde_json::to_value(&rep).unwrap_or_default();
+    }
+    run.finish(&mut st, finished)?;
+    Ok(run.summary(&st.window, finished))
 }
 
 /// Loads the fine-tuned high level and the mixer of a `mix/` run folder. The high level's
@@ -791,6 +740,6 @@ pub fn load(run: &RunDir) -> Result<(AgentNets, GoalMixer, Meta)> {
     mixer.load(&model, &run.file(MODEL_FILE))?;
     let mut high = AgentNets::new(&hs, 0)?;
     high.load(&model, "high/", &run.file(MODEL_FILE))?;
-    high.norm = meta.obs_norm.clone();
+    high.norm = meta.obs_norm_for(hs.obs_dim, run)?;
     Ok((high, mixer, meta))
 }

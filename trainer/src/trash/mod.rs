@@ -9,8 +9,8 @@
 //! | mix | `mix/` | [`mixer`] | the goal mixing network and the high-level values, by the TD loss of SPEC §3.4 |
 //!
 //! [`deploy`] loads a pipeline folder for inference (the ROS nodes use it) and holds the
-//! in-process team evaluator; [`eval`] reports the Trash-Grid metrics; [`her`] holds the pure
-//! relabelling / SMDP bookkeeping the stages share; [`nets`] the per-agent network bundle
+//! in-process team evaluator; [`eval`] reports the Trash-Grid metrics (the stages' reward
+//! bookkeeping is GMAH's shared [`crate::gmah::her`]); [`nets`] the per-agent network bundle
 //! (shared weights with an agent-id one-hot, or one network per agent); [`experiment`] the
 //! comparison with the MARL baselines (`gmah-train experiment trash`).
 //!
@@ -44,7 +44,6 @@ pub mod cli;
 pub mod deploy;
 pub mod eval;
 pub mod experiment;
-pub mod her;
 pub mod high;
 pub mod low;
 pub mod mixer;

@@ -18,12 +18,13 @@ use candle_core::Tensor;
 use candle_nn::VarMap;
 use gmah_env::trash_grid::TrashGrid;
 
-use crate::checkpoint::{load_into_varmap, varmap_tensors};
+use crate::checkpoint::load_into_varmap;
 use crate::core::nn::{write_input_row, ActorCritic, PolicySpec};
 use crate::core::normalize::RunningMeanStd;
 use crate::core::optim::{Adam, AdamParams};
 use crate::core::rng::rng_for;
 use crate::error::{Result, TrainerError};
+use crate::harness::{Net, Optim};
 
 /// Shapes of a bundle (stored in `meta.json` as `extra.nets`).
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -234,6 +235,15 @@ pub fn egocentric(
     }
 }
 
+/// The checkpoint prefix of network `i`: none for a shared network, `agent<i>/` otherwise.
+fn agent_prefix(shared: bool, i: usize) -> String {
+    if shared {
+        String::new()
+    } else {
+        format!("agent{i}/")
+    }
+}
+
 /// The networks and the (frozen at use) observation normaliser.
 pub struct AgentNets {
     pub spec: NetsSpec,
@@ -396,38 +406,62 @@ impl AgentNets {
     }
 
     fn prefix(&self, i: usize) -> String {
-        if self.spec.shared {
-            String::new()
-        } else {
-            format!("agent{i}/")
-        }
+        agent_prefix(self.spec.shared, i)
     }
 
-    /// Every parameter under its checkpoint name.
-    pub fn tensors(&self) -> HashMap<String, Tensor> {
-        let mut out = HashMap::new();
-        for (i, vm) in self.varmaps.iter().enumerate() {
-            let p = self.prefix(i);
-            for (k, v) in varmap_tensors(&[vm]) {
-                out.insert(format!("{p}{k}"), v);
-            }
-        }
-        out
+    /// Every parameter store under its checkpoint prefix: `outer` (e.g. `high/` in the mixer's
+    /// folder) + `agent<i>/` for one network per agent, nothing for a shared one.
+    pub fn named(&self, outer: &str) -> Vec<Net<'_>> {
+        self.varmaps
+            .iter()
+            .enumerate()
+            .map(|(i, vm)| Net {
+                prefix: format!("{outer}{}", self.prefix(i)),
+                varmap: vm,
+            })
+            .collect()
     }
 
-    /// Optimiser moments under the same prefixes.
-    pub fn optimizer_tensors(&self, opts: &[Adam]) -> Result<HashMap<String, Tensor>> {
-        let mut out = HashMap::new();
-        for (i, o) in opts.iter().enumerate() {
-            let p = self.prefix(i);
-            for (k, v) in o.state_tensors()? {
-                out.insert(format!("{p}{k}"), v);
-            }
-        }
-        Ok(out)
+    /// [`AgentNets::named`], [`AgentNets::named_optims`] and the normaliser at once, for a
+    /// [`crate::harness::Parts`] (which borrows them together).
+    pub fn parts<'a>(
+        &'a mut self,
+        outer: &str,
+        opts: &'a mut [Adam],
+    ) -> (Vec<Net<'a>>, Vec<Optim<'a>>, &'a mut Option<RunningMeanStd>) {
+        let prefix = |i: usize| format!("{outer}{}", agent_prefix(self.spec.shared, i));
+        let optims = opts
+            .iter_mut()
+            .enumerate()
+            .map(|(i, adam)| Optim {
+                prefix: prefix(i),
+                adam,
+            })
+            .collect();
+        let nets = self
+            .varmaps
+            .iter()
+            .enumerate()
+            .map(|(i, vm)| Net {
+                prefix: prefix(i),
+                varmap: vm,
+            })
+            .collect();
+        (nets, optims, &mut self.norm)
     }
 
-    /// Loads parameters saved by [`AgentNets::tensors`] (under `outer` + the usual names), e.g.
+    /// The optimisers of [`AgentNets::named`]'s stores, under the same prefixes.
+    pub fn named_optims<'a>(&self, outer: &str, opts: &'a mut [Adam]) -> Vec<Optim<'a>> {
+        opts.iter_mut()
+            .enumerate()
+            .map(|(i, adam)| Optim {
+                prefix: format!("{outer}{}", self.prefix(i)),
+                adam,
+            })
+            .collect()
+    }
+
+    /// Loads parameters saved under [`AgentNets::named`]'s prefixes (under `outer` + the usual names), e.g.
     /// `outer = "high/"` for the fine-tuned copy in the mixer's folder. Tensors not starting with
     /// `outer` are ignored; among those that do, every one must belong to the bundle.
     pub fn load(&self, tensors: &HashMap<String, Tensor>, outer: &str, path: &Path) -> Result<()> {
@@ -440,35 +474,26 @@ impl AgentNets {
                 .collect();
             load_into_varmap(vm, &sub, path, true)?;
         }
-        let mine = self.tensors();
+        let mine: std::collections::HashSet<String> = self
+            .named("")
+            .iter()
+            .flat_map(|n| {
+                let data = n.varmap.data().lock().expect("var map lock poisoned");
+                data.keys()
+                    .map(|k| format!("{}{k}", n.prefix))
+                    .collect::<Vec<_>>()
+            })
+            .collect();
         if let Some(extra) = tensors
             .keys()
             .filter_map(|k| k.strip_prefix(outer))
             .filter(|k| !k.starts_with("trigger.") && !k.starts_with("mixer."))
-            .find(|k| !mine.contains_key(*k))
+            .find(|k| !mine.contains(*k))
         {
             return Err(TrainerError::UnexpectedTensor {
                 path: path.to_path_buf(),
                 tensor: format!("{outer}{extra}"),
             });
-        }
-        Ok(())
-    }
-
-    /// Restores optimiser moments saved by [`AgentNets::optimizer_tensors`].
-    pub fn load_optimizers(
-        &self,
-        opts: &mut [Adam],
-        tensors: &HashMap<String, Tensor>,
-        path: &Path,
-    ) -> Result<()> {
-        for (i, o) in opts.iter_mut().enumerate() {
-            let p = self.prefix(i);
-            let sub: HashMap<String, Tensor> = tensors
-                .iter()
-                .filter_map(|(k, v)| k.strip_prefix(&p).map(|s| (s.to_string(), v.clone())))
-                .collect();
-            o.load_state(&sub, path)?;
         }
         Ok(())
     }

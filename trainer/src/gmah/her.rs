@@ -1,7 +1,7 @@
-//! The bookkeeping both Trash-Grid levels share, as pure functions so it can be checked on
-//! hand-built trajectories: the intrinsic reward (SPEC §3.1), HER relabelling of a failed
-//! sub-episode with the subgoals it actually achieved (paper "Flexible Update Intervals"), and
-//! SMDP aggregation of a high-level segment (SPEC §3.2).
+//! GMAH's reward bookkeeping, as pure functions so it can be checked on hand-built
+//! trajectories: the intrinsic reward (SPEC §3.1; both environments' low levels), HER
+//! relabelling of a failed sub-episode with the subgoals it actually achieved (paper "Flexible
+//! Update Intervals"), and SMDP aggregation of a high-level segment (SPEC §3.2).
 
 /// The low level's intrinsic reward `1 - beta * t / T_M` for achieving the subgoal at env step
 /// `t` (1-based, the step index of the environment) of an episode of horizon `t_max`.
