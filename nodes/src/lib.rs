@@ -1,20 +1,25 @@
 //! `gmah_nodes`: the ROS 2 node graph of GMAH-ROS on ros2-client and tokio (SPEC 4).
 //!
-//! - [`ros_args`], [`params`]: ROS 2 command lines and params files.
+//! - [`ros_args`], [`params`]: ROS 2 command lines and params files; [`duration`]: timeouts
+//!   from user input, range-checked.
 //! - [`transport`]: domain, loopback-only participant, topic names and per-topic QoS.
 //! - [`node`]: what every node process shares (logger, spinner, inbox, rosout, shutdown).
 //! - [`policy`]: the policies behind traits (`random`), and the subgoal schedule; [`gmah`]:
 //!   the trained GMAH pipeline behind the same traits.
 //! - [`lockstep`]: the per-step protocol state of the sim, robot and coordinator nodes.
-//! - [`launch`]: launch files and the process supervisor of `gmah-launch`.
+//! - [`launch`]: launch files and the process supervisor of `gmah-launch` (the binary only parses
+//!   its command line).
+//! - [`mcap_scan`]: a bounds-checked walk over an MCAP file before anything reads it.
 //! - [`tap`]: in-graph recording (each node writes what it publishes; `gmah-launch --record`).
 //!
 //! Binaries: `sim_node`, `robot_node`, `coordinator_node`, `gmah-launch`.
 
+pub mod duration;
 pub mod gmah;
 pub mod graph;
 pub mod launch;
 pub mod lockstep;
+pub mod mcap_scan;
 pub mod node;
 pub mod params;
 pub mod policy;

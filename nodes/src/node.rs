@@ -1,9 +1,12 @@
 //! What every GMAH-ROS node process shares: command line and parameters, the logger, the DDS
 //! context and ros2-client node with its spinner on tokio, subscriptions forwarded into one
 //! inbox channel, rosout logging, and clean shutdown on SIGINT/SIGTERM (readers, node and context
-//! dropped in order, so peers see the node leave instead of waiting out its lease).
+//! dropped in order, so peers see the node leave instead of waiting out its lease), and the
+//! liveness watchdog that ends a node whose DDS threads died (so the launcher respawns it).
 
 use std::io::Write as _;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
 
 use anyhow::Context as _;
 use gmah_msgs::RosMessage;
@@ -166,6 +169,98 @@ impl NodeLog {
     }
 }
 
+/// Exit code of a node whose DDS threads died (see [`dds_watchdog`]).
+pub const EXIT_DDS_DEAD: i32 = 3;
+
+/// Participants this process runs through [`RosNode`] (each has its own DDS threads).
+static LIVE_PARTICIPANTS: AtomicUsize = AtomicUsize::new(0);
+
+/// The names RustDDS gives its two threads per participant ("RustDDS discovery thread",
+/// "RustDDS Participant N event loop"), as the kernel keeps them: the first 15 bytes.
+const DDS_THREADS: [(&str, &str); 2] = [
+    ("RustDDS discove", "discovery"),
+    ("RustDDS Partici", "event loop"),
+];
+
+/// How many threads of this process run each of the DDS loops, from `/proc/self/task/*/comm`.
+pub fn dds_thread_counts() -> std::io::Result<[usize; 2]> {
+    let mut counts = [0; 2];
+    for task in std::fs::read_dir("/proc/self/task")? {
+        let Ok(comm) = std::fs::read_to_string(task?.path().join("comm")) else {
+            continue; // the thread ended while we listed them
+        };
+        for (count, (prefix, _)) in counts.iter_mut().zip(DDS_THREADS) {
+            if comm.trim_end().starts_with(prefix) {
+                *count += 1;
+            }
+        }
+    }
+    Ok(counts)
+}
+
+/// `Err` naming the missing loop when fewer DDS threads run than `participants` need.
+pub fn check_dds_threads(counts: [usize; 2], participants: usize) -> Result<(), String> {
+    for (count, (_, what)) in counts.into_iter().zip(DDS_THREADS) {
+        if count < participants {
+            return Err(format!(
+                "the RustDDS {what} thread is gone ({count} running for {participants} participant(s))"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// How often the watchdog looks.
+const WATCHDOG_EVERY: Duration = Duration::from_secs(1);
+
+/// The liveness watchdog every node runs: RustDDS ends its event-loop and discovery threads on
+/// a poll error while the process lives on, deaf and mute, and a launcher cannot see that. So
+/// when the threads are gone, the node logs why, closes its recording and exits with
+/// [`EXIT_DDS_DEAD`]: a node marked `respawn` comes back, a required node fails the launch.
+/// (vendor/rustdds retries the known cause, EINTR; this catches any other.)
+async fn dds_watchdog(fqn: String) {
+    let mut tick = tokio::time::interval(WATCHDOG_EVERY);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tick.tick().await;
+        let participants = LIVE_PARTICIPANTS.load(Ordering::SeqCst);
+        let verdict = match dds_thread_counts() {
+            Ok(counts) => check_dds_threads(counts, participants),
+            // No /proc (not Linux): nothing to watch with.
+            Err(_) => return,
+        };
+        if let Err(why) = verdict {
+            log::error!(
+                "{fqn}: {why}: this node can no longer send or receive; exiting with code {EXIT_DDS_DEAD} so the launcher can respawn it"
+            );
+            crate::tap::finish();
+            std::process::exit(EXIT_DDS_DEAD);
+        }
+    }
+}
+
+/// One participant counted by the watchdog, for as long as it lives; dropping it (shutdown, or
+/// a node dropped on an error path) stops counting it first.
+struct Watchdog {
+    task: JoinHandle<()>,
+}
+
+impl Watchdog {
+    fn start(fqn: String) -> Watchdog {
+        LIVE_PARTICIPANTS.fetch_add(1, Ordering::SeqCst);
+        Watchdog {
+            task: tokio::spawn(dds_watchdog(fqn)),
+        }
+    }
+}
+
+impl Drop for Watchdog {
+    fn drop(&mut self) {
+        LIVE_PARTICIPANTS.fetch_sub(1, Ordering::SeqCst);
+        self.task.abort();
+    }
+}
+
 /// A received sample, or the reason it could not be decoded.
 pub type Received<M> = Result<(M, MessageInfo), String>;
 
@@ -176,6 +271,7 @@ pub struct RosNode {
     node: Option<Node>,
     context: Option<Context>,
     spinner: Option<JoinHandle<()>>,
+    watchdog: Option<Watchdog>,
     readers: Vec<JoinHandle<()>>,
 }
 
@@ -216,12 +312,14 @@ impl RosNode {
             setup.domain,
             setup.params.describe()
         );
+        let watchdog = Some(Watchdog::start(setup.fqn()));
         Ok(RosNode {
             setup,
             log,
             node: Some(node),
             context: Some(context),
             spinner: Some(spinner),
+            watchdog,
             readers: Vec::new(),
         })
     }
@@ -319,6 +417,8 @@ impl RosNode {
 
     /// Drops readers, node and context in order and waits for the spinner to stop.
     pub async fn shutdown(mut self) {
+        // Stop watching before the DDS threads end on purpose.
+        drop(self.watchdog.take());
         for reader in self.readers.drain(..) {
             reader.abort();
             let _ = reader.await;

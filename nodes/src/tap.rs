@@ -182,6 +182,10 @@ pub struct TapMessage {
     pub data: Vec<u8>,
 }
 
+/// The largest sample a part file may hold. The graph's samples are a few KiB; the limit keeps
+/// a corrupt length from costing gigabytes.
+pub const MAX_MESSAGE_BYTES: usize = 16 << 20;
+
 /// Reads one part file, message by message.
 pub struct TapReader<R: Read> {
     input: R,
@@ -257,8 +261,18 @@ impl<R: Read> TapReader<R> {
         let channel = u16::from_le_bytes(self.take::<2>()?);
         let time_ns = u64::from_le_bytes(self.take::<8>()?);
         let len = u32::from_le_bytes(self.take::<4>()?) as usize;
-        let mut data = vec![0u8; len];
-        self.input.read_exact(&mut data)?;
+        if len > MAX_MESSAGE_BYTES {
+            anyhow::bail!(
+                "message length {len} exceeds the {} MiB limit (a corrupt part file)",
+                MAX_MESSAGE_BYTES >> 20
+            );
+        }
+        // Read, don't pre-allocate: a length the file does not hold costs only what it holds.
+        let mut data = Vec::new();
+        (&mut self.input).take(len as u64).read_to_end(&mut data)?;
+        if data.len() < len {
+            return Err(io::Error::from(io::ErrorKind::UnexpectedEof).into());
+        }
         self.offset += len as u64;
         if usize::from(channel) >= self.channels.len() {
             anyhow::bail!("message on undeclared channel {channel}");

@@ -9,10 +9,11 @@
 //! `network_interfaces`. Start it under its namespace: `robot_node --ros-args -r __ns:=/robot_0`.
 
 use std::process::ExitCode;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::{bail, Context as _};
 use gmah_msgs::{Action, Observation, Rejection, SubgoalCommand, SubgoalStatus};
+use gmah_nodes::duration;
 use gmah_nodes::gmah;
 use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
 use gmah_nodes::lockstep::{RobotCore, RobotStep};
@@ -92,12 +93,11 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
         .get_or("policy", "random".to_string())?
         .parse()
         .map_err(anyhow::Error::msg)?;
-    let timeout_ms: f64 = setup.params.get_or("subgoal_timeout_ms", 50.0)?;
-    anyhow::ensure!(
-        timeout_ms.is_finite() && timeout_ms >= 0.0,
-        "subgoal_timeout_ms = {timeout_ms} must be >= 0"
-    );
-    let subgoal_timeout = Duration::from_secs_f64(timeout_ms / 1000.0);
+    let subgoal_timeout = duration::from_millis(
+        "parameter `subgoal_timeout_ms`",
+        setup.params.get_or("subgoal_timeout_ms", 50.0)?,
+        duration::PARAM_MS,
+    )?;
     let mut policy: Box<dyn RobotPolicy> = match kind {
         PolicyKind::Random => Box::new(RandomRobot::new(
             seed,

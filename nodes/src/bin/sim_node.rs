@@ -14,6 +14,7 @@ use anyhow::Context as _;
 use gmah_env::trash_grid::{TrashGrid, TrashInfo, PICKUP, PUTDOWN, SPLIT};
 use gmah_env::{Action as EnvAction, ParallelEnv};
 use gmah_msgs::{Action, Cells, EpisodeStats, GridState, Observation, Stamp, N_CELLS};
+use gmah_nodes::duration;
 use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
 use gmah_nodes::lockstep::{ActionCollector, ActionDigest};
 use gmah_nodes::node::{median_p99, node_main, publish, NodeSetup, Received, RosNode, Shutdown};
@@ -51,17 +52,21 @@ impl SimConfig {
         let p = &setup.params;
         let ms = |name: &str, default: f64| -> anyhow::Result<Duration> {
             let v: f64 = p.get_or(name, default)?;
-            anyhow::ensure!(
-                v.is_finite() && v >= 0.0,
-                "parameter `{name}` = {v} must be >= 0"
-            );
-            Ok(Duration::from_secs_f64(v / 1000.0))
+            Ok(duration::from_millis(
+                &format!("parameter `{name}`"),
+                v,
+                duration::PARAM_MS,
+            )?)
         };
         Ok(SimConfig {
             seed: p.get_or("seed", 0u64)?,
             episodes: p.get_or("episodes", 0u32)?,
             action_timeout: ms("action_timeout_ms", 250.0)?,
-            startup_timeout: ms("startup_timeout_s", 20.0).map(|d| d * 1000)?,
+            startup_timeout: duration::from_secs(
+                "parameter `startup_timeout_s`",
+                p.get_or("startup_timeout_s", 20.0)?,
+                0.0..=86_400.0,
+            )?,
             startup_grace: ms("startup_grace_ms", 300.0)?,
             expect_coordinator: p.get_or("expect_coordinator", true)?,
             wait_for_stats_subscriber: p.get_or("wait_for_stats_subscriber", false)?,

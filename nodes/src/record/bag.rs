@@ -9,6 +9,7 @@ use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
 use anyhow::Context as _;
+use gmah_nodes::mcap_scan::McapFault;
 use ros2_client::dds::rustdds::policy::{Durability, Liveliness, Reliability};
 use ros2_client::dds::rustdds::QosPolicies;
 
@@ -213,8 +214,16 @@ pub struct BagMessage {
 }
 
 /// Every message of an MCAP file in file order. A file whose end is cut off (a recorder that
-/// was killed) yields the messages before the cut, and `truncated` says so.
+/// was killed) yields the messages before the cut, and `truncated` says so. A corrupt file is an
+/// error naming the offset: every length in it is checked first (`gmah_nodes::mcap_scan`), so a
+/// bad one cannot make the reader allocate what the file does not hold.
 pub fn read_messages(bytes: &[u8]) -> anyhow::Result<(Vec<BagMessage>, bool)> {
+    let bytes = match gmah_nodes::mcap_scan::scan(bytes) {
+        Ok(_) => bytes,
+        // What precedes the cut is sound: read that.
+        Err(McapFault::Truncated { offset }) => &bytes[..offset],
+        Err(fault) => return Err(fault.into()),
+    };
     let stream = mcap::MessageStream::new(bytes).context("not an MCAP file")?;
     let mut out = Vec::new();
     let mut truncated = false;

@@ -135,13 +135,16 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             nice,
         } => {
             lower_priority(nice)?;
-            let duration = match duration {
-                Some(d) if !(d.is_finite() && d > 0.0) => {
-                    bail!("--duration {d} must be a positive number of seconds")
-                }
-                Some(d) => Some(Duration::from_secs_f64(d)),
-                None => None,
-            };
+            // A duration of 0 would stop before anything is recorded: at least 1 ms.
+            let duration = duration
+                .map(|d| {
+                    gmah_nodes::duration::from_secs(
+                        "--duration",
+                        d,
+                        0.001..=*gmah_nodes::duration::FLAG_SECONDS.end(),
+                    )
+                })
+                .transpose()?;
             let cfg = RecordConfig {
                 output,
                 robots,

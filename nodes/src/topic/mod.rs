@@ -100,6 +100,21 @@ pub enum Verb {
 
 /// Runs one verb to completion.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
+    // Check the durations before joining the domain: a bad flag is an instant error.
+    let (spin_time, duration) = match &cli.verb {
+        Verb::List { spin_time, .. }
+        | Verb::Info { spin_time, .. }
+        | Verb::Echo { spin_time, .. } => (*spin_time, None),
+        Verb::Hz {
+            spin_time,
+            duration,
+            ..
+        } => (*spin_time, *duration),
+    };
+    seconds(spin_time, "--spin-time")?;
+    if let Some(d) = duration {
+        seconds(d, "--duration")?;
+    }
     let tool = Tool::join()?;
     match cli.verb {
         Verb::List {
@@ -161,11 +176,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn seconds(value: f64, flag: &str) -> anyhow::Result<Duration> {
-    anyhow::ensure!(
-        value.is_finite() && value >= 0.0,
-        "{flag} {value} must be a number of seconds >= 0"
-    );
-    Ok(Duration::from_secs_f64(value))
+    Ok(gmah_nodes::duration::from_secs(
+        flag,
+        value,
+        gmah_nodes::duration::FLAG_SECONDS,
+    )?)
 }
 
 /// Topic names are absolute (the tool has no namespace); `sim/state` means `/sim/state`.
