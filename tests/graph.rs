@@ -11,7 +11,7 @@ mod harness;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use harness::{assert_no_panics, bin_dir, in_netns, repo, Launch};
+use harness::{assert_no_panics, in_netns, repo, Launch};
 
 use gmah_env::trash_grid::TrashGridConfig;
 use gmah_msgs::{Action, Observation, RosMessage, SubgoalCommand, SubgoalReason, SubgoalStatus};

@@ -146,6 +146,12 @@ fn replay_stops_at_the_end_of_the_episode_or_of_the_actions() {
     assert_eq!(lines[128]["t"], 128);
     assert_eq!(lines[128]["truncated"], true);
     assert_eq!(lines[127]["truncated"], false);
+    // Ignored (SPEC §2.1 rule 10), but said on stderr, not silently.
+    assert!(
+        stderr(&out).contains("the episode ended at step 128; the last 12 step(s) of"),
+        "{}",
+        stderr(&out)
+    );
     // A layout with T = 3 and a file of 2 steps: stops after the last given step.
     let layout = write(&dir, "layout.json", &LAYOUT.replace("128", "3"));
     let file = write(&dir, "short.json", "[[3,0,0],[4,0,0]]");
@@ -166,6 +172,62 @@ fn replay_stops_at_the_end_of_the_episode_or_of_the_actions() {
     let out = gmah_env(&["trash", "replay", "--layout", &layout, "--actions", &file]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(stdout(&out).lines().count(), 4);
+    assert!(
+        stderr(&out).contains("the last 1 step(s)"),
+        "{}",
+        stderr(&out)
+    );
+    // A file that ends with the episode leaves nothing to report.
+    let file = write(&dir, "exact.json", "[[1,1,1],[1,1,1],[1,1,1]]");
+    let out = gmah_env(&["trash", "replay", "--layout", &layout, "--actions", &file]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(stderr(&out), "");
+}
+
+#[test]
+fn render_png_into_a_directory_is_refused_and_leaves_nothing() {
+    let dir = scratch("png-dir");
+    let target = dir.join("frames");
+    std::fs::create_dir_all(&target).unwrap();
+    let out = gmah_env(&[
+        "trash",
+        "render",
+        "--seed",
+        "1",
+        "--png",
+        target.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("is a directory"), "{}", stderr(&out));
+    let left: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(left, vec![std::ffi::OsString::from("frames")]);
+    assert_eq!(std::fs::read_dir(&target).unwrap().count(), 0);
+    // The same for DoorKey.
+    let out = gmah_env(&[
+        "doorkey",
+        "render",
+        "--seed",
+        "1",
+        "--png",
+        target.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("is a directory"), "{}", stderr(&out));
+    // A destination folder that does not exist: an error, and no temporary file anywhere.
+    let missing = dir.join("nope/grid.png");
+    let out = gmah_env(&[
+        "trash",
+        "render",
+        "--seed",
+        "1",
+        "--png",
+        missing.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
 }
 
 #[test]

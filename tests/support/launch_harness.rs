@@ -93,7 +93,7 @@ pub struct Launch {
     pub child: Child,
     pub episodes: Receiver<Value>,
     log: Arc<Mutex<Vec<String>>>,
-    summary: Arc<Mutex<Option<Value>>>,
+    pub summary: Arc<Mutex<Option<Value>>>,
 }
 
 impl Launch {

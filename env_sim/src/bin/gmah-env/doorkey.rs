@@ -11,6 +11,8 @@ use gmah_env::doorkey::{
 use gmah_env::ParallelEnv;
 use serde::Serialize;
 
+use crate::trash::{check_png_path, report_ignored};
+
 #[derive(Subcommand)]
 pub enum DoorKeyCommand {
     /// Print the layout generated from a seed as JSON (MiniGrid `[x, y]` positions).
@@ -73,11 +75,14 @@ pub fn run(cmd: DoorKeyCommand) -> Result<()> {
             Ok(())
         }
         DoorKeyCommand::Replay { start, actions } => {
-            let actions = read_actions(&actions)?;
+            let actions_path = actions;
+            let actions = read_actions(&actions_path)?;
             let mut env = start_env(&start)?;
             let mut lines = String::new();
             push_line(&mut lines, &env, 0, 0.0, false, false)?;
+            let mut used = 0;
             for &a in &actions {
+                used += 1;
                 let (reward, status, _) = env.step_action(a).context("stepping the environment")?;
                 let t = env.step_count();
                 push_line(
@@ -93,6 +98,7 @@ pub fn run(cmd: DoorKeyCommand) -> Result<()> {
                 }
             }
             print!("{lines}");
+            report_ignored(&actions_path, actions.len() - used, env.step_count());
             Ok(())
         }
         DoorKeyCommand::Render {
@@ -102,13 +108,20 @@ pub fn run(cmd: DoorKeyCommand) -> Result<()> {
             tile,
         } => {
             let mut env = start_env(&start)?;
+            if let Some(path) = &png {
+                check_png_path(path)?;
+            }
             if let Some(path) = actions {
-                for a in read_actions(&path)? {
+                let all = read_actions(&path)?;
+                let mut used = 0;
+                for &a in &all {
                     if env.is_over() {
                         break;
                     }
+                    used += 1;
                     env.step_action(a).context("stepping the environment")?;
                 }
+                report_ignored(&path, all.len() - used, env.step_count());
             }
             println!("{}", render_ascii(&env));
             if let Some(path) = png {

@@ -3,8 +3,9 @@
 //! All use the default configuration.
 //!
 //! Action files are JSON `[[a0,a1,a2], ...]`, one joint action per step. A replay stops after
-//! the step that terminates or truncates the episode (later actions are ignored) or after the
-//! last given step; an action outside 0..=5 or a step with the wrong number of actions (before
+//! the step that terminates or truncates the episode or after the last given step. Later actions
+//! are ignored, as SPEC §2.1 rule 10 says, but never silently: stderr says how many steps were
+//! left unused and at which step the episode ended (stdout keeps its JSON Lines format); an action outside 0..=5 or a step with the wrong number of actions (before
 //! the end) is refused with a message, and then nothing is printed. Observations and states
 //! are printed as JSON integers (they are raw integers, SPEC §2.1 rule 7), rewards as the
 //! shortest decimal that reads back as the same f32. `render` applies the actions the same way
@@ -86,10 +87,11 @@ pub fn run(command: TrashCommand) -> Result<()> {
             let actions = read_actions(&actions)?;
             let mut out = String::new();
             push_line(&mut out, &first_line(&env))?;
-            replay(&mut env, &actions, |env, result| {
+            let ignored = replay(&mut env, &actions, |env, result| {
                 push_line(&mut out, &step_line(env, result))
             })?;
             print!("{out}");
+            report_ignored(&actions.path, ignored, env.step_count());
         }
         TrashCommand::Render {
             start,
@@ -99,7 +101,11 @@ pub fn run(command: TrashCommand) -> Result<()> {
             let mut env = start_env(&config, &start)?;
             if let Some(path) = actions {
                 let actions = read_actions(&path)?;
-                replay(&mut env, &actions, |_, _| Ok(()))?;
+                let ignored = replay(&mut env, &actions, |_, _| Ok(()))?;
+                report_ignored(&actions.path, ignored, env.step_count());
+            }
+            if let Some(path) = &png {
+                check_png_path(path)?;
             }
             print!("{}", render::ascii(&env));
             if let Some(path) = png {
@@ -246,12 +252,13 @@ struct Stepped {
     achieved: Vec<u8>,
 }
 
-/// Steps through `actions` until they run out or the episode ends, calling `each` per step.
+/// Steps through `actions` until they run out or the episode ends, calling `each` per step;
+/// returns how many steps of the file came after the episode's end (ignored, SPEC §2.1 rule 10).
 fn replay(
     env: &mut TrashGrid,
     actions: &ActionFile,
     mut each: impl FnMut(&TrashGrid, &Stepped) -> Result<()>,
-) -> Result<()> {
+) -> Result<usize> {
     for k in 0..actions.steps.len() {
         let joint = actions.joint(k, env.n_agents())?;
         let result = env
@@ -265,8 +272,32 @@ fn replay(
         };
         each(env, &stepped)?;
         if stepped.terminated || stepped.truncated {
-            break;
+            return Ok(actions.steps.len() - k - 1);
         }
+    }
+    Ok(0)
+}
+
+/// Says on stderr that the end of an action file went unused (SPEC §2.1 rule 10 ignores it; a
+/// user who meant a longer episode must still hear of it).
+pub fn report_ignored(path: &Path, ignored: usize, ended_at: u32) {
+    if ignored > 0 {
+        eprintln!(
+            "note: the episode ended at step {ended_at}; the last {ignored} step(s) of {} were ignored (SPEC §2.1 rule 10)",
+            path.display()
+        );
+    }
+}
+
+/// A `--png` destination must be a file: a directory would leave the temporary file behind
+/// when the rename fails.
+pub fn check_png_path(path: &Path) -> Result<()> {
+    if path.is_dir() {
+        bail!(
+            "--png {} is a directory: give a file name, e.g. {}",
+            path.display(),
+            path.join("grid.png").display()
+        );
     }
     Ok(())
 }
@@ -325,8 +356,16 @@ fn write_png(env: &TrashGrid, path: &Path) -> Result<()> {
     let tmp = path.with_extension("png.tmp");
     let mut bytes = Vec::new();
     render::write_png(env, &mut bytes).context("encoding the PNG")?;
-    fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    fs::rename(&tmp, path)
-        .with_context(|| format!("moving {} to {}", tmp.display(), path.display()))?;
-    Ok(())
+    let written = fs::write(&tmp, bytes)
+        .with_context(|| format!("writing {}", tmp.display()))
+        .and_then(|()| {
+            fs::rename(&tmp, path)
+                .with_context(|| format!("moving {} to {}", tmp.display(), path.display()))
+        });
+    if written.is_err() {
+        // Never leave the temporary file behind (a full disk, a destination that appeared as a
+        // directory, a read-only folder).
+        let _ = fs::remove_file(&tmp);
+    }
+    written
 }
