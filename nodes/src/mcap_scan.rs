@@ -10,8 +10,12 @@
 //! - [`McapFault::Truncated`]: the file stops inside the record at `offset` and has no closing
 //!   magic (a recorder that was killed): what comes before `offset` is readable.
 //!
+//! [`read_messages`] reads a file's messages after that walk.
+//!
 //! Layouts follow the MCAP specification (<https://mcap.dev/spec>), records 0x01..=0x0F;
 //! opcodes 0x80..=0xFF (user extensions) are skipped by their length.
+
+use anyhow::Context as _;
 
 /// The 8 bytes that open and close every MCAP file.
 pub const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
@@ -301,8 +305,8 @@ fn chunk(body: &[u8], base: usize, records: &mut usize) -> Result<(), McapFault>
         return Err(McapFault::Corrupt {
             offset: records_at,
             what: format!(
-                "the CRC of the chunk's {} bytes of records does not match",
-                inner.len()
+                "the chunk's records (bytes {records_at}..{}) do not match their CRC",
+                records_at + inner.len()
             ),
         });
     }
@@ -343,6 +347,57 @@ pub fn scan(bytes: &[u8]) -> Result<McapScan, McapFault> {
             complete: complete && footer_end.is_some(),
         }),
     }
+}
+
+/// One message read back from an MCAP file.
+pub struct BagMessage {
+    pub topic: String,
+    pub schema_name: String,
+    pub log_time_ns: u64,
+    pub data: Vec<u8>,
+}
+
+/// Every message of an MCAP file in file order. A file whose end is cut off (a recorder that
+/// was killed) yields the messages before the cut, and `truncated` says so. A corrupt file is an
+/// error naming the offset: every length in it is checked first (`gmah_nodes::mcap_scan`), so a
+/// bad one cannot make the reader allocate what the file does not hold.
+pub fn read_messages(bytes: &[u8]) -> anyhow::Result<(Vec<BagMessage>, bool)> {
+    let bytes = match scan(bytes) {
+        Ok(_) => bytes,
+        // What precedes the cut is sound: read that.
+        Err(McapFault::Truncated { offset }) => &bytes[..offset],
+        Err(fault) => return Err(fault.into()),
+    };
+    let stream = mcap::MessageStream::new(bytes).context("not an MCAP file")?;
+    let mut out = Vec::new();
+    let mut truncated = false;
+    for message in stream {
+        match message {
+            Ok(m) => out.push(BagMessage {
+                topic: m.channel.topic.clone(),
+                schema_name: m
+                    .channel
+                    .schema
+                    .as_ref()
+                    .map(|s| s.name.clone())
+                    .unwrap_or_default(),
+                log_time_ns: m.log_time,
+                data: m.data.into_owned(),
+            }),
+            Err(e) => {
+                if out.is_empty() {
+                    return Err(anyhow::anyhow!("reading the MCAP file: {e}"));
+                }
+                log::warn!(
+                    "the MCAP file ends early ({e}); using the {} messages before",
+                    out.len()
+                );
+                truncated = true;
+                break;
+            }
+        }
+    }
+    Ok((out, truncated))
 }
 
 #[cfg(test)]

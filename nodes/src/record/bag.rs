@@ -9,7 +9,6 @@ use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
 use anyhow::Context as _;
-use gmah_nodes::mcap_scan::McapFault;
 use ros2_client::dds::rustdds::policy::{Durability, Liveliness, Reliability};
 use ros2_client::dds::rustdds::QosPolicies;
 
@@ -205,56 +204,9 @@ impl<W: Write + Seek> BagWriter<W> {
     }
 }
 
-/// One message read back from an MCAP file.
-pub struct BagMessage {
-    pub topic: String,
-    pub schema_name: String,
-    pub log_time_ns: u64,
-    pub data: Vec<u8>,
-}
-
-/// Every message of an MCAP file in file order. A file whose end is cut off (a recorder that
-/// was killed) yields the messages before the cut, and `truncated` says so. A corrupt file is an
-/// error naming the offset: every length in it is checked first (`gmah_nodes::mcap_scan`), so a
-/// bad one cannot make the reader allocate what the file does not hold.
-pub fn read_messages(bytes: &[u8]) -> anyhow::Result<(Vec<BagMessage>, bool)> {
-    let bytes = match gmah_nodes::mcap_scan::scan(bytes) {
-        Ok(_) => bytes,
-        // What precedes the cut is sound: read that.
-        Err(McapFault::Truncated { offset }) => &bytes[..offset],
-        Err(fault) => return Err(fault.into()),
-    };
-    let stream = mcap::MessageStream::new(bytes).context("not an MCAP file")?;
-    let mut out = Vec::new();
-    let mut truncated = false;
-    for message in stream {
-        match message {
-            Ok(m) => out.push(BagMessage {
-                topic: m.channel.topic.clone(),
-                schema_name: m
-                    .channel
-                    .schema
-                    .as_ref()
-                    .map(|s| s.name.clone())
-                    .unwrap_or_default(),
-                log_time_ns: m.log_time,
-                data: m.data.into_owned(),
-            }),
-            Err(e) => {
-                if out.is_empty() {
-                    return Err(anyhow::anyhow!("reading the MCAP file: {e}"));
-                }
-                log::warn!(
-                    "the MCAP file ends early ({e}); using the {} messages before",
-                    out.len()
-                );
-                truncated = true;
-                break;
-            }
-        }
-    }
-    Ok((out, truncated))
-}
+// Reading lives in the library, next to the bounds-checked walk it relies on (and where the
+// fuzz tests in tests/fuzz_parsers.rs reach it).
+pub use gmah_nodes::mcap_scan::read_messages;
 
 #[cfg(test)]
 mod tests {
