@@ -517,3 +517,31 @@ pub fn median_p99(values: &mut [f32]) -> (f32, f32) {
     };
     (rank(0.5), rank(0.99))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_watchdog_names_the_missing_dds_thread() {
+        assert_eq!(check_dds_threads([1, 1], 1), Ok(()));
+        assert_eq!(check_dds_threads([2, 3], 2), Ok(()));
+        // No participant yet (or all shut down): nothing to watch.
+        assert_eq!(check_dds_threads([0, 0], 0), Ok(()));
+        let e = check_dds_threads([0, 1], 1).expect_err("discovery gone");
+        assert!(e.contains("discovery thread is gone"), "{e}");
+        let e = check_dds_threads([2, 1], 2).expect_err("one event loop gone");
+        assert!(
+            e.contains("event loop thread is gone (1 running for 2"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn this_process_is_seen_without_dds_threads() {
+        // The unit-test process runs no participant: both counts are 0, and reading
+        // /proc/self/task works (the watchdog's input in every node).
+        let counts = dds_thread_counts().expect("/proc/self/task");
+        assert_eq!(counts, [0, 0]);
+    }
+}

@@ -17,6 +17,15 @@ mod topic;
 mod record;
 
 fn main() -> ExitCode {
+    // `gmah-record ... | head` must end quietly like other command-line tools, not panic on a
+    // closed stdout: restore the default SIGPIPE action that the Rust runtime ignores.
+    // SAFETY: set before any other thread exists; SIG_DFL installs no handler code.
+    unsafe {
+        let _ = nix::sys::signal::signal(
+            nix::sys::signal::Signal::SIGPIPE,
+            nix::sys::signal::SigHandler::SigDfl,
+        );
+    }
     let cli = record::Cli::parse();
     let _ = env_logger::Builder::from_env(
         env_logger::Env::default().default_filter_or("info,rustdds=off,ros2_client=error"),
