@@ -4,6 +4,7 @@
 //!   into command lines; [`parse`]: the YAML and XML readers.
 //! - [`supervisor`]: starts every node as its own process, prefixes its output, respawns,
 //!   stops in stages (SIGINT, SIGTERM, SIGKILL) and decides the exit code.
+//! - [`process`]: one launched process: found, started, output forwarded, respawn backoff.
 //! - [`report`]: the episode and summary lines (`--json` or text).
 //! - [`record`]: `--record` part folders and their merge.
 //! - [`netns`]: `--netns`, re-running the launcher in a private network namespace.
@@ -11,6 +12,7 @@
 pub mod file;
 pub mod netns;
 pub mod parse;
+pub mod process;
 pub mod record;
 pub mod report;
 pub mod supervisor;
