@@ -11,7 +11,8 @@
 //! - Every child dies with the launcher, even when it is SIGKILLed: `PR_SET_PDEATHSIG`.
 //! - Respawn backs off (doubling from `respawn_delay`, at most [`MAX_BACKOFF`]); a node that
 //!   exits within [`STARTUP_WINDOW`] of starting [`LaunchOptions::respawn_limit`] times in a row
-//!   (or once, when it does not respawn and failed) fails the launch, quoting its last output.
+//!   (or once with an error exit code, when it does not respawn) fails the launch, quoting its
+//!   last output.
 //! - `--record-wire`: the recorder ending before the run does, or failing at its end, fails the
 //!   launch (a lost recording must not go unnoticed).
 //!
@@ -337,9 +338,11 @@ pub async fn run(cli: LaunchOptions) -> anyhow::Result<u8> {
                                 eprintln!("[ERROR] [launch]: [{}]: a required node failed ({why}){}", p.label, p.last_output());
                             }
                             begin_stop = Some(Stop::RequiredExited { failed: !clean });
-                        } else if stop.is_none() && !clean && quick {
-                            // A node that cannot even start means a broken launch file or
-                            // parameters: fail now rather than run without it.
+                        } else if stop.is_none() && quick && code.is_some_and(|c| c != 0) {
+                            // A node that exits with an error right after starting means a broken
+                            // launch file or parameters: fail now rather than run without it. (A
+                            // node killed by a signal was stopped by someone: not a start-up
+                            // failure.)
                             eprintln!("[ERROR] [launch]: [{}]: failed at start-up ({why}){}", p.label, p.last_output());
                             begin_stop = Some(Stop::StartFailed);
                         }
