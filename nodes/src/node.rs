@@ -505,6 +505,17 @@ where
     }
 }
 
+/// For the command-line tools: `gmah-topic echo ... | head` must end quietly like other tools
+/// when the reader goes away, not panic in `println!`. Restores the default SIGPIPE action, which
+/// the Rust runtime sets to "ignore". Call first thing in `main`.
+pub fn die_quietly_on_closed_pipe() {
+    use nix::sys::signal::{signal, SigHandler, Signal};
+    // SAFETY: called before any other thread exists; SIG_DFL installs no handler code.
+    unsafe {
+        let _ = signal(Signal::SIGPIPE, SigHandler::SigDfl);
+    }
+}
+
 /// Median and 99th percentile of a sample (nearest rank), `(0, 0)` when empty.
 pub fn median_p99(values: &mut [f32]) -> (f32, f32) {
     if values.is_empty() {

@@ -17,15 +17,7 @@ mod topic;
 mod record;
 
 fn main() -> ExitCode {
-    // `gmah-record ... | head` must end quietly like other command-line tools, not panic on a
-    // closed stdout: restore the default SIGPIPE action that the Rust runtime ignores.
-    // SAFETY: set before any other thread exists; SIG_DFL installs no handler code.
-    unsafe {
-        let _ = nix::sys::signal::signal(
-            nix::sys::signal::Signal::SIGPIPE,
-            nix::sys::signal::SigHandler::SigDfl,
-        );
-    }
+    gmah_nodes::node::die_quietly_on_closed_pipe();
     let cli = record::Cli::parse();
     let _ = env_logger::Builder::from_env(
         env_logger::Env::default().default_filter_or("info,rustdds=off,ros2_client=error"),

@@ -12,15 +12,7 @@ use clap::Parser as _;
 mod topic;
 
 fn main() -> ExitCode {
-    // `gmah-topic ... | head` must end quietly like other command-line tools, not panic on a
-    // closed stdout: restore the default SIGPIPE action that the Rust runtime ignores.
-    // SAFETY: set before any other thread exists; SIG_DFL installs no handler code.
-    unsafe {
-        let _ = nix::sys::signal::signal(
-            nix::sys::signal::Signal::SIGPIPE,
-            nix::sys::signal::SigHandler::SigDfl,
-        );
-    }
+    gmah_nodes::node::die_quietly_on_closed_pipe();
     let cli = topic::Cli::parse();
     let _ = env_logger::Builder::from_env(
         env_logger::Env::default().default_filter_or("warn,rustdds=off,ros2_client=error"),
