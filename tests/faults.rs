@@ -201,6 +201,10 @@ fn sigkill_of_the_launcher_leaves_no_process() {
                 .filter(|(_, &p)| !is_gone(p))
                 .map(|(l, p)| format!("{l} (pid {p})"))
                 .collect();
+            // They are this test's to end (the launcher that would have is gone).
+            for &p in &pids {
+                let _ = kill(Pid::from_raw(p), Signal::SIGKILL);
+            }
             panic!("still running 15 s after the launcher was SIGKILLed: {left:?}");
         }
         std::thread::sleep(Duration::from_millis(50));
