@@ -160,6 +160,22 @@ fn replay_from_a_seed_truncates_at_max_steps() {
     assert_eq!(lines.len(), 65);
     assert_eq!(lines[64]["truncated"], true);
     assert_eq!(lines[63]["truncated"], false);
+    // The 6 actions after the end are ignored (as in SPEC 2.1 rule 10), and stderr says so.
+    let out = gmah_env(&[
+        "doorkey",
+        "replay",
+        "--seed",
+        "4",
+        "--max-steps",
+        "64",
+        "--actions",
+        actions.to_str().expect("utf-8"),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("the episode ended at step 64; the last 6 step(s) of"),
+        "{stderr}"
+    );
     let mut env = DoorKey::new(DoorKeyConfig {
         max_steps: 64,
         ..DoorKeyConfig::default()
