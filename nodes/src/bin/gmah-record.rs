@@ -17,6 +17,7 @@ mod topic;
 mod record;
 
 fn main() -> ExitCode {
+    gmah_nodes::node::die_quietly_on_closed_pipe();
     let cli = record::Cli::parse();
     let _ = env_logger::Builder::from_env(
         env_logger::Env::default().default_filter_or("info,rustdds=off,ros2_client=error"),

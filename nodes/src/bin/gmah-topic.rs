@@ -12,6 +12,7 @@ use clap::Parser as _;
 mod topic;
 
 fn main() -> ExitCode {
+    gmah_nodes::node::die_quietly_on_closed_pipe();
     let cli = topic::Cli::parse();
     let _ = env_logger::Builder::from_env(
         env_logger::Env::default().default_filter_or("warn,rustdds=off,ros2_client=error"),
