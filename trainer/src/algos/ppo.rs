@@ -26,7 +26,7 @@ use crate::core::optim::{linear_lr, Adam, AdamParams};
 use crate::core::rng::{derive, rng_for};
 use crate::error::{Result, TrainerError};
 use crate::harness::{Net, Opened, Optim, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
-use crate::logger::{EpisodeWindow, Row};
+use crate::logger::EpisodeWindow;
 use crate::pool::EnvPool;
 use crate::rollout::{collect, Rollout};
 
@@ -486,16 +486,7 @@ pub fn train<E: ParallelEnv>(
         let t0 = Instant::now();
         let stats = ppo_update(&st.policy.net, &mut st.opt, &ro, cfg, lr, &mut st.rng)?;
         run.timing.update += t0.elapsed().as_secs_f64();
-        run.update += 1;
-        run.global_step += ro.len() as u64;
-        let row = Row::of_update(
-            run.global_step,
-            &st.window,
-            &stats,
-            lr,
-            ro.len() as f64 / t_update.elapsed().as_secs_f64(),
-        );
-        run.log(&row, st.window.min_return())?;
+        run.end_update(ro.len() as u64, t_update, &st.window, &stats, lr, true)?;
         if run.due(cfg.checkpoint_every) && run.update < n_updates {
             run.checkpoint(&mut st, false)?;
         }

@@ -44,7 +44,7 @@ use crate::gmah::trigger::{Autoencoder, TriggerConfig};
 use crate::harness::{
     Extra, Net, Opened, Optim, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState,
 };
-use crate::logger::{EpisodeWindow, Row};
+use crate::logger::EpisodeWindow;
 use crate::pool::EnvPool;
 use crate::rollout::{forward_host, values_host, Rollout, Timing};
 
@@ -597,17 +597,7 @@ pub fn train<E: ParallelEnv>(
             ppo_update(&st.high.net, &mut st.opt, &ro, p, lr, &mut st.rng)?
         };
         run.timing.update += t0.elapsed().as_secs_f64();
-        run.update += 1;
-        let frames = p.batch() as u64;
-        run.global_step += frames;
-        let row = Row::of_update(
-            run.global_step,
-            &st.window,
-            &stats,
-            lr,
-            frames as f64 / t_update.elapsed().as_secs_f64(),
-        );
-        run.log(&row, st.window.min_return())?;
+        run.end_update(p.batch() as u64, t_update, &st.window, &stats, lr, true)?;
         if run.due(p.checkpoint_every) && run.update < n_updates {
             run.checkpoint(&mut st, false)?;
         }

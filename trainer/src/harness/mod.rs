@@ -40,7 +40,7 @@ use crate::checkpoint::{
 };
 use crate::core::rng::RngState;
 use crate::error::{Result, TrainerError};
-use crate::logger::{CsvLog, EpisodeWindow, Progress, Row};
+use crate::logger::{CsvLog, EpisodeWindow, LossStats, Progress, Row};
 use crate::rollout::Timing;
 
 /// Options of one training invocation that are not hyper-parameters.
@@ -252,6 +252,29 @@ impl Run {
     /// Whether a periodic checkpoint is due after this update.
     pub fn due(&self, every: u64) -> bool {
         self.update.is_multiple_of(every.max(1))
+    }
+
+    /// Ends an update of `frames` steps that started at `started`: counts it and logs its row
+    /// (the window's episode statistics, and its minimum return if `with_min`).
+    pub fn end_update(
+        &mut self,
+        frames: u64,
+        started: Instant,
+        window: &EpisodeWindow,
+        losses: &LossStats,
+        lr: f64,
+        with_min: bool,
+    ) -> Result<()> {
+        self.update += 1;
+        self.global_step += frames;
+        let sps = frames as f64 / started.elapsed().as_secs_f64();
+        let row = Row::of_update(self.global_step, window, losses, lr, sps);
+        let min = if with_min {
+            window.min_return()
+        } else {
+            f64::NAN
+        };
+        self.log(&row, min)
     }
 
     /// Logs one update: `metrics.csv` (with the window's minimum return, NaN if not tracked)

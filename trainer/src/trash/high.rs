@@ -35,7 +35,7 @@ use crate::gmah::her::smdp;
 use crate::gmah::scheduler::SchedulerConfig;
 use crate::gmah::trigger::{Autoencoder, TriggerConfig};
 use crate::harness::{Extra, Net, Opened, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
-use crate::logger::{EpisodeWindow, Row};
+use crate::logger::EpisodeWindow;
 use crate::pool::Episode;
 use crate::rollout::{Rollout, Timing};
 use crate::trash::low::update_nets;
@@ -517,17 +517,8 @@ pub fn train(
             &mut st.rng,
         )?;
         run.timing.update += t0.elapsed().as_secs_f64();
-        run.update += 1;
-        run.global_step += frames;
+        run.end_update(frames, t_update, &st.window, &stats, lr, false)?;
         let (ret, len, succ) = st.window.stats();
-        let row = Row::of_update(
-            run.global_step,
-            &st.window,
-            &stats,
-            lr,
-            frames as f64 / t_update.elapsed().as_secs_f64(),
-        );
-        run.log(&row, f64::NAN)?;
         if opts.quiet && run.update % 10 == 0 {
             let delivered = eps.iter().map(|e| e.delivered as f64).sum::<f64>() / eps.len() as f64;
             log::info!(

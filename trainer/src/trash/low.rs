@@ -40,7 +40,7 @@ use crate::core::rng::{derive, rng_for};
 use crate::error::{Result, TrainerError};
 use crate::gmah::her::{intrinsic_reward, relabel_failed};
 use crate::harness::{Extra, Opened, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
-use crate::logger::{EpisodeWindow, Row};
+use crate::logger::EpisodeWindow;
 use crate::pool::Episode;
 use crate::rollout::{Rollout, Timing};
 use crate::trash::nets::{AgentNets, NetsSpec, SlotKinds};
@@ -790,17 +790,8 @@ pub fn train(
             &mut st.rng,
         )?;
         run.timing.update += t0.elapsed().as_secs_f64();
-        run.update += 1;
-        run.global_step += lro.frames;
+        run.end_update(lro.frames, t_update, &st.window, &stats, lr, false)?;
         let succ = st.window.stats().2;
-        let row = Row::of_update(
-            run.global_step,
-            &st.window,
-            &stats,
-            lr,
-            lro.frames as f64 / t_update.elapsed().as_secs_f64(),
-        );
-        run.log(&row, f64::NAN)?;
         if opts.quiet && run.update % 10 == 0 {
             let s = st.goal_stats.summary();
             log::info!(
