@@ -15,6 +15,7 @@
 
 mod cells;
 mod messages;
+pub mod type_hash;
 mod validate;
 
 pub use cells::{Cells, N_CELLS};
@@ -22,6 +23,7 @@ pub use messages::{
     Action, EpisodeStats, GridState, JointGoalValue, Observation, SubgoalCommand, SubgoalReason,
     SubgoalStatus,
 };
+pub use type_hash::{gmah_type_hash, TypeHashError};
 pub use validate::{Freshness, Limits, Rejection, Stamp};
 
 /// The ROS 2 package name of these interfaces.

@@ -7,6 +7,8 @@
 //!   the trained GMAH pipeline behind the same traits.
 //! - [`lockstep`]: the per-step protocol state of the sim, robot and coordinator nodes.
 //! - [`launch`]: launch files and the process supervisor of `gmah-launch`.
+//! - [`ros_types`]: the standard ROS 2 types we use and every wire type's REP 2011 hash;
+//!   [`viz`]: the world as OccupancyGrid / MarkerArray / PoseArray for RViz2 and Foxglove.
 //! - [`tap`]: in-graph recording (each node writes what it publishes; `gmah-launch --record`).
 //!
 //! Binaries: `sim_node`, `robot_node`, `coordinator_node`, `gmah-launch`.
@@ -16,9 +18,12 @@ pub mod graph;
 pub mod launch;
 pub mod lockstep;
 pub mod node;
+pub mod param_server;
 pub mod params;
 pub mod policy;
 pub mod reference;
 pub mod ros_args;
+pub mod ros_types;
 pub mod tap;
 pub mod transport;
+pub mod viz;

@@ -16,6 +16,7 @@ use tokio::signal::unix::{signal, Signal, SignalKind};
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
+use crate::param_server::{ParamTable, Value};
 use crate::params::Params;
 use crate::ros_args::{resolve_topic, RosArgs};
 use crate::transport::{domain_id_from_env, make_context, NetworkScope};
@@ -173,7 +174,11 @@ pub type Received<M> = Result<(M, MessageInfo), String>;
 pub struct RosNode {
     pub setup: NodeSetup,
     pub log: NodeLog,
-    node: Option<Node>,
+    /// The parameters the node's parameter services serve (every resolved parameter, declared
+    /// read-only with a generic description until the node declares it properly).
+    pub params: ParamTable,
+    /// Behind a lock so `&self` methods can reach it (matched counts, publisher counts).
+    node: std::sync::Mutex<Option<Node>>,
     context: Option<Context>,
     spinner: Option<JoinHandle<()>>,
     readers: Vec<JoinHandle<()>>,
@@ -193,8 +198,8 @@ impl RosNode {
                 node_name,
                 NodeOptions::new()
                     .enable_rosout(rosout)
-                    // The parameter services add 12 endpoints per node to discovery; parameters
-                    // come from the command line and params files instead.
+                    // ros2-client's own parameter services describe nothing; ours
+                    // (crate::param_server) serve descriptions, ranges and read-only flags.
                     .start_parameter_services(false),
             )
             .map_err(|e| anyhow::anyhow!("creating node {}: {e:?}", setup.fqn()))?;
@@ -210,6 +215,21 @@ impl RosNode {
         let log = NodeLog {
             rosout: rosout.then(|| std::sync::Arc::new(node.logging_handle())),
         };
+        let params = ParamTable::default();
+        params.declare(
+            "use_sim_time",
+            Value::Bool(false),
+            "ROS 2's simulated-clock switch; these nodes always use the wall clock",
+            None,
+            false,
+        );
+        for (name, value) in setup.params.iter() {
+            if let Some(value) = Value::from_yaml(value) {
+                params.declare(name, value, "set at start-up", None, false);
+            }
+        }
+        let readers = vec![crate::param_server::serve(&mut node, &params)?];
+        let node = std::sync::Mutex::new(Some(node));
         log::debug!(
             "{} on domain {} ({scope:?}); parameters: {}",
             setup.fqn(),
@@ -219,20 +239,30 @@ impl RosNode {
         Ok(RosNode {
             setup,
             log,
-            node: Some(node),
+            params,
+            node,
             context: Some(context),
             spinner: Some(spinner),
-            readers: Vec::new(),
+            readers,
         })
     }
 
-    /// The ros2-client node (for matched-count queries).
-    pub fn node(&self) -> &Node {
-        self.node.as_ref().expect("the node lives until shutdown")
+    /// Runs `f` on the ros2-client node (e.g. for matched-count queries).
+    pub fn with_node<R>(&self, f: impl FnOnce(&mut Node) -> R) -> R {
+        // The lock is only held for short synchronous calls; a panic inside one leaves the node
+        // as usable as before.
+        let mut guard = self.node.lock().unwrap_or_else(|e| e.into_inner());
+        f(guard.as_mut().expect("the node lives until shutdown"))
     }
 
-    fn node_mut(&mut self) -> &mut Node {
-        self.node.as_mut().expect("the node lives until shutdown")
+    /// Readers matched with this node's writers on `topic`.
+    pub fn topic_subscription_count(&self, topic: &str) -> usize {
+        self.with_node(|n| n.subscription_count(topic))
+    }
+
+    /// Writers matched with this node's readers on `topic`.
+    pub fn topic_publisher_count(&self, topic: &str) -> usize {
+        self.with_node(|n| n.publisher_count(topic))
     }
 
     fn topic(
@@ -241,16 +271,21 @@ impl RosNode {
         type_name: &str,
         qos: &QosProfile,
     ) -> anyhow::Result<(String, ros2_client::dds::rustdds::Topic)> {
+        self.topic_of(name, gmah_msgs::PACKAGE, type_name, qos)
+    }
+
+    fn topic_of(
+        &mut self,
+        name: &str,
+        package: &str,
+        type_name: &str,
+        qos: &QosProfile,
+    ) -> anyhow::Result<(String, ros2_client::dds::rustdds::Topic)> {
         let full = self.setup.topic(name);
         let ros_name =
             Name::parse(&full).map_err(|e| anyhow::anyhow!("topic name `{full}`: {e:?}"))?;
         let topic = self
-            .node_mut()
-            .create_topic(
-                &ros_name,
-                MessageTypeName::new(gmah_msgs::PACKAGE, type_name),
-                qos,
-            )
+            .with_node(|n| n.create_topic(&ros_name, MessageTypeName::new(package, type_name), qos))
             .with_context(|| format!("creating topic {full}"))?;
         Ok((full, topic))
     }
@@ -273,8 +308,24 @@ impl RosNode {
         qos: QosProfile,
     ) -> anyhow::Result<Publisher<M>> {
         let (full, topic) = self.topic(name, type_name, &qos)?;
-        self.node_mut()
-            .create_publisher(&topic, Some(qos))
+        self.with_node(|n| n.create_publisher(&topic, Some(qos)))
+            .with_context(|| format!("creating a publisher on {full}"))
+    }
+
+    /// A publisher of a standard ROS 2 type, `ros_type` as `pkg/msg/Type` (e.g. the
+    /// visualization messages of [`crate::viz`]).
+    pub fn publisher_ros<M: serde::Serialize>(
+        &mut self,
+        name: &str,
+        ros_type: &str,
+        qos: QosProfile,
+    ) -> anyhow::Result<Publisher<M>> {
+        let (package, type_name) = match ros_type.split('/').collect::<Vec<_>>()[..] {
+            [package, "msg", type_name] => (package, type_name),
+            _ => anyhow::bail!("`{ros_type}` is not a `pkg/msg/Type` name"),
+        };
+        let (full, topic) = self.topic_of(name, package, type_name, &qos)?;
+        self.with_node(|n| n.create_publisher(&topic, Some(qos)))
             .with_context(|| format!("creating a publisher on {full}"))
     }
 
@@ -294,8 +345,7 @@ impl RosNode {
     {
         let (full, topic) = self.topic(name, M::NAME, &qos)?;
         let subscription = self
-            .node_mut()
-            .create_subscription::<M>(&topic, Some(qos))
+            .with_node(|n| n.create_subscription::<M>(&topic, Some(qos)))
             .with_context(|| format!("subscribing to {full}"))?;
         let reader = tokio::spawn(async move {
             loop {
@@ -314,7 +364,7 @@ impl RosNode {
 
     /// Publishers on topics matched by remote readers (for start-up handshakes).
     pub fn subscription_count<M: serde::Serialize>(&self, publisher: &Publisher<M>) -> usize {
-        publisher.get_subscription_count(self.node())
+        self.with_node(|n| publisher.get_subscription_count(n))
     }
 
     /// Drops readers, node and context in order and waits for the spinner to stop.
@@ -325,7 +375,7 @@ impl RosNode {
         }
         // Dropping the node tells the spinner to stop (stopping it first as well would
         // overfill the spinner's one-slot stop channel).
-        drop(self.node.take());
+        drop(self.node.lock().unwrap_or_else(|e| e.into_inner()).take());
         if let Some(spinner) = self.spinner.take() {
             let _ = tokio::time::timeout(std::time::Duration::from_secs(2), spinner).await;
         }

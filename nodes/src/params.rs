@@ -160,6 +160,11 @@ impl Params {
             .collect()
     }
 
+    /// Every parameter with its value (sorted by name).
+    pub fn iter(&self) -> impl Iterator<Item = (&str, &Value)> {
+        self.values.iter().map(|(n, (v, _))| (n.as_str(), v))
+    }
+
     /// Every parameter as `name: value` (sorted), for the start-up log.
     pub fn describe(&self) -> String {
         self.values

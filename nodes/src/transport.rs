@@ -11,6 +11,7 @@
 //! | `/sim/state` | reliable, volatile, keep-last 64 | the mixer needs the state of every step |
 //! | `/sim/episode_stats` | reliable, transient-local, keep-last 64 | a launcher or tool that joins late still gets recent episodes |
 //! | `/coordinator/q_tot` | best-effort, volatile, keep-last 16 | for tools only; losing one must never slow the graph |
+//! | `/sim/map`, `/sim/markers`, `/sim/robot_poses` | reliable, transient-local, keep-last 1 | viewers (RViz2, Foxglove) that join late get the current picture at once |
 //!
 //! Volatile, not transient-local, for the lockstep topics: a respawned robot must not act on
 //! observations from before it started. Keep-last, not keep-all: RustDDS caps keep-all at 64
@@ -80,6 +81,8 @@ pub fn domain_id_from_env() -> anyhow::Result<u16> {
 /// A ros2-client context on a participant restricted to `scope`. `Context::new()` would ignore
 /// the domain and announce on every interface (SPEC 4.4), so the participant is built here.
 pub fn make_context(domain: u16, scope: &NetworkScope) -> anyhow::Result<Context> {
+    // Before any endpoint exists: each carries its type's REP 2011 hash in USER_DATA.
+    crate::ros_types::register_type_hashes();
     let participant = DomainParticipantBuilder::new(domain)
         .with_only_networks(scope.addresses())
         .build()
@@ -103,6 +106,16 @@ pub fn stats_qos() -> QosProfile {
         .history(History::KeepLast { depth: 64 })
 }
 
+/// QoS of the visualization topics (`/sim/map`, `/sim/markers`, `/sim/robot_poses`): the
+/// latest sample kept for viewers that join late (RViz2's and Foxglove's map displays ask for
+/// transient-local), reliable, depth 1 (only the current picture matters).
+pub fn viz_qos() -> QosProfile {
+    QosProfile::publisher_default()
+        .reliability_reliable(WhenFull::Wait(std::time::Duration::from_millis(20)))
+        .durability(Durability::TransientLocal)
+        .history(History::KeepLast { depth: 1 })
+}
+
 /// QoS of `/coordinator/q_tot`.
 pub fn tools_qos() -> QosProfile {
     QosProfile::publisher_default()
@@ -116,6 +129,10 @@ pub mod topics {
     pub const STATE: &str = "/sim/state";
     pub const EPISODE_STATS: &str = "/sim/episode_stats";
     pub const Q_TOT: &str = "/coordinator/q_tot";
+    /// Standard visualization topics of the sim (crate::viz).
+    pub const MAP: &str = "/sim/map";
+    pub const MARKERS: &str = "/sim/markers";
+    pub const ROBOT_POSES: &str = "/sim/robot_poses";
     /// Relative names, resolved under `/robot_<i>`.
     pub const OBSERVATION: &str = "observation";
     pub const ACTION: &str = "action";

@@ -22,6 +22,7 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+#[allow(dead_code)]
 fn python() -> PathBuf {
     let python = std::env::var_os("GMAH_PYTHON")
         .map(PathBuf::from)
@@ -68,14 +69,66 @@ pub fn bin_dir() -> PathBuf {
     dir
 }
 
+/// The Python of real ROS 2 (rclpy on rmw_fastrtps_cpp, gmah_msgs built from msgs/):
+/// `.venv-ros2/bin/python` as `scripts/ros2-venv` sets it up (or `GMAH_ROS2_VENV`), and the
+/// environment rclpy needs.
+#[allow(dead_code)]
+pub fn ros2_python() -> (PathBuf, Vec<(&'static str, String)>) {
+    let venv = std::env::var_os("GMAH_ROS2_VENV")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join(".venv-ros2"));
+    let python = venv.join("bin/python");
+    let env = vec![
+        // rosidl and rclpy find gmah_msgs and the RMW through the ament index.
+        ("AMENT_PREFIX_PATH", venv.display().to_string()),
+        ("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp".to_string()),
+    ];
+    let ok = Command::new(&python)
+        .args([
+            "-c",
+            "import rclpy, gmah_msgs.msg, nav_msgs.msg, visualization_msgs.msg, mcap",
+        ])
+        .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "{} cannot import rclpy and gmah_msgs: run `scripts/ros2-venv` (as scripts/test-all does), or set GMAH_ROS2_VENV",
+        python.display()
+    );
+    (python, env)
+}
+
 /// Runs `tests/interop/<script>` with `args` and returns its output; panics with the output
 /// when it fails or times out.
+#[allow(dead_code)]
 pub fn run_check(script: &str, domain: u16, args: &[&str], timeout: Duration) -> String {
+    run_check_with(python(), Vec::new(), script, domain, args, timeout)
+}
+
+/// [`run_check`] on real ROS 2's Python ([`ros2_python`]).
+#[allow(dead_code)]
+pub fn run_ros2_check(script: &str, domain: u16, args: &[&str], timeout: Duration) -> String {
+    let (python, env) = ros2_python();
+    run_check_with(python, env, script, domain, args, timeout)
+}
+
+fn run_check_with(
+    python: PathBuf,
+    env: Vec<(&'static str, String)>,
+    script: &str,
+    domain: u16,
+    args: &[&str],
+    timeout: Duration,
+) -> String {
     let _guard = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let script_path = root().join("tests/interop").join(script);
     let logdir = std::env::temp_dir().join(format!("gmah-interop-{domain}-{}", std::process::id()));
     let mut child = Command::new(root().join("scripts/netns-run"))
-        .arg(python())
+        .arg(python)
+        .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
         .arg(&script_path)
         .args(args)
         .arg("--logdir")

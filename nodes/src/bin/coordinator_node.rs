@@ -77,6 +77,38 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
     anyhow::ensure!(schedule.interval >= 1, "subgoal_interval must be >= 1");
 
     let mut node = RosNode::start(setup)?;
+    {
+        use gmah_nodes::param_server::Value;
+        let p = &node.params;
+        p.declare(
+            "seed",
+            Value::Integer(seed as i64),
+            "seed of the high-level policies' sampling",
+            Some((0.0, i64::MAX as f64)),
+            false,
+        );
+        p.declare(
+            "policy",
+            Value::String(format!("{kind:?}").to_lowercase()),
+            "high-level policy and mixer: random or gmah (with `checkpoint`)",
+            None,
+            false,
+        );
+        p.declare(
+            "subgoal_interval",
+            Value::Integer(i64::from(schedule.interval)),
+            "C: steps after which a subgoal is replaced (the checkpoint's when policy is gmah)",
+            Some((1.0, f64::from(u32::MAX))),
+            false,
+        );
+        p.declare(
+            "adaptive",
+            Value::Bool(schedule.adaptive),
+            "the adaptive trigger (paper Algorithm 1) replaces subgoals",
+            None,
+            false,
+        );
+    }
     let (tx, mut inbox) = mpsc::unbounded_channel();
     let mut commands: Vec<(String, Publisher<SubgoalCommand>)> = Vec::with_capacity(n);
     let mut obs_topics = Vec::with_capacity(n);

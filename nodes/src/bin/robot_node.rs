@@ -112,6 +112,38 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
     };
 
     let mut node = RosNode::start(setup)?;
+    {
+        use gmah_nodes::param_server::Value;
+        let p = &node.params;
+        p.declare(
+            "agent_id",
+            Value::Integer(i64::from(agent)),
+            "which robot this is (its observation, action and subgoal topics)",
+            Some((0.0, f64::from(graph.limits.n_agents) - 1.0)),
+            false,
+        );
+        p.declare(
+            "seed",
+            Value::Integer(seed as i64),
+            "seed of the policy's sampling",
+            Some((0.0, i64::MAX as f64)),
+            false,
+        );
+        p.declare(
+            "policy",
+            Value::String(format!("{kind:?}").to_lowercase()),
+            "low-level policy: random or gmah (with `checkpoint`)",
+            None,
+            false,
+        );
+        p.declare(
+            "subgoal_timeout_ms",
+            Value::Double(timeout_ms),
+            "how long the robot waits for the coordinator's command before keeping its subgoal",
+            Some((0.0, 60_000.0)),
+            false,
+        );
+    }
     // Relative names: this robot's own topics under its namespace, nothing else.
     let (tx, mut inbox) = mpsc::unbounded_channel();
     let obs_topic = node.subscribe(

@@ -3,6 +3,10 @@
 //! all are in or `action_timeout_ms` passes (a missing robot does nothing that step: logged and
 //! counted), steps, and publishes `/sim/episode_stats` after each episode.
 //!
+//! For viewers (RViz2, Foxglove) it also publishes the world in standard types each step
+//! (`/sim/map`, `/sim/markers`, `/sim/robot_poses`, see `gmah_nodes::viz`); the markers name
+//! each robot's subgoal, read best-effort from `/robot_<i>/subgoal` (never waited for).
+//!
 //! Parameters: `seed` (episode e uses seed + e), `episodes` (0 = until stopped),
 //! `action_timeout_ms`, `startup_timeout_s`, `startup_grace_ms`, `expect_coordinator`,
 //! `wait_for_stats_subscriber`, `linger_ms`, `env_config`, `robot_prefix`, `network_interfaces`.
@@ -13,11 +17,15 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 use gmah_env::trash_grid::{TrashGrid, TrashInfo, PICKUP, PUTDOWN, SPLIT};
 use gmah_env::{Action as EnvAction, ParallelEnv};
-use gmah_msgs::{Action, Cells, EpisodeStats, GridState, Observation, Stamp, N_CELLS};
+use gmah_msgs::{
+    Action, Cells, EpisodeStats, GridState, Observation, Stamp, SubgoalCommand, N_CELLS,
+};
 use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
 use gmah_nodes::lockstep::{ActionCollector, ActionDigest};
 use gmah_nodes::node::{median_p99, node_main, publish, NodeSetup, Received, RosNode, Shutdown};
-use gmah_nodes::transport::{lockstep_qos, stats_qos, topics};
+use gmah_nodes::param_server::Value;
+use gmah_nodes::transport::{lockstep_qos, stats_qos, tools_qos, topics, viz_qos};
+use gmah_nodes::viz::{self, MarkerArray, OccupancyGrid, PoseArray, WorldView};
 use ros2_client::Publisher;
 use tokio::sync::mpsc;
 
@@ -72,6 +80,8 @@ impl SimConfig {
 
 enum Inbound {
     Action(u8, Received<Action>),
+    /// A robot's subgoal, for the markers only.
+    Subgoal(u8, Received<SubgoalCommand>),
 }
 
 /// The sim's publishers.
@@ -79,6 +89,10 @@ struct Outputs {
     state: Publisher<GridState>,
     stats: Publisher<EpisodeStats>,
     observations: Vec<(String, Publisher<Observation>)>,
+    map: Publisher<OccupancyGrid>,
+    markers: Publisher<MarkerArray>,
+    poses: Publisher<PoseArray>,
+    view: WorldView,
 }
 
 async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
@@ -105,12 +119,32 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
             Inbound::Action(agent, r)
         })?;
         action_topics.push(action_topic);
+        // Best-effort: the coordinator's reliable writer never waits for this reader.
+        let subgoal_topic = topics::robot_topic(&graph.robot_prefix, i, topics::SUBGOAL);
+        node.subscribe(&subgoal_topic, tools_qos(), tx.clone(), move |r| {
+            Inbound::Subgoal(agent, r)
+        })?;
     }
+    let env_cfg = &graph.env;
+    let station: Vec<usize> = (0..env_cfg.rows)
+        .flat_map(|r| (0..env_cfg.cols).map(move |c| (r, c)))
+        .filter(|&(r, c)| env_cfg.is_station(r, c))
+        .map(|(r, c)| usize::from(r) * usize::from(env_cfg.cols) + usize::from(c))
+        .collect();
     let out = Outputs {
         state: node.publisher(topics::STATE, lockstep_qos())?,
         stats: node.publisher(topics::EPISODE_STATS, stats_qos())?,
         observations,
+        map: node.publisher_ros(topics::MAP, viz::OCCUPANCY_GRID, viz_qos())?,
+        markers: node.publisher_ros(topics::MARKERS, viz::MARKER_ARRAY, viz_qos())?,
+        poses: node.publisher_ros(topics::ROBOT_POSES, viz::POSE_ARRAY, viz_qos())?,
+        view: WorldView::new(
+            usize::from(env_cfg.rows),
+            usize::from(env_cfg.cols),
+            station,
+        ),
     };
+    declare_params(&node, &cfg);
 
     let result = tokio::select! {
         r = simulate(&mut node, &out, &action_topics, &graph, &cfg, &mut env, &mut inbox) => r,
@@ -124,6 +158,69 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
     result
 }
 
+/// The sim's parameters for its parameter services. Only the action timeout can change while
+/// running (the lockstep reads it at every step); the rest shape the run and are read once.
+fn declare_params(node: &RosNode, cfg: &SimConfig) {
+    let p = &node.params;
+    let ms = |d: Duration| Value::Double(d.as_secs_f64() * 1000.0);
+    p.declare(
+        "seed",
+        Value::Integer(cfg.seed as i64),
+        "episode e's layout is generated from seed + e",
+        Some((0.0, i64::MAX as f64)),
+        false,
+    );
+    p.declare(
+        "episodes",
+        Value::Integer(i64::from(cfg.episodes)),
+        "episodes to run, then exit (0: until stopped)",
+        Some((0.0, f64::from(u32::MAX))),
+        false,
+    );
+    p.declare(
+        "action_timeout_ms",
+        ms(cfg.action_timeout),
+        "how long the sim waits for a step's actions; a robot that misses it does nothing that step",
+        Some((0.0, 60_000.0)),
+        true,
+    );
+    p.declare(
+        "startup_timeout_s",
+        Value::Double(cfg.startup_timeout.as_secs_f64()),
+        "how long the sim waits for its peers before starting anyway",
+        Some((0.0, 3600.0)),
+        false,
+    );
+    p.declare(
+        "startup_grace_ms",
+        ms(cfg.startup_grace),
+        "pause after discovery, so the first samples are not lost to matching",
+        Some((0.0, 60_000.0)),
+        false,
+    );
+    p.declare(
+        "expect_coordinator",
+        Value::Bool(cfg.expect_coordinator),
+        "wait for the coordinator's readers before the first step",
+        None,
+        false,
+    );
+    p.declare(
+        "wait_for_stats_subscriber",
+        Value::Bool(cfg.wait_for_stats_subscriber),
+        "wait for a reader of /sim/episode_stats before the first step",
+        None,
+        false,
+    );
+    p.declare(
+        "linger_ms",
+        ms(cfg.linger),
+        "time left for reliable delivery after the last episode",
+        Some((0.0, 60_000.0)),
+        false,
+    );
+}
+
 /// Waits until every robot (and the coordinator, the launcher) is discovered, or the start-up
 /// timeout passes, then lets endpoint matching settle: the first sample published right after
 /// matching can be lost with volatile durability (SPEC 4.4).
@@ -134,21 +231,21 @@ async fn wait_for_peers(node: &RosNode, out: &Outputs, action_topics: &[String],
         let missing: Vec<String> = out
             .observations
             .iter()
-            .filter(|(topic, _)| node.node().subscription_count(topic) < obs_readers)
+            .filter(|(topic, _)| node.topic_subscription_count(topic) < obs_readers)
             .map(|(topic, _)| topic.clone())
             .chain(
                 action_topics
                     .iter()
-                    .filter(|topic| node.node().publisher_count(topic) < 1)
+                    .filter(|topic| node.topic_publisher_count(topic) < 1)
                     .cloned(),
             )
             .chain(
-                (cfg.expect_coordinator && node.node().subscription_count(topics::STATE) < 1)
+                (cfg.expect_coordinator && node.topic_subscription_count(topics::STATE) < 1)
                     .then(|| topics::STATE.to_string()),
             )
             .chain(
                 (cfg.wait_for_stats_subscriber
-                    && node.node().subscription_count(topics::EPISODE_STATS) < 1)
+                    && node.topic_subscription_count(topics::EPISODE_STATS) < 1)
                     .then(|| topics::EPISODE_STATS.to_string()),
             )
             .collect();
@@ -203,6 +300,17 @@ fn grid_state(env: &TrashGrid, stamp: Stamp, state: &mut [f32]) -> GridState {
     }
 }
 
+/// Publishes a visualization sample (not recorded by the tap, which records gmah_msgs only).
+fn publish_viz<M: serde::Serialize + std::fmt::Debug>(
+    publisher: &Publisher<M>,
+    topic: &str,
+    msg: M,
+) {
+    if let Err(e) = publisher.publish(msg) {
+        log::warn!("publishing on {topic} failed: {e:?}");
+    }
+}
+
 fn observation(
     env: &TrashGrid,
     stamp: Stamp,
@@ -238,8 +346,21 @@ fn publish_step(
     rewards: &[f32],
     infos: &[TrashInfo],
     state: &mut [f32],
+    subgoals: &[Option<u8>],
 ) {
-    publish(&out.state, topics::STATE, grid_state(env, stamp, state));
+    let grid = grid_state(env, stamp, state);
+    let now = viz::Time::now();
+    if stamp.step == 0 {
+        // Transient-local keeps it for late viewers; once per episode is enough.
+        publish_viz(&out.map, topics::MAP, out.view.map(now));
+    }
+    publish_viz(&out.poses, topics::ROBOT_POSES, out.view.poses(&grid, now));
+    publish_viz(
+        &out.markers,
+        topics::MARKERS,
+        out.view.markers(&grid, subgoals, now),
+    );
+    publish(&out.state, topics::STATE, grid);
     for (agent, (topic, publisher)) in out.observations.iter().enumerate() {
         publish(
             publisher,
@@ -268,6 +389,8 @@ async fn simulate(
     let mut state = vec![0.0f32; env.spec().state_dim];
     let mut episode: u32 = 0;
     let mut rejected_total: u64 = 0;
+    // Each robot's latest subgoal in the current episode, for the markers.
+    let mut subgoals: Vec<Option<u8>> = vec![None; n];
     while cfg.episodes == 0 || episode < cfg.episodes {
         let seed = cfg.seed.wrapping_add(u64::from(episode));
         env.reset_in_place(seed);
@@ -282,19 +405,36 @@ async fn simulate(
             ..Default::default()
         };
         let started = Instant::now();
+        subgoals.iter_mut().for_each(|g| *g = None);
         let mut digest = ActionDigest::default();
         let mut step: u32 = 0;
         loop {
             let stamp = Stamp::new(episode, step);
             collector.begin(stamp);
             let published = Instant::now();
-            publish_step(out, env, stamp, &rewards, &infos, &mut state);
-            let deadline = tokio::time::Instant::now() + cfg.action_timeout;
+            publish_step(out, env, stamp, &rewards, &infos, &mut state, &subgoals);
+            // Read at every step: `action_timeout_ms` may be set while running.
+            let timeout = Duration::from_secs_f64(
+                node.params.f64_or(
+                    "action_timeout_ms",
+                    cfg.action_timeout.as_secs_f64() * 1000.0,
+                ) / 1000.0,
+            );
+            let deadline = tokio::time::Instant::now() + timeout;
             while !collector.complete() {
                 tokio::select! {
                     msg = inbox.recv() => {
-                        let Some(Inbound::Action(agent, received)) = msg else {
-                            anyhow::bail!("all action readers stopped");
+                        let (agent, received) = match msg {
+                            Some(Inbound::Action(agent, received)) => (agent, received),
+                            Some(Inbound::Subgoal(agent, Ok((cmd, _)))) => {
+                                // Display only: a command of this episode for a known subgoal.
+                                if cmd.episode == episode && cmd.agent_id == agent && cmd.subgoal < 4 {
+                                    subgoals[usize::from(agent)] = Some(cmd.subgoal);
+                                }
+                                continue;
+                            }
+                            Some(Inbound::Subgoal(_, Err(_))) => continue,
+                            None => anyhow::bail!("all action readers stopped"),
                         };
                         let topic = &action_topics[usize::from(agent)];
                         let result = received
@@ -322,7 +462,7 @@ async fn simulate(
                         stats.action_timeouts[agent] += 1;
                         node.log.warn(&format!(
                             "action timeout: no action from robot {agent} for {stamp} within {:.0} ms; it does nothing this step [timeouts this episode: {}]",
-                            cfg.action_timeout.as_secs_f64() * 1000.0,
+                            timeout.as_secs_f64() * 1000.0,
                             stats.action_timeouts[agent]
                         ));
                         idle_action(env, agent, &mut mask)
@@ -347,6 +487,7 @@ async fn simulate(
                     &rewards,
                     &infos,
                     &mut state,
+                    &subgoals,
                 );
                 stats.terminated = status.terminated;
                 stats.truncated = status.truncated;
