@@ -18,6 +18,21 @@ fn rclpy_inspects_the_graph_its_parameters_and_rosout() {
     assert!(out.contains("checks passed"), "{out}");
 }
 
+/// rclpy decodes every topic (gmah_msgs and the standard visualization types), and what it
+/// decoded equals what the nodes sent (their publication taps, merged to MCAP).
+#[test]
+fn rclpy_decodes_every_topic_as_sent() {
+    let out = run_ros2_check("ros2_subscriber.py", 121, &[], Duration::from_secs(150));
+    assert!(out.contains("checks passed"), "{out}");
+}
+
+/// An rclpy node plays the coordinator; our robots obey its commands.
+#[test]
+fn an_rclpy_coordinator_is_obeyed() {
+    let out = run_ros2_check("ros2_coordinator.py", 122, &[], Duration::from_secs(150));
+    assert!(out.contains("checks passed"), "{out}");
+}
+
 /// The RIHS01 hashes computed in Rust from the .msg files equal the ones rosidl wrote when the
 /// wheels built msgs/ (share/<pkg>/msg/<Type>.json), for gmah_msgs and every standard type our
 /// endpoints use.

@@ -72,23 +72,19 @@ def tap_samples(bag):
 
 
 def check_values(fails, received, sent, episodes):
-    # 1. What rclpy decoded equals what was sent, sample by sample.
+    # 1. What rclpy decoded equals what was sent, sample by sample (matched by stamp). A
+    # Python subscriber is slower than the graph (~16 samples a step at ~1000 steps/s), and our
+    # writers keep the last 64 samples (SPEC 4.4), so it may miss some: the count is printed.
     for topic in rc.TOPICS:
         got, want = received.get(topic, []), sent.get(topic, [])
-        if topic == "/coordinator/q_tot":
-            key = lambda m: (m.episode, m.step)  # noqa: E731
-            by_key = {key(m): m for m in want}
-            fails.check(
-                got and all(by_key.get(key(m)) == m for m in got),
-                f"{topic}: all {len(got)} samples rclpy received (best-effort) equal what the coordinator sent ({len(want)})",
-            )
-            continue
-        same = len(got) == len(want) and all(a == b for a, b in zip(got, want))
-        first_diff = next((i for i, (a, b) in enumerate(zip(got, want)) if a != b), None)
+        stamp = lambda m: (m.episode, getattr(m, "step", 0))  # noqa: E731  (stats: one per episode)
+        by_key = {stamp(m): m for m in want}
+        keys = [stamp(m) for m in got]
+        equal = sum(1 for m in got if by_key.get(stamp(m)) == m)
         fails.check(
-            same and len(got) > 0,
-            f"{topic}: rclpy decoded {len(got)} samples, equal to the {len(want)} sent"
-            + ("" if same else f" (first difference at {first_diff})"),
+            len(got) > 0 and equal == len(got) and keys == sorted(set(keys)),
+            f"{topic}: all {len(got)} samples rclpy decoded equal the ones sent with the same stamp, in order "
+            f"({len(want)} sent)",
         )
     # 2. The decoded values agree with each other.
     states = {(s.episode, s.step): s for s in received["/sim/state"]}
@@ -113,8 +109,9 @@ def check_values(fails, received, sent, episodes):
                 "each state's 100 cells put an agent (code 1) where its rows and cols say")
     stats = received["/sim/episode_stats"]
     fails.check(len(stats) == episodes, f"{episodes} episode stats decoded (got {len(stats)})")
+    sent_states = sent.get("/sim/state", [])
     for st in stats:
-        steps = max((s.step for s in states.values() if s.episode == st.episode), default=-1)
+        steps = max((s.step for s in sent_states if s.episode == st.episode), default=-1)
         fails.check(
             st.steps == steps and len(st.agent_returns) == rc.N_ROBOTS
             and abs(st.team_return - sum(st.agent_returns)) < 1e-3,
@@ -122,7 +119,7 @@ def check_values(fails, received, sent, episodes):
         )
 
 
-def check_viz(fails, received):
+def check_viz(fails, received, sent):
     maps = received["/sim/map"]
     ok = bool(maps)
     if ok:
@@ -133,30 +130,40 @@ def check_viz(fails, received):
               and m.header.stamp.sec > 0)
     fails.check(ok, f"nav_msgs/OccupancyGrid on /sim/map: 10 x 10, frame map, stamped, 8 station cells ({len(maps)} received)")
     poses, markers = received["/sim/robot_poses"], received["/sim/markers"]
-    last_state = received["/sim/state"][-1] if received["/sim/state"] else None
-    ok = bool(poses) and last_state is not None and len(poses[-1].poses) == rc.N_ROBOTS
-    if ok:
-        for i, p in enumerate(poses[-1].poses):
-            want = (last_state.agent_cols[i] + 0.5, 10 - last_state.agent_rows[i] - 0.5)
+    states = sent.get("/sim/state", [])
+    yaws = [0.0, -math.pi / 2, math.pi, math.pi / 2]
+    placed = {tuple(zip(s.agent_rows, s.agent_cols, s.agent_dirs)) for s in states}
+
+    def robots_of(pose_array):
+        out = []
+        for p in pose_array.poses:
             yaw = 2 * math.atan2(p.orientation.z, p.orientation.w)
-            want_yaw = [0.0, -math.pi / 2, math.pi, math.pi / 2][last_state.agent_dirs[i]]
-            dyaw = abs((yaw - want_yaw + math.pi) % (2 * math.pi) - math.pi)
-            ok = ok and abs(p.position.x - want[0]) < 1e-9 and abs(p.position.y - want[1]) < 1e-9 and dyaw < 1e-9
-    fails.check(ok and poses[-1].header.frame_id == "map",
-                f"geometry_msgs/PoseArray on /sim/robot_poses: the last one has each robot where the last state puts it, facing its heading ({len(poses)} received)")
-    ok = bool(markers) and last_state is not None
-    if ok:
-        mk = markers[-1].markers
-        by_ns = {}
-        for m in mk[1:]:
-            by_ns.setdefault(m.ns, []).append(m)
-        trash_cells = sum(1 for c in last_state.cells if c in (2, 3))
-        labels = [m.text for m in by_ns.get("robot_labels", [])]
-        log(f"/sim/markers (last): {[(ns, len(v)) for ns, v in sorted(by_ns.items())]}, labels {labels}")
-        ok = (mk[0].action == 3 and len(by_ns.get("robots", [])) == rc.N_ROBOTS
-              and len(by_ns.get("small_trash", [])) + len(by_ns.get("big_trash", [])) == trash_cells
-              and all(f"robot_{i} load {last_state.agent_loads[i]}:" in labels[i] for i in range(rc.N_ROBOTS)))
-    fails.check(ok, f"visualization_msgs/MarkerArray on /sim/markers: robots, loads and trash as in the last state ({len(markers)} received)")
+            d = min(range(4), key=lambda k: abs((yaw - yaws[k] + math.pi) % (2 * math.pi) - math.pi))
+            out.append((round(10 - p.position.y - 0.5), round(p.position.x - 0.5), d))
+        return tuple(out)
+
+    unmatched = [robots_of(p) for p in poses if robots_of(p) not in placed]
+    fails.check(
+        poses and not unmatched and all(p.header.frame_id == "map" and len(p.poses) == rc.N_ROBOTS for p in poses),
+        f"geometry_msgs/PoseArray on /sim/robot_poses: each of {len(poses)} puts the robots (cell and heading) as a sent state does {unmatched[:2]}",
+    )
+    pictures = {
+        (tuple(zip(s.agent_rows, s.agent_cols, s.agent_loads)),
+         tuple(sorted((i, c) for i, c in enumerate(s.cells) if c in (2, 3))))
+        for s in states
+    }
+
+    def picture_of(ma):
+        robots = sorted((m for m in ma.markers if m.ns == "robots"), key=lambda m: m.id)
+        labels = sorted((m for m in ma.markers if m.ns == "robot_labels"), key=lambda m: m.id)
+        loads = [int(m.text.split(" load ")[1].split(":")[0]) for m in labels]
+        rob = tuple((round(10 - m.pose.position.y - 0.5), round(m.pose.position.x - 0.5), l) for m, l in zip(robots, loads))
+        trash = tuple(sorted((m.id, 2 if m.ns == "small_trash" else 3) for m in ma.markers if m.ns.endswith("_trash")))
+        return rob, trash
+
+    bad = [i for i, ma in enumerate(markers) if ma.markers[0].action != 3 or picture_of(ma) not in pictures]
+    fails.check(markers and not bad,
+                f"visualization_msgs/MarkerArray on /sim/markers: each of {len(markers)} shows robots, loads and trash as a sent state does (bad: {bad[:3]})")
     fails.check(any("Trash" in m.text for ma in markers for m in ma.markers),
                 "the markers name robots' subgoals (FindTrash, PickupSTrash, ...)")
 
@@ -176,12 +183,18 @@ def main():
     peer = None
     received = {}
     try:
-        graph.default(args.episodes, seed=1, sim_params=["-p", "wait_for_stats_subscriber:=true"])
+        # The sim lingers, so rclpy (slower than the graph) gets the last samples before it goes.
+        graph.default(args.episodes, seed=1,
+                      sim_params=["-p", "wait_for_stats_subscriber:=true", "-p", "linger_ms:=3000"])
         time.sleep(1.0)  # rclpy joins the running graph (see ros2_graph.py)
         peer = rc.Peer("rclpy_subscriber")
         subscribe_all(peer, received, only_state=args.measure)
         done = peer.spin_until(lambda: not graph.alive("sim"), 120, "the sim to finish")
-        peer.spin_for(1.0)  # the last samples
+        total = lambda: sum(len(v) for v in received.values())  # noqa: E731
+        last = -1
+        while total() != last:  # until nothing more arrives for a second
+            last = total()
+            peer.spin_for(1.0)
         sim_code = graph.wait("sim", timeout=10) if done else None
     finally:
         graph.stop()
@@ -192,16 +205,17 @@ def main():
     steps = sum(s.steps for s in stats)
     wall = sum(s.wall_time_s for s in stats)
     rate = steps / wall if wall > 0 else 0.0
-    log(f"steps/s with one rclpy subscriber{' (on /sim/state)' if args.measure else 's on every topic, taps on'}: "
+    log(f"steps/s with {'one rclpy subscriber (on /sim/state)' if args.measure else 'rclpy subscribers on every topic, taps on'}: "
         f"{rate:.0f} ({steps} steps in {wall:.2f} s of episode wall time, {len(stats)} episodes)")
     print(json.dumps({"steps": steps, "wall_time_s": wall, "steps_per_s": rate, "episodes": len(stats),
                       "measure": args.measure}))
     if not args.measure:
         bag = logdir / "taps.mcap"
         p = subprocess.run([str(common.BIN / "gmah-record"), "merge", str(parts), "-o", str(bag)], capture_output=True, text=True)
+        sent = tap_samples(bag) if p.returncode == 0 else {}
         if fails.check(p.returncode == 0, f"gmah-record merge of the taps ({p.stderr.strip()[-300:]})"):
-            check_values(fails, received, tap_samples(bag), args.episodes)
-        check_viz(fails, received)
+            check_values(fails, received, sent, args.episodes)
+            check_viz(fails, received, sent)
     else:
         fails.check(len(received["/sim/state"]) == steps + len(stats), f"rclpy got every state ({len(received['/sim/state'])})")
     code = fails.finish()
