@@ -245,6 +245,26 @@ def check_parameters(peer, fails):
     fails.check(got == [1], f"`param get /robot_1/robot agent_id` = 1 (got {got})")
 
 
+def check_gmah_topic(peer, fails):
+    """Our gmah-topic, joining late, sees the rclpy participant at its default spin time."""
+    import subprocess
+
+    import gmah_msgs.msg as gm
+
+    peer.node.create_publisher(gm.SubgoalStatus, "/rclpy_inspector/status", rc.qos(depth=10))
+    peer.spin_for(0.5)
+    env = dict(os.environ, RUST_LOG="error,rustdds=off")
+    p = subprocess.run([str(common.BIN / "gmah-topic"), "list", "-t"], capture_output=True, text=True, env=env, timeout=60)
+    fails.check(p.returncode == 0 and "/rclpy_inspector/status [gmah_msgs/msg/SubgoalStatus]" in p.stdout,
+                f"`gmah-topic list -t` (default spin) lists rclpy's publisher ({p.stdout.count(chr(10))} lines, {p.stderr.strip()[-200:]})")
+    p = subprocess.run([str(common.BIN / "gmah-topic"), "info", "-v", "/rclpy_inspector/status"], capture_output=True,
+                       text=True, env=env, timeout=60)
+    # (Its node name stays _NODE_NAME_UNKNOWN_: gmah-topic does not receive Fast DDS's
+    # ros_discovery_info yet.)
+    fails.check(p.returncode == 0 and "Publisher count: 1" in p.stdout and "Topic type: gmah_msgs/msg/SubgoalStatus" in p.stdout,
+                f"`gmah-topic info -v` (default spin) shows rclpy's publisher ({p.stdout.strip()[:300]!r} {p.stderr.strip()[-200:]})")
+
+
 def our_endpoints(peer):
     ours = {name for _, name in rc.NODES}
     n = 0
@@ -276,6 +296,7 @@ def main():
         check_graph(peer, fails)
         check_rosout(peer, fails, seen)
         check_parameters(peer, fails)
+        check_gmah_topic(peer, fails)
         before = our_endpoints(peer)
         stopped = time.time()
         graph.stop()

@@ -108,9 +108,33 @@ fn writer_qos(
 }
 
 /// Waits `spin` for discovery to settle (like `ros2 topic list --spin-time`).
-pub fn wait(spin: Duration) {
+/// Listens for at least `spin`, then for as long as discovery keeps finding endpoints (until
+/// nothing new has appeared for [`QUIET`]), at most `3 * spin`: a participant that joined just
+/// before the tool (or answers it late, as Fast DDS peers of rclpy do) is still being matched
+/// when a fixed spin ends.
+pub fn wait_settled(participant: &DomainParticipant, spin: Duration) {
+    let started = std::time::Instant::now();
+    let count = || {
+        snapshot(participant)
+            .values()
+            .map(|t| t.publishers.len() + t.subscribers.len())
+            .sum::<usize>()
+    };
     std::thread::sleep(spin);
+    let mut last = count();
+    let mut quiet_since = std::time::Instant::now();
+    while started.elapsed() < spin * 3 && quiet_since.elapsed() < QUIET {
+        std::thread::sleep(Duration::from_millis(50));
+        let now = count();
+        if now != last {
+            last = now;
+            quiet_since = std::time::Instant::now();
+        }
+    }
 }
+
+/// How long discovery must stay unchanged before [`wait_settled`] stops listening.
+pub const QUIET: Duration = Duration::from_millis(500);
 
 /// A QoS profile in the words `ros2 topic info -v` uses.
 pub fn describe_qos(qos: &QosPolicies) -> Vec<(&'static str, String)> {

@@ -53,8 +53,9 @@ pub enum Verb {
         /// Show each topic's type.
         #[arg(short = 't', long = "show-types")]
         show_types: bool,
-        /// How long to listen for discovery before printing, in seconds.
-        #[arg(long, default_value_t = 1.0)]
+        /// How long to listen for discovery before printing, in seconds (longer while
+        /// endpoints are still being discovered, up to 3x).
+        #[arg(long, default_value_t = 2.0)]
         spin_time: f64,
     },
     /// Print a topic's type, publisher and subscription counts.
@@ -63,7 +64,8 @@ pub enum Verb {
         /// Every endpoint: node, GID and QoS profile.
         #[arg(short, long)]
         verbose: bool,
-        #[arg(long, default_value_t = 1.0)]
+        /// As for `list`.
+        #[arg(long, default_value_t = 2.0)]
         spin_time: f64,
     },
     /// Print the samples published on a topic.
@@ -106,7 +108,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             show_types,
             spin_time,
         } => {
-            discovery::wait(seconds(spin_time, "--spin-time")?);
+            discovery::wait_settled(&tool.participant, seconds(spin_time, "--spin-time")?);
             let out = list(&discovery::snapshot(&tool.participant), show_types);
             print!("{out}");
             Ok(())
@@ -118,7 +120,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         } => {
             let topic = absolute(&topic)?;
             let mut directory = nodes::NodeDirectory::new(&tool.participant, &tool.subscriber)?;
-            discovery::wait(seconds(spin_time, "--spin-time")?);
+            discovery::wait_settled(&tool.participant, seconds(spin_time, "--spin-time")?);
             directory.update();
             let topics = discovery::snapshot(&tool.participant);
             let Some(found) = topics.get(&topic) else {

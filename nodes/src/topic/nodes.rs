@@ -67,6 +67,11 @@ impl NodeDirectory {
         while let Ok(Some(change)) = self.reader.try_take_one() {
             match super::registry::decode_as::<ParticipantEntitiesInfo>(&change.sample.bytes) {
                 Ok(info) => {
+                    log::debug!(
+                        "ros_discovery_info: {} nodes of participant {:02x?}",
+                        info.node_entities_info_seq.len(),
+                        &info.gid.data[..4]
+                    );
                     self.participants.insert(info.gid.data, info);
                 }
                 Err(e) => log::debug!("ignoring a ros_discovery_info sample: {e}"),
