@@ -333,6 +333,21 @@ impl<M: RosMessage> Sample for M {
     }
 }
 
+/// A sample of a standard ROS 2 type (not `gmah_msgs`), tapped under its full type name.
+struct Standard<M> {
+    ros_type: &'static str,
+    msg: M,
+}
+
+impl<M: serde::Serialize + Send> Sample for Standard<M> {
+    fn type_name(&self) -> &'static str {
+        self.ros_type
+    }
+    fn encode(&self, out: &mut Vec<u8>) {
+        encode_into(&self.msg, out)
+    }
+}
+
 /// How often the writer thread drains the channel.
 const DRAIN_EVERY: Duration = Duration::from_millis(5);
 
@@ -435,6 +450,29 @@ pub fn tap<M: RosMessage>(topic: &str, msg: M) {
         };
         if tap.sender.send(pending).is_err() {
             // The writer thread stopped on an error; `finish` reports it.
+            DROPPED.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+/// [`tap`] for a standard ROS 2 type, `ros_type` as `pkg/msg/Type` (the sim's visualization
+/// topics): `gmah-record merge` gives it the schema of [`crate::ros_types`].
+pub fn tap_standard<M: serde::Serialize + Send + 'static>(
+    topic: &str,
+    ros_type: &'static str,
+    msg: M,
+) {
+    if !ACTIVE.load(Ordering::Acquire) {
+        return;
+    }
+    let guard = TAP.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(tap) = guard.as_ref() {
+        let pending = Pending {
+            topic: topic.to_string(),
+            time_ns: tap.clock.now_ns(),
+            sample: Box::new(Standard { ros_type, msg }),
+        };
+        if tap.sender.send(pending).is_err() {
             DROPPED.fetch_add(1, Ordering::Relaxed);
         }
     }

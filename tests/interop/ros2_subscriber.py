@@ -62,13 +62,15 @@ def tap_samples(bag):
     from mcap.reader import make_reader
 
     types = {t: getattr(gm, ty) for t, ty in rc.TOPICS.items()}
-    out = {}
+    types.update(VIZ_TYPES)
+    out, schemas = {}, {}
     with open(bag, "rb") as f:
-        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
             ty = types.get(channel.topic)
+            schemas[channel.topic] = (schema.name, schema.encoding, schema.data.decode())
             if ty is not None:
                 out.setdefault(channel.topic, []).append(deserialize_message(message.data, ty))
-    return out
+    return out, schemas
 
 
 def check_values(fails, received, sent, episodes):
@@ -168,6 +170,29 @@ def check_viz(fails, received, sent):
                 "the markers name robots' subgoals (FindTrash, PickupSTrash, ...)")
 
 
+def check_recorded_viz(fails, received, sent, schemas):
+    """The visualization topics are in the recording too, with rosbag2's ros2msg schemas, and
+    what rclpy received live is what was recorded (in order)."""
+    want = {"/sim/map": ("nav_msgs/msg/OccupancyGrid", "MSG: geometry_msgs/Pose"),
+            "/sim/markers": ("visualization_msgs/msg/MarkerArray", "MSG: visualization_msgs/Marker"),
+            "/sim/robot_poses": ("geometry_msgs/msg/PoseArray", "MSG: geometry_msgs/Quaternion")}
+    for topic, (ty, dep) in want.items():
+        name, encoding, text = schemas.get(topic, ("", "", ""))
+        recorded = sent.get(topic, [])
+        i = 0
+        matched = 0
+        for m in received[topic]:
+            while i < len(recorded) and recorded[i] != m:
+                i += 1
+            if i < len(recorded):
+                matched += 1
+                i += 1
+        fails.check(
+            name == ty and encoding == "ros2msg" and dep in text and recorded and matched == len(received[topic]),
+            f"{topic} recorded as {name} ({encoding}, {len(recorded)} samples); the {len(received[topic])} rclpy received are among them, in order ({matched})",
+        )
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--episodes", type=int, default=3)
@@ -212,10 +237,11 @@ def main():
     if not args.measure:
         bag = logdir / "taps.mcap"
         p = subprocess.run([str(common.BIN / "gmah-record"), "merge", str(parts), "-o", str(bag)], capture_output=True, text=True)
-        sent = tap_samples(bag) if p.returncode == 0 else {}
+        sent, schemas = tap_samples(bag) if p.returncode == 0 else ({}, {})
         if fails.check(p.returncode == 0, f"gmah-record merge of the taps ({p.stderr.strip()[-300:]})"):
             check_values(fails, received, sent, args.episodes)
             check_viz(fails, received, sent)
+            check_recorded_viz(fails, received, sent, schemas)
     else:
         fails.check(len(received["/sim/state"]) == steps + len(stats), f"rclpy got every state ({len(received['/sim/state'])})")
     code = fails.finish()

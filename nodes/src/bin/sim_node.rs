@@ -300,14 +300,19 @@ fn grid_state(env: &TrashGrid, stamp: Stamp, state: &mut [f32]) -> GridState {
     }
 }
 
-/// Publishes a visualization sample (not recorded by the tap, which records gmah_msgs only).
-fn publish_viz<M: serde::Serialize + std::fmt::Debug>(
+/// Publishes a visualization sample (`ros_type` as `pkg/msg/Type`), and taps it when recording.
+fn publish_viz<M: serde::Serialize + std::fmt::Debug + Clone + Send + 'static>(
     publisher: &Publisher<M>,
     topic: &str,
+    ros_type: &'static str,
     msg: M,
 ) {
+    let recorded = gmah_nodes::tap::is_on().then(|| msg.clone());
     if let Err(e) = publisher.publish(msg) {
         log::warn!("publishing on {topic} failed: {e:?}");
+    }
+    if let Some(msg) = recorded {
+        gmah_nodes::tap::tap_standard(topic, ros_type, msg);
     }
 }
 
@@ -352,12 +357,23 @@ fn publish_step(
     let now = viz::Time::now();
     if stamp.step == 0 {
         // Transient-local keeps it for late viewers; once per episode is enough.
-        publish_viz(&out.map, topics::MAP, out.view.map(now));
+        publish_viz(
+            &out.map,
+            topics::MAP,
+            viz::OCCUPANCY_GRID,
+            out.view.map(now),
+        );
     }
-    publish_viz(&out.poses, topics::ROBOT_POSES, out.view.poses(&grid, now));
+    publish_viz(
+        &out.poses,
+        topics::ROBOT_POSES,
+        viz::POSE_ARRAY,
+        out.view.poses(&grid, now),
+    );
     publish_viz(
         &out.markers,
         topics::MARKERS,
+        viz::MARKER_ARRAY,
         out.view.markers(&grid, subgoals, now),
     );
     publish(&out.state, topics::STATE, grid);

@@ -107,7 +107,8 @@ pub fn offered_qos_yaml(offered: &[QosPolicies]) -> String {
 /// An MCAP file being written in the `ros2` profile.
 pub struct BagWriter<W: Write + Seek> {
     writer: mcap::Writer<W>,
-    schemas: BTreeMap<&'static str, u16>,
+    /// Schema id per ROS type name (`gmah_msgs/msg/GridState`).
+    schemas: BTreeMap<String, u16>,
     channels: BTreeMap<String, (u16, u32)>,
 }
 
@@ -138,18 +139,26 @@ impl<W: Write + Seek> BagWriter<W> {
         kind: &'static MessageKind,
         offered: &[QosPolicies],
     ) -> anyhow::Result<()> {
-        let schema = match self.schemas.get(kind.name) {
+        self.add_channel_with_schema(topic, &kind.ros_type_name(), &schema_text(kind), offered)
+    }
+
+    /// Adds the channel of `topic` carrying `ros_type` (`pkg/msg/Type`) whose `ros2msg` schema
+    /// is `schema` (e.g. a standard visualization type, `gmah_nodes::ros_types::ros2msg_schema`).
+    pub fn add_channel_with_schema(
+        &mut self,
+        topic: &str,
+        ros_type: &str,
+        schema: &str,
+        offered: &[QosPolicies],
+    ) -> anyhow::Result<()> {
+        let schema = match self.schemas.get(ros_type) {
             Some(&id) => id,
             None => {
                 let id = self
                     .writer
-                    .add_schema(
-                        &kind.ros_type_name(),
-                        "ros2msg",
-                        schema_text(kind).as_bytes(),
-                    )
-                    .with_context(|| format!("adding the schema of {}", kind.ros_type_name()))?;
-                self.schemas.insert(kind.name, id);
+                    .add_schema(ros_type, "ros2msg", schema.as_bytes())
+                    .with_context(|| format!("adding the schema of {ros_type}"))?;
+                self.schemas.insert(ros_type.to_string(), id);
                 id
             }
         };

@@ -74,8 +74,19 @@ pub fn merge(dir: &Path, output: &Path) -> anyhow::Result<MergeSummary> {
         let Some(m) = pending[i].take() else { continue };
         let (topic, ty) = &parts[i].reader.channels[usize::from(m.channel)];
         if !bag.has_channel(topic) {
+            // Standard types (the visualization topics) are tapped under their full name.
+            let standard = ty
+                .contains('/')
+                .then(|| gmah_nodes::ros_types::ros2msg_schema(ty))
+                .flatten();
             match lookup(&format!("{}/msg/{ty}", gmah_msgs::PACKAGE)) {
                 Some(kind) => bag.add_channel(topic, kind, &[(&graph_profile(topic)).into()])?,
+                None if standard.is_some() => bag.add_channel_with_schema(
+                    topic,
+                    ty,
+                    standard.as_deref().unwrap_or_default(),
+                    &[(&graph_profile(topic)).into()],
+                )?,
                 None => {
                     *skipped.entry(topic.clone()).or_default() += 1;
                     refill(&mut parts, &mut pending, &mut heap, i)?;

@@ -92,6 +92,7 @@ pub fn graph_profile(topic: &str) -> ros2_client::QosProfile {
     match topic {
         topics::EPISODE_STATS => stats_qos(),
         topics::Q_TOT => tools_qos(),
+        topics::MAP | topics::MARKERS | topics::ROBOT_POSES => gmah_nodes::transport::viz_qos(),
         _ => lockstep_qos(),
     }
 }
