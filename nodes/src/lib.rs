@@ -10,6 +10,8 @@
 //! - [`launch`]: launch files and the process supervisor of `gmah-launch` (the binary only parses
 //!   its command line).
 //! - [`mcap_scan`]: a bounds-checked walk over an MCAP file before anything reads it.
+//! - [`ros_types`]: the standard ROS 2 types we use and every wire type's REP 2011 hash;
+//!   [`viz`]: the world as OccupancyGrid / MarkerArray / PoseArray for RViz2 and Foxglove.
 //! - [`tap`]: in-graph recording (each node writes what it publishes; `gmah-launch --record`).
 //!
 //! Binaries: `sim_node`, `robot_node`, `coordinator_node`, `gmah-launch`.
@@ -21,9 +23,12 @@ pub mod launch;
 pub mod lockstep;
 pub mod mcap_scan;
 pub mod node;
+pub mod param_server;
 pub mod params;
 pub mod policy;
 pub mod reference;
 pub mod ros_args;
+pub mod ros_types;
 pub mod tap;
 pub mod transport;
+pub mod viz;
