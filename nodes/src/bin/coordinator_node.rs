@@ -96,7 +96,7 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
         );
         p.declare(
             "subgoal_interval",
-            Value::Integer(i64::from(schedule.interval)),
+            Value::Integer(i64::from(schedule.max_interval)),
             "C: steps after which a subgoal is replaced (the checkpoint's when policy is gmah)",
             Some((1.0, f64::from(u32::MAX))),
             false,
