@@ -72,6 +72,25 @@ fn type_hashes_equal_rosidls() {
     }
     assert_eq!(ours.len(), 13);
     assert_eq!(*ours, rosidl);
+    // The parameter services' hashes (on their request and reply endpoints).
+    for (service, hash) in gmah_nodes::ros_types::service_hashes() {
+        let name = service.rsplit('/').next().expect("name");
+        let path = std::path::Path::new(&prefix)
+            .join("share/rcl_interfaces/srv")
+            .join(format!("{name}.json"));
+        let text =
+            std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let json: serde_json::Value = serde_json::from_str(&text).expect("rosidl's JSON");
+        let want = json["type_hashes"]
+            .as_array()
+            .expect("type_hashes")
+            .iter()
+            .find(|h| h["type_name"] == service.as_str())
+            .and_then(|h| h["hash_string"].as_str())
+            .expect("the service's own hash");
+        assert_eq!(hash, want, "{service}");
+    }
+    assert_eq!(gmah_nodes::ros_types::service_hashes().len(), 6);
     // And every gmah_msgs type through the msgs crate's own entry point.
     for (name, _) in gmah_msgs::DEFINITIONS {
         assert_eq!(

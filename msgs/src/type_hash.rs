@@ -23,7 +23,9 @@ pub enum TypeHashError {
     },
     #[error("{type_name} refers to {missing}, whose .msg definition was not given")]
     Missing { type_name: String, missing: String },
-    #[error("`{0}` is not a message type name (expected `pkg/msg/Type`)")]
+    #[error(
+        "`{0}` is not a message or service type name (expected `pkg/msg/Type` or `pkg/srv/Type`)"
+    )]
     BadName(String),
 }
 
@@ -73,8 +75,12 @@ struct Field {
     ty: FieldType,
 }
 
-/// `pkg/msg/Type` from `pkg/Type`, `Type` (same package) or `Header` (std_msgs' special case).
+/// `pkg/msg/Type` from `pkg/Type`, `Type` (same package) or `Header` (std_msgs' special case);
+/// a full `pkg/srv/Type_Request` (the parts of a service) stays as it is.
 fn qualify(reference: &str, package: &str) -> String {
+    if reference.matches('/').count() == 2 {
+        return reference.to_string();
+    }
     match reference.split_once('/') {
         Some((pkg, ty)) => format!("{pkg}/msg/{ty}"),
         None if reference == "Header" => "std_msgs/msg/Header".to_string(),
@@ -85,7 +91,9 @@ fn qualify(reference: &str, package: &str) -> String {
 fn package_of(type_name: &str) -> Result<&str, TypeHashError> {
     let mut parts = type_name.split('/');
     match (parts.next(), parts.next(), parts.next(), parts.next()) {
-        (Some(pkg), Some("msg"), Some(ty), None) if !pkg.is_empty() && !ty.is_empty() => Ok(pkg),
+        (Some(pkg), Some("msg" | "srv"), Some(ty), None) if !pkg.is_empty() && !ty.is_empty() => {
+            Ok(pkg)
+        }
         _ => Err(TypeHashError::BadName(type_name.to_string())),
     }
 }
@@ -259,6 +267,35 @@ pub fn gmah_type_hash(name: &str) -> Result<String, TypeHashError> {
             .find(|(n, _)| format!("{}/msg/{n}", crate::PACKAGE) == wanted)
             .map(|(_, text)| *text)
     })
+}
+
+/// The `.msg`-like definitions rosidl gives a service `pkg/srv/X` with text `srv` (request,
+/// `---`, response): `X` itself (request, response and event message), `X_Request`,
+/// `X_Response` and `X_Event` (REP 2011 hashes a service as this type).
+pub fn service_parts(service: &str, srv: &str) -> Vec<(String, String)> {
+    let (request, response) = match srv.lines().position(|l| l.trim() == "---") {
+        Some(i) => {
+            let lines: Vec<&str> = srv.lines().collect();
+            (lines[..i].join("\n"), lines[i + 1..].join("\n"))
+        }
+        None => (srv.to_string(), String::new()),
+    };
+    vec![
+        (
+            service.to_string(),
+            format!(
+                "{service}_Request request_message\n{service}_Response response_message\n{service}_Event event_message\n"
+            ),
+        ),
+        (format!("{service}_Request"), request),
+        (format!("{service}_Response"), response),
+        (
+            format!("{service}_Event"),
+            format!(
+                "service_msgs/ServiceEventInfo info\n{service}_Request[<=1] request\n{service}_Response[<=1] response\n"
+            ),
+        ),
+    ]
 }
 
 /// The USER_DATA value ROS 2 endpoints carry (rmw_dds_common's encoding).

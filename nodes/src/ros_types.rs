@@ -41,7 +41,52 @@ pub const STANDARD: &[(&str, &str)] = defs![
     "rmw_dds_common" / "Gid",
     "rmw_dds_common" / "NodeEntitiesInfo",
     "rmw_dds_common" / "ParticipantEntitiesInfo",
+    "rcl_interfaces" / "ParameterDescriptor",
+    "rcl_interfaces" / "FloatingPointRange",
+    "rcl_interfaces" / "IntegerRange",
+    "rcl_interfaces" / "ListParametersResult",
+    "rcl_interfaces" / "SetParametersResult",
+    "service_msgs" / "ServiceEventInfo",
 ];
+
+/// The parameter services every node offers (`crate::param_server`), as `.srv` text.
+pub const SERVICES: &[(&str, &str)] = &[
+    (
+        "rcl_interfaces/srv/ListParameters",
+        include_str!("../ros_msgs/rcl_interfaces/srv/ListParameters.srv"),
+    ),
+    (
+        "rcl_interfaces/srv/GetParameters",
+        include_str!("../ros_msgs/rcl_interfaces/srv/GetParameters.srv"),
+    ),
+    (
+        "rcl_interfaces/srv/GetParameterTypes",
+        include_str!("../ros_msgs/rcl_interfaces/srv/GetParameterTypes.srv"),
+    ),
+    (
+        "rcl_interfaces/srv/DescribeParameters",
+        include_str!("../ros_msgs/rcl_interfaces/srv/DescribeParameters.srv"),
+    ),
+    (
+        "rcl_interfaces/srv/SetParameters",
+        include_str!("../ros_msgs/rcl_interfaces/srv/SetParameters.srv"),
+    ),
+    (
+        "rcl_interfaces/srv/SetParametersAtomically",
+        include_str!("../ros_msgs/rcl_interfaces/srv/SetParametersAtomically.srv"),
+    ),
+];
+
+/// The definitions of the services' parts (`X`, `X_Request`, `X_Response`, `X_Event`).
+fn service_definitions() -> &'static BTreeMap<String, String> {
+    static PARTS: OnceLock<BTreeMap<String, String>> = OnceLock::new();
+    PARTS.get_or_init(|| {
+        SERVICES
+            .iter()
+            .flat_map(|(name, srv)| gmah_msgs::type_hash::service_parts(name, srv))
+            .collect()
+    })
+}
 
 /// The `.msg` text of `pkg/msg/Type`, from `gmah_msgs` or the standard types above.
 pub fn definition(ros_type: &str) -> Option<&'static str> {
@@ -50,6 +95,9 @@ pub fn definition(ros_type: &str) -> Option<&'static str> {
             .iter()
             .find(|(n, _)| *n == name)
             .map(|(_, text)| *text);
+    }
+    if let Some(text) = service_definitions().get(ros_type) {
+        return Some(text.as_str());
     }
     STANDARD
         .iter()
@@ -87,18 +135,38 @@ pub fn wire_types() -> Vec<String> {
     types
 }
 
+/// `pkg/srv/X` -> RIHS01 hash of the parameter services: ROS 2 puts the service's hash on its
+/// request and reply endpoints.
+pub fn service_hashes() -> &'static BTreeMap<String, String> {
+    static HASHES: OnceLock<BTreeMap<String, String>> = OnceLock::new();
+    HASHES.get_or_init(|| {
+        SERVICES
+            .iter()
+            .filter_map(|(name, _)| match rihs01(name, definition) {
+                Ok(hash) => Some((name.to_string(), hash)),
+                Err(e) => {
+                    log::error!("no type hash for {name}: {e}");
+                    None
+                }
+            })
+            .collect()
+    })
+}
+
 /// `pkg/msg/Type` -> RIHS01 hash, for [`wire_types`].
 pub fn type_hashes() -> &'static BTreeMap<String, String> {
     static HASHES: OnceLock<BTreeMap<String, String>> = OnceLock::new();
     HASHES.get_or_init(|| {
         wire_types()
             .into_iter()
-            .map(|t| {
-                // The definitions are compiled in and checked by the tests below, so a failure
-                // here is a bug in this file, not bad input.
-                let hash = rihs01(&t, definition)
-                    .unwrap_or_else(|e| panic!("type hash of the built-in type {t}: {e}"));
-                (t, hash)
+            .filter_map(|t| match rihs01(&t, definition) {
+                Ok(hash) => Some((t, hash)),
+                // The definitions are compiled in and the tests below hash every one, so this
+                // is a bug here; the endpoints of `t` then go without a hash (ROS 2: INVALID).
+                Err(e) => {
+                    log::error!("no type hash for {t}: {e}");
+                    None
+                }
             })
             .collect()
     })
@@ -114,6 +182,14 @@ pub fn register_type_hashes() {
                 &dds_type_name(ros_type),
                 user_data(hash).into_bytes(),
             );
+        }
+        for (service, hash) in service_hashes() {
+            for part in ["Request", "Response"] {
+                ros2_client::dds::rustdds::discovery::set_endpoint_user_data(
+                    &format!("{}_{part}_", dds_type_name(service).trim_end_matches('_')),
+                    user_data(hash).into_bytes(),
+                );
+            }
         }
     });
 }

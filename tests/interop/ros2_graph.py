@@ -41,10 +41,10 @@ LEASE_S = 50.0
 
 
 def rosidl_hash(ros_type):
-    """The RIHS01 hash rosidl wrote for `pkg/msg/Type` into share/pkg/msg/Type.json."""
-    pkg, _, name = ros_type.split("/")
+    """The RIHS01 hash rosidl wrote for `pkg/msg/Type` (or `pkg/srv/Type`) into its JSON."""
+    pkg, kind, name = ros_type.split("/")
     for prefix in os.environ["AMENT_PREFIX_PATH"].split(os.pathsep):
-        path = pathlib.Path(prefix, "share", pkg, "msg", f"{name}.json")
+        path = pathlib.Path(prefix, "share", pkg, kind, f"{name}.json")
         if path.exists():
             hashes = json.loads(path.read_text())["type_hashes"]
             return next(h["hash_string"] for h in hashes if h["type_name"] == ros_type)
@@ -169,6 +169,22 @@ def check_graph(peer, fails):
                 and q.durability == (DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE),
                 f"{topic} publisher QoS {q.reliability.name}/{q.durability.name}",
             )
+    # The parameter services' request readers and reply writers (hidden from `topic list`) carry
+    # the service's hash, as rclcpp's do.
+    services = ["list_parameters", "get_parameters", "get_parameter_types", "describe_parameters",
+                "set_parameters", "set_parameters_atomically"]
+    srv_bad, srv_n = [], 0
+    for ns, name in sorted(rc.NODES):
+        fqn = f"{ns.rstrip('/')}/{name}"
+        for svc in services:
+            ty = "rcl_interfaces/srv/" + "".join(w.capitalize() for w in svc.split("_"))
+            want = rosidl_hash(ty)
+            infos = (peer.node.get_subscriptions_info_by_topic(f"rq{fqn}/{svc}Request", no_mangle=True)
+                     + peer.node.get_publishers_info_by_topic(f"rr{fqn}/{svc}Reply", no_mangle=True))
+            srv_n += len(infos)
+            srv_bad += [f"{fqn}/{svc}: {rc.hash_text(i)}" for i in infos if rc.hash_text(i) != want]
+    fails.check(srv_n == 2 * len(services) * len(rc.NODES) and not srv_bad,
+                f"the {srv_n} parameter-service endpoints of ours carry their service's RIHS01 hash {srv_bad[:3]}")
     log(f"type hashes of {endpoints} endpoints of ours checked; example: /sim/state {rosidl_hash('gmah_msgs/msg/GridState')}")
     # 3 robots x 4 + coordinator 3 + 3 x 3 + sim 3 + 3 + 3 x 3 + each node's /rosout and
     # /parameter_events writers (5 x 2), at least.
