@@ -1,7 +1,8 @@
 //! What every GMAH-ROS node process shares: command line and parameters, the logger, the DDS
 //! context and ros2-client node with its spinner on tokio, subscriptions forwarded into one
-//! inbox channel, rosout logging, and clean shutdown on SIGINT/SIGTERM (readers, node and context
-//! dropped in order, so peers see the node leave instead of waiting out its lease).
+//! inbox channel, rosout logging, the parameter services (crate::param_server), and clean
+//! shutdown on SIGINT/SIGTERM (readers, node and context dropped in order, so peers see the node
+//! leave instead of waiting out its lease).
 
 use std::io::Write as _;
 
