@@ -1,8 +1,9 @@
 //! What every GMAH-ROS node process shares: command line and parameters, the logger, the DDS
 //! context and ros2-client node with its spinner on tokio, subscriptions forwarded into one
-//! inbox channel, rosout logging, and clean shutdown on SIGINT/SIGTERM (readers, node and context
-//! dropped in order, so peers see the node leave instead of waiting out its lease), and the
-//! liveness watchdog that ends a node whose DDS threads died (so the launcher respawns it).
+//! inbox channel, rosout logging, the parameter services (crate::param_server), clean
+//! shutdown on SIGINT/SIGTERM (readers, node and context dropped in order, so peers see the node
+//! leave instead of waiting out its lease), and the liveness watchdog that ends a node whose DDS
+//! threads died (so the launcher respawns it).
 
 use std::io::Write as _;
 use std::sync::atomic::{AtomicUsize, Ordering};
