@@ -148,9 +148,12 @@ fn opts(stop: Option<u64>) -> RunOpts {
 /// One trainer: how to train into a folder (optionally stopping after k updates), where it
 /// stops, when it is "uninterrupted" (`full`: `None`, or a stop for trainers whose budget is
 /// larger than a test can afford), and its format-0 fixture.
+/// Trains into a folder, stopping after the given number of updates if any.
+type TrainFn = Box<dyn Fn(&Path, Option<u64>)>;
+
 struct Case {
     name: &'static str,
-    train: Box<dyn Fn(&Path, Option<u64>)>,
+    train: TrainFn,
     stop: u64,
     full: Option<u64>,
     fixture: &'static str,

@@ -138,7 +138,7 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
         );
         p.declare(
             "subgoal_timeout_ms",
-            Value::Double(timeout_ms),
+            Value::Double(subgoal_timeout.as_secs_f64() * 1000.0),
             "how long the robot waits for the coordinator's command before keeping its subgoal",
             Some((0.0, 60_000.0)),
             false,

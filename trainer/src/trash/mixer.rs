@@ -658,7 +658,7 @@ pub fn train(
                 }
             }
             st.grad_steps += 1;
-            if st.grad_steps % cfg.target_interval.max(1) == 0 {
+            if st.grad_steps.is_multiple_of(cfg.target_interval.max(1)) {
                 hard_update(
                     &named_vars(&st.target_mixer.varmap),
                     &named_vars(&st.mixer.varmap),
