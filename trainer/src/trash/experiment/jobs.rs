@@ -1,0 +1,218 @@
+//! `gmah-train experiment trash`: the training runs, one child process per run, up to `--jobs` at
+//! a time, longest first; runs that finished their budget are skipped.
+
+#[allow(unused_imports)]
+use super::*;
+
+// ---------------------------------------------------------------------------------------------
+// Training: one child process per run, up to `jobs` at a time.
+
+/// One training run to do.
+#[derive(Debug, Clone)]
+pub(super) struct Job {
+    label: String,
+    dir: PathBuf,
+    args: Vec<OsString>,
+}
+
+/// Whether the run folder `dir` finished a budget of at least `budget` steps.
+pub fn finished_at(dir: &Path, budget: u64) -> bool {
+    RunDir::open(dir)
+        .and_then(|d| d.meta())
+        .is_ok_and(|m| m.finished && m.global_step >= budget)
+}
+
+pub(super) fn seed_dir(out: &Path, seed: u64) -> PathBuf {
+    out.join(format!("seed{seed}"))
+}
+
+/// Steps still to train in the run folder `dir` for a budget of `budget`.
+pub(super) fn remaining(dir: &Path, budget: u64) -> u64 {
+    let done = RunDir::open(dir)
+        .and_then(|d| d.meta())
+        .map_or(0, |m| m.global_step);
+    budget.saturating_sub(done)
+}
+
+/// Rough single-thread training speeds (joint env steps/s) from the smoke run in
+/// `trainer/RESULTS.md` (2 jobs on 2 shared cores), only to start the longest runs first.
+pub(super) const SPEED: [(&str, f64); 7] = [
+    ("low", 2300.0),
+    ("high", 15000.0),
+    ("mix", 1250.0),
+    ("qmix", 1670.0),
+    ("coma", 1670.0),
+    ("ippo", 3600.0),
+    ("mappo", 5000.0),
+];
+
+pub(super) fn seconds(what: &str, steps: u64) -> f64 {
+    let v = SPEED.iter().find(|s| s.0 == what).map_or(1000.0, |s| s.1);
+    steps as f64 / v
+}
+
+/// The runs the selected methods need, the longest (estimated) first so parallel jobs end
+/// together, and the labels of those already complete.
+pub(super) fn plan(cfg: &TrashExperimentConfig, out: &Path) -> (Vec<Job>, Vec<String>) {
+    let gmah_cfg = out.join("gmah_config.json");
+    let mut jobs: Vec<(f64, Job)> = Vec::new();
+    let mut done = Vec::new();
+    for seed in 1..=cfg.seeds {
+        let sd = seed_dir(out, seed);
+        let mut runs: Vec<(String, PathBuf, f64, Vec<OsString>)> = Vec::new();
+        if cfg.has_gmah() {
+            let dir = sd.join(GMAH_DIR);
+            let est = [
+                (LOW_DIR, "low", cfg.low_steps),
+                (HIGH_DIR, "high", cfg.high_steps),
+                (MIX_DIR, "mix", cfg.mix_steps),
+            ]
+            .iter()
+            .map(|&(sub, speed, budget)| seconds(speed, remaining(&dir.join(sub), budget)))
+            .sum::<f64>();
+            let args = ["trash", "all", "--config"]
+                .map(OsString::from)
+                .into_iter()
+                .chain([gmah_cfg.clone().into()])
+                .collect();
+            runs.push(("gmah".into(), dir, est, args));
+        }
+        for algo in BASELINES.into_iter().filter(|a| cfg.has(a)) {
+            let dir = sd.join(algo);
+            let est = seconds(algo, remaining(&dir, cfg.steps));
+            let args = ["trash", algo, "--steps", &cfg.steps.to_string()]
+                .map(OsString::from)
+                .into();
+            runs.push((algo.into(), dir, est, args));
+        }
+        for (name, dir, est, mut args) in runs {
+            let label = format!("seed {seed} {name}");
+            let complete = if name == "gmah" {
+                finished_at(&dir.join(LOW_DIR), cfg.low_steps)
+                    && finished_at(&dir.join(HIGH_DIR), cfg.high_steps)
+                    && finished_at(&dir.join(MIX_DIR), cfg.mix_steps)
+            } else {
+                finished_at(&dir, cfg.steps)
+            };
+            if complete {
+                done.push(label);
+                continue;
+            }
+            let seed_arg = seed.to_string();
+            args.extend(["--seed", &seed_arg, "--quiet", "--out"].map(OsString::from));
+            args.push(dir.clone().into());
+            jobs.push((est, Job { label, dir, args }));
+        }
+    }
+    // Stable: equal estimates keep seed order.
+    jobs.sort_by(|a, b| b.0.total_cmp(&a.0));
+    (jobs.into_iter().map(|j| j.1).collect(), done)
+}
+
+pub(super) fn spawn(exe: &Path, job: &Job) -> anyhow::Result<Child> {
+    std::fs::create_dir_all(&job.dir).with_context(|| format!("creating {}", job.dir.display()))?;
+    let log_path = job.dir.join(LOG_FILE);
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .with_context(|| format!("opening {}", log_path.display()))?;
+    let shown: Vec<String> = job
+        .args
+        .iter()
+        .map(|a| a.to_string_lossy().into_owned())
+        .collect();
+    use std::io::Write;
+    writeln!(log, "== {} {}", exe.display(), shown.join(" "))
+        .with_context(|| format!("writing {}", log_path.display()))?;
+    let err = log
+        .try_clone()
+        .with_context(|| format!("opening {}", log_path.display()))?;
+    Command::new(exe)
+        .args(&job.args)
+        .env("RAYON_NUM_THREADS", "1")
+        .env(
+            "RUST_LOG",
+            std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
+        )
+        .stdin(Stdio::null())
+        .stdout(log)
+        .stderr(err)
+        .spawn()
+        .with_context(|| format!("starting {} for {}", exe.display(), job.label))
+}
+
+/// Runs `jobs` with up to `parallel` children at a time; fails after all have ended if any
+/// failed, naming each failed run and its log.
+pub(super) fn run_jobs(
+    exe: &Path,
+    jobs: Vec<Job>,
+    parallel: usize,
+    quiet: bool,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let say = |msg: String| {
+        if !quiet {
+            eprintln!("[{:>8.1}s] {msg}", t0.elapsed().as_secs_f64());
+        }
+    };
+    let mut pending: VecDeque<Job> = jobs.into();
+    let mut running: Vec<(Job, Child, Instant)> = Vec::new();
+    let mut failed = Vec::new();
+    loop {
+        while running.len() < parallel.max(1) {
+            let Some(job) = pending.pop_front() else {
+                break;
+            };
+            match spawn(exe, &job) {
+                Ok(child) => {
+                    say(format!(
+                        "start {} ({} queued), log {}",
+                        job.label,
+                        pending.len(),
+                        job.dir.join(LOG_FILE).display()
+                    ));
+                    running.push((job, child, Instant::now()));
+                }
+                Err(e) => failed.push(format!("{}: {e:#}", job.label)),
+            }
+        }
+        if running.is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        let mut i = 0;
+        while i < running.len() {
+            match running[i].1.try_wait() {
+                Ok(None) => i += 1,
+                result => {
+                    let (job, _, started) = running.swap_remove(i);
+                    let took = started.elapsed().as_secs_f64();
+                    match result {
+                        Ok(Some(st)) if st.success() => {
+                            say(format!("done  {} in {took:.1}s", job.label))
+                        }
+                        Ok(Some(st)) => {
+                            say(format!("FAIL  {} after {took:.1}s ({st})", job.label));
+                            failed.push(format!(
+                                "{}: {st}, see {}",
+                                job.label,
+                                job.dir.join(LOG_FILE).display()
+                            ));
+                        }
+                        Ok(None) => unreachable!("matched above"),
+                        Err(e) => failed.push(format!("{}: waiting for it: {e}", job.label)),
+                    }
+                }
+            }
+        }
+    }
+    if !failed.is_empty() {
+        bail!(
+            "{} training run(s) failed:\n  {}",
+            failed.len(),
+            failed.join("\n  ")
+        );
+    }
+    Ok(())
+}
