@@ -16,10 +16,7 @@ fn fixture(name: &str) -> PathBuf {
 
 fn copy_of(name: &str) -> PathBuf {
     let d = common::tmp(&format!("bad-{name}"));
-    std::fs::create_dir_all(&d).unwrap();
-    for e in std::fs::read_dir(fixture(name)).unwrap().flatten() {
-        std::fs::copy(e.path(), d.join(e.file_name())).unwrap();
-    }
+    common::copy_dir(&fixture(name), &d);
     d
 }
 

@@ -5,6 +5,8 @@
 
 mod common;
 
+use common::copy_dir;
+
 use std::path::Path;
 
 use gmah_trainer::checkpoint::{load_tensors, RunDir, META_FILE, MODEL_FILE};
@@ -96,15 +98,6 @@ fn swap_leaf(v: &mut serde_json::Value, rng: &mut ChaCha8Rng) {
             swap_leaf(&mut a[i], rng);
         }
         other => *other = json_value(rng, 0),
-    }
-}
-
-fn copy_dir(src: &Path, dst: &Path) {
-    std::fs::create_dir_all(dst).unwrap();
-    for e in std::fs::read_dir(src).unwrap().flatten() {
-        if e.file_type().unwrap().is_file() {
-            std::fs::copy(e.path(), dst.join(e.file_name())).unwrap();
-        }
     }
 }
 

@@ -6,13 +6,13 @@
 
 mod common;
 
+use common::{small_mappo, small_qmix};
+
 use std::path::{Path, PathBuf};
 
-use gmah_env::trash_grid::TrashGridConfig;
 use gmah_trainer::checkpoint::{load_tensors, save_tensors, METRICS_FILE, MODEL_FILE, OPTIM_FILE};
 use gmah_trainer::harness::RunOpts;
 use gmah_trainer::marl::cli::eval_run;
-use gmah_trainer::marl::mappo::MappoConfig;
 use gmah_trainer::marl::qmix::QmixConfig;
 use gmah_trainer::marl::{mappo, qmix, REPLAY_FILE};
 
@@ -25,49 +25,6 @@ fn opts(stop: Option<u64>) -> RunOpts {
         quiet: true,
         stop_after_updates: stop,
         ..RunOpts::default()
-    }
-}
-
-/// Short episodes (T = 16), so episodes end, reset and fill the statistics window within a few
-/// updates.
-fn env() -> TrashGridConfig {
-    TrashGridConfig {
-        max_steps: 16,
-        ..TrashGridConfig::default()
-    }
-}
-
-fn small_mappo() -> MappoConfig {
-    MappoConfig {
-        env: env(),
-        // 6 updates of 2 envs x 12 steps: checkpoints fall mid-episode (T = 16).
-        total_steps: 6 * 2 * 12,
-        n_envs: 2,
-        n_steps: 12,
-        hidden: vec![16],
-        epochs: 2,
-        minibatches: 2,
-        anneal_lr: true,
-        save_every: 1000,
-        ..MappoConfig::default()
-    }
-}
-
-fn small_qmix() -> QmixConfig {
-    QmixConfig {
-        env: env(),
-        total_steps: 6 * 2 * 16,
-        n_envs: 2,
-        hidden: 16,
-        mixing_embed: 8,
-        hypernet_embed: 16,
-        batch_size: 3,
-        // The ring buffer wraps before the kill (4 episodes after 2 iterations, 6 at the kill).
-        buffer_episodes: 5,
-        epsilon_anneal_steps: 150,
-        target_update_episodes: 4,
-        save_every: 1000,
-        ..QmixConfig::default()
     }
 }
 

@@ -9,7 +9,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use gmah_env::trash_grid::TrashGridConfig;
+use common::{copy_dir, small_mappo, small_qmix, tenv};
 use gmah_trainer::algos::{a2c, ppo};
 use gmah_trainer::checkpoint::{load_tensors, save_tensors, RunDir, MODEL_FILE, OPTIM_FILE};
 use gmah_trainer::cli::doorkey_factory;
@@ -17,7 +17,6 @@ use gmah_trainer::gmah::{high, low};
 use gmah_trainer::harness::RunOpts;
 use gmah_trainer::marl::coma::ComaConfig;
 use gmah_trainer::marl::mappo::{CriticInput, MappoConfig, RewardMode};
-use gmah_trainer::marl::qmix::QmixConfig;
 use gmah_trainer::marl::{coma, ippo, mappo, qmix, REPLAY_FILE, TEAM_FILE};
 use gmah_trainer::trash::pipeline::TrashConfig;
 
@@ -28,20 +27,6 @@ fn fixture(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("tests/fixtures/v1")
         .join(name)
-}
-
-/// A copy of `src` in a fresh temp folder (tests must not write into the fixtures).
-fn copy_dir(src: &Path, dst: &Path) {
-    std::fs::create_dir_all(dst).unwrap();
-    for e in std::fs::read_dir(src).unwrap() {
-        let e = e.unwrap();
-        let to = dst.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &to);
-        } else {
-            std::fs::copy(e.path(), to).unwrap();
-        }
-    }
 }
 
 fn small_ppo() -> ppo::PpoConfig {
@@ -82,29 +67,6 @@ fn small_trash() -> TrashConfig {
     serde_json::from_str(&text).unwrap()
 }
 
-fn tenv() -> TrashGridConfig {
-    TrashGridConfig {
-        max_steps: 16,
-        ..TrashGridConfig::default()
-    }
-}
-
-fn small_mappo() -> MappoConfig {
-    MappoConfig {
-        env: tenv(),
-        // 6 updates of 2 envs x 12 steps: checkpoints fall mid-episode (T = 16).
-        total_steps: 6 * 2 * 12,
-        n_envs: 2,
-        n_steps: 12,
-        hidden: vec![16],
-        epochs: 2,
-        minibatches: 2,
-        anneal_lr: true,
-        save_every: 1000,
-        ..MappoConfig::default()
-    }
-}
-
 fn small_coma() -> ComaConfig {
     ComaConfig {
         env: tenv(),
@@ -117,24 +79,6 @@ fn small_coma() -> ComaConfig {
         target_update_episodes: 4,
         save_every: 1000,
         ..ComaConfig::default()
-    }
-}
-
-fn small_qmix() -> QmixConfig {
-    QmixConfig {
-        env: tenv(),
-        total_steps: 6 * 2 * 16,
-        n_envs: 2,
-        hidden: 16,
-        mixing_embed: 8,
-        hypernet_embed: 16,
-        batch_size: 3,
-        // The ring buffer wraps before the kill (4 episodes after 2 iterations, 6 at the kill).
-        buffer_episodes: 5,
-        epsilon_anneal_steps: 150,
-        target_update_episodes: 4,
-        save_every: 1000,
-        ..QmixConfig::default()
     }
 }
 
