@@ -67,7 +67,9 @@ fn sigkill_at_20_random_points_leaves_a_folder_that_evaluates_and_resumes() {
         std::thread::sleep(Duration::from_millis(rng.gen_range(30..1200)));
         let _ = child.kill(); // SIGKILL
         let _ = child.wait();
-        if out.join("meta.json").is_file() || out.join(".prev").is_dir() {
+        // A folder holds a checkpoint if one was complete (or kept in `.prev/` by a save that
+        // was cut short); one killed during its first save has none to evaluate.
+        if out.join("meta.json").is_file() || out.join(".prev/meta.json").is_file() {
             if let Err(e) = eval_ok(&out) {
                 panic!("run {i}: killed folder does not evaluate: {e}");
             }
