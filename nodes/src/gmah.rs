@@ -172,17 +172,9 @@ impl SubgoalPolicy for GmahSubgoals {
         }
     }
     fn choose(&mut self, agent: usize, obs: &[f32], values: &[f32]) -> u8 {
-        let chosen = if self.mode.high_sampled {
-            self.pipeline
-                .high
-                .sample(agent, obs, &self.kinds[agent], &mut self.rngs[agent])
-        } else {
-            Ok(gmah_trainer::core::dist::argmax_row(values))
-        };
-        chosen.map(|g| g as u8).unwrap_or_else(|e| {
-            report("subgoal choice", e);
-            0
-        })
+        let rng = self.mode.high_sampled.then_some(&mut self.rngs[agent]);
+        self.pipeline
+            .choose_subgoal(obs, &self.kinds[agent], values, rng) as u8
     }
     fn adaptive_trigger(&mut self, agent: usize, prev_obs: &[f32], obs: &[f32]) -> bool {
         let p = &self.pipeline;

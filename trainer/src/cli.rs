@@ -96,6 +96,14 @@ pub enum Command {
         /// Print the report as JSON (keys: see `gmah_trainer::eval`).
         #[arg(long)]
         json: bool,
+        /// Trash-Grid pipelines: change a deployment setting, KEY=VALUE (repeatable):
+        /// low_temperature, mask, adaptive, eps1, eps2, max_interval.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<String>,
+        /// Trash-Grid pipelines: write every step of every episode to this file as JSON lines
+        /// (`episode`, `t`, `goals`, `reasons`, `actions`, `rewards`, `q_tot`).
+        #[arg(long, value_name = "FILE")]
+        trace: Option<PathBuf>,
     },
 }
 
@@ -312,12 +320,17 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             greedy,
             seed,
             json,
+            set,
+            trace,
         } => {
+            let deploy = crate::trash::cli::DeployOpts { set, trace };
             if episodes == 0 {
                 bail!("--episodes must be at least 1");
             }
             match (run, policy) {
-                (Some(dir), None) => crate::registry::evaluate(&dir, episodes, greedy, seed, json),
+                (Some(dir), None) => {
+                    crate::registry::evaluate(&dir, episodes, greedy, seed, json, &deploy)
+                }
                 (run, Some(policy)) => crate::trash::cli::eval(
                     run.as_deref(),
                     Some(&policy),
@@ -326,6 +339,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     greedy,
                     seed,
                     json,
+                    &deploy,
                 ),
                 (None, None) => bail!("give --run DIR or --policy scripted|random --env trash"),
             }

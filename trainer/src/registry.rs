@@ -136,6 +136,7 @@ pub fn evaluate(
     greedy: bool,
     seed: u64,
     json: bool,
+    deploy: &crate::trash::cli::DeployOpts,
 ) -> anyhow::Result<()> {
     let recognised = recognise(path)?;
     if let Recognised::Run(_) = recognised {
@@ -152,9 +153,13 @@ pub fn evaluate(
         Recognised::Run(a) => a.family,
     };
     match family {
+        _ if !deploy.is_empty() && family != Family::TrashGmah => bail!(
+            "{}: --set and --trace apply to Trash-Grid GMAH pipelines only",
+            path.display()
+        ),
         Family::Marl => crate::marl::cli::eval(path, episodes, greedy, seed, json),
         Family::TrashGmah => {
-            crate::trash::cli::eval(Some(path), None, None, episodes, greedy, seed, json)
+            crate::trash::cli::eval(Some(path), None, None, episodes, greedy, seed, json, deploy)
         }
         Family::DoorKey => {
             let rep = crate::cli::eval_run(path, episodes, greedy, seed)

@@ -58,6 +58,9 @@ pub struct Rollout {
     pub rewards: Vec<f32>,
     pub advantages: Vec<f32>,
     pub returns: Vec<f32>,
+    /// `[rows, n_actions]` added to the policy's logits before the loss (an action mask:
+    /// 0 where allowed, a large negative number where not), or empty for no mask.
+    pub logit_bias: Vec<f32>,
 }
 
 impl Rollout {
@@ -130,6 +133,7 @@ pub fn collect<E: ParallelEnv>(
         rewards: vec![0.0; rows_total],
         advantages: vec![0.0; rows_total],
         returns: vec![0.0; rows_total],
+        logit_bias: Vec::new(),
     };
     let mut next_values = vec![0.0; rows_total];
     let mut terminal = vec![false; rows_total];

@@ -98,6 +98,7 @@ fn hand_high() -> AgentNets {
         n_agents: 2,
         hidden: vec![3],
         shared: true,
+        action_mask: false,
     };
     let h = AgentNets::new(&spec, 0).unwrap();
     zero_all(&h.varmaps[0]);
@@ -129,6 +130,7 @@ fn td_target_and_chosen_q_tot_match_hand_computation() {
         terminal: Tensor::from_slice(&[0.0f32, 1.0], 2, &dev).unwrap(),
         agents: vec![0, 1, 0, 1],
         continuing: None,
+        next_bias: None,
     };
     // max_g' log pi = ln 0.5 for both agents:
     // Q_tot(ln .5, ln .5) = -1.4719299043827634 (python: elu(-1.6328675) + 3 elu(-1.0664340) + 1.3),
@@ -151,6 +153,20 @@ fn td_target_and_chosen_q_tot_match_hand_computation() {
         .unwrap();
     assert!((yp[0] - (-1.261_803_2)).abs() < 1e-5, "{yp:?}");
     assert!((yp[1] - 0.5).abs() < 1e-6, "{yp:?}");
+    // A feasibility mask on o' that leaves agent 1 only goal 0 (ln 1/8): the max runs over the
+    // feasible goals, the same target as `persist` above.
+    let m = gmah_trainer::trash::MASKED_LOGIT;
+    let mut bias = vec![0.0f32; 16];
+    bias[5..8].fill(m);
+    let masked = TdBatch {
+        next_bias: Some(Tensor::from_slice(&bias, (4, 4), &dev).unwrap()),
+        ..batch_clone(&batch)
+    };
+    let ym = td_target(&high, &mixer, &masked, 0.9)
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    assert!((ym[0] - (-1.261_803_2)).abs() < 1e-5, "{ym:?}");
     // Chosen goals (3, 0): Q = (ln 0.5, ln 0.125) -> Q_tot = -1.9575591434613855.
     let q = q_tot_chosen(&high, &mixer, &batch)
         .unwrap()
@@ -170,5 +186,6 @@ fn batch_clone(b: &TdBatch) -> TdBatch {
         terminal: b.terminal.clone(),
         agents: b.agents.clone(),
         continuing: b.continuing.clone(),
+        next_bias: b.next_bias.clone(),
     }
 }

@@ -277,7 +277,17 @@ pub fn ppo_update(
                 old_values: Tensor::from_vec(pick(&ro.values), m, &dev)?,
             };
             let x = Tensor::from_slice(&rows, (m, w), &dev)?; // [mb, input_dim]
-            let (loss, stats) = ppo_loss(&net.logits(&x)?, &net.value(&x)?, &mb, cfg)?;
+            let mut logits = net.logits(&x)?;
+            if !ro.logit_bias.is_empty() {
+                // The action mask the rollout was sampled under, so ratios compare like with like.
+                let k = ro.logit_bias.len() / n;
+                let mut bias = Vec::with_capacity(m * k);
+                for &i in chunk {
+                    bias.extend_from_slice(&ro.logit_bias[i * k..(i + 1) * k]);
+                }
+                logits = (logits + Tensor::from_vec(bias, (m, k), &dev)?)?;
+            }
+            let (loss, stats) = ppo_loss(&logits, &net.value(&x)?, &mb, cfg)?;
             opt.step(&loss.backward()?, lr)?;
             sum.policy_loss += stats.policy_loss;
             sum.value_loss += stats.value_loss;

@@ -47,6 +47,26 @@ pub fn argmax_row(logits: &[f32]) -> usize {
     best
 }
 
+/// [`sample_row`] from `softmax(logits / temperature)`; a temperature of exactly 1 is
+/// [`sample_row`] itself (bit for bit), and one at or below 0 is rejected by the configs that
+/// set it, so it is treated as 1 here.
+pub fn sample_tempered(
+    logits: &[f32],
+    temperature: f32,
+    scratch: &mut [f32],
+    rng: &mut ChaCha8Rng,
+) -> (usize, f32) {
+    if temperature == 1.0 || temperature <= 0.0 || !temperature.is_finite() {
+        return sample_row(logits, scratch, rng);
+    }
+    let mut t = [0.0f32; 64];
+    let n = logits.len().min(t.len());
+    for (o, &l) in t[..n].iter_mut().zip(logits) {
+        *o = l / temperature;
+    }
+    sample_row(&t[..n], scratch, rng)
+}
+
 /// `KL(p || q)` for two rows of logits.
 pub fn kl_rows(p_logits: &[f32], q_logits: &[f32]) -> f32 {
     let n = p_logits.len();

@@ -243,6 +243,7 @@ fn collect_low<E: ParallelEnv>(
         rewards: vec![0.0; rows_total],
         advantages: vec![0.0; rows_total],
         returns: vec![0.0; rows_total],
+        logit_bias: Vec::new(),
     };
     let mut next_values = vec![0.0; rows_total];
     let mut terminal = vec![false; rows_total];

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use clap::{Args, ValueEnum};
+use gmah_env::ParallelEnv;
 
 use crate::trash::pipeline::{self, Stage, TrashConfig};
 
@@ -48,6 +49,51 @@ pub struct TrashArgs {
     /// Pipeline folder (stages go to `<out>/low`, `<out>/high`, `<out>/mix`).
     #[arg(long)]
     pub out: PathBuf,
+}
+
+/// Evaluation options that change how a pipeline is deployed (`gmah-train eval --set`,
+/// `--trace`).
+#[derive(Debug, Clone, Default)]
+pub struct DeployOpts {
+    /// `KEY=VALUE` settings, see [`crate::trash::deploy::Pipeline::set`].
+    pub set: Vec<String>,
+    /// JSON-lines file for every step of every episode.
+    pub trace: Option<PathBuf>,
+}
+
+impl DeployOpts {
+    pub fn is_empty(&self) -> bool {
+        self.set.is_empty() && self.trace.is_none()
+    }
+}
+
+/// [`crate::trash::deploy::TeamEvaluator::evaluate`], writing each step to `path` as a JSON
+/// line with its episode index (the same episodes and seeds).
+fn write_traces(
+    ev: &crate::trash::deploy::TeamEvaluator,
+    episodes: usize,
+    seed: u64,
+    path: &Path,
+) -> anyhow::Result<Vec<crate::trash::eval::TeamEpisode>> {
+    use std::io::Write;
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut out = std::io::BufWriter::new(file);
+    let mut env = crate::trash::make_env(&ev.pipeline.env)?;
+    let mut eps = Vec::with_capacity(episodes);
+    for k in 0..episodes {
+        env.reset_in_place(crate::core::rng::derive(seed, &[k as u64]));
+        let mut trace = Vec::new();
+        eps.push(ev.run_episode(&mut env, k as u64, Some(&mut trace))?);
+        for st in &trace {
+            let mut line = serde_json::to_value(st)?;
+            line["episode"] = serde_json::json!(k);
+            writeln!(out, "{line}").with_context(|| format!("writing {}", path.display()))?;
+        }
+    }
+    out.flush()
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(eps)
 }
 
 /// Reads a pipeline config file, deep-merged over the defaults (see
@@ -113,7 +159,11 @@ pub fn eval(
     greedy: bool,
     seed: u64,
     json: bool,
+    deploy: &DeployOpts,
 ) -> anyhow::Result<()> {
+    if run.is_none() && !deploy.is_empty() {
+        bail!("--set and --trace apply to a pipeline; they need --run DIR");
+    }
     let rep = match (run, policy) {
         (Some(_), Some(_)) => bail!("give either --run or --policy, not both"),
         (None, Some(p)) => {
@@ -130,15 +180,21 @@ pub fn eval(
             }
         }
         (Some(dir), None) => {
-            let pipe = crate::trash::deploy::Pipeline::load(dir)
+            let mut pipe = crate::trash::deploy::Pipeline::load(dir)
                 .with_context(|| format!("loading {}", dir.display()))?;
+            for kv in &deploy.set {
+                pipe.set(kv)?;
+            }
             let mode = if greedy {
                 crate::trash::deploy::ActMode::greedy()
             } else {
                 pipe.default_mode(seed)
             };
             let ev = crate::trash::deploy::TeamEvaluator::new(&pipe, mode);
-            let eps = ev.evaluate(episodes, seed)?;
+            let eps = match &deploy.trace {
+                None => ev.evaluate(episodes, seed)?,
+                Some(path) => write_traces(&ev, episodes, seed, path)?,
+            };
             let label = format!(
                 "gmah-{} ({})",
                 pipe.stage,

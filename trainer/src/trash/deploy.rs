@@ -41,7 +41,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::checkpoint::{RunDir, META_FILE};
-use crate::core::dist::{argmax_row, kl_rows, sample_row};
+use crate::core::dist::{argmax_row, kl_rows, sample_row, sample_tempered};
 use crate::core::rng::{derive, rng_for};
 use crate::error::{Result, TrainerError};
 use crate::gmah::scheduler::{
@@ -102,11 +102,18 @@ fn logits_of(
 /// The frozen low level `pi_l(a | o, g, agent)`.
 pub struct LowLevelPolicy {
     pub nets: AgentNets,
+    /// Temperature of [`LowLevelPolicy::sample`] (the high level's training config's
+    /// `low_temperature`; 1 = as trained).
+    pub temperature: f32,
+    /// Carrying capacity of the environment (for the action mask, when the low level was
+    /// trained with one: `nets.spec.action_mask`).
+    pub capacity: u8,
 }
 
 impl LowLevelPolicy {
     /// Action logits for agent `agent`'s raw observation (of an episode with slot kinds
-    /// `kinds`) and subgoal.
+    /// `kinds`) and subgoal, with the action mask applied when the low level was trained with
+    /// one (masked actions get [`crate::trash::MASKED_LOGIT`] added).
     pub fn logits(
         &self,
         agent: usize,
@@ -119,7 +126,18 @@ impl LowLevelPolicy {
                 "subgoal {subgoal} out of range 0..{N_SUBGOALS}"
             )));
         }
-        logits_of(&self.nets, agent, obs, kinds, Some(subgoal))
+        let mut l = logits_of(&self.nets, agent, obs, kinds, Some(subgoal))?;
+        if self.nets.spec.action_mask {
+            let s = &self.nets.spec;
+            let allowed = crate::trash::action_mask_from_observation(
+                obs,
+                s.env_agents,
+                s.env_trash,
+                self.capacity,
+            );
+            crate::trash::mask_in_place(&mut l, allowed);
+        }
+        Ok(l)
     }
 
     /// The greedy (deterministic) action.
@@ -144,7 +162,7 @@ impl LowLevelPolicy {
     ) -> Result<Action> {
         let l = self.logits(agent, obs, kinds, subgoal)?;
         let mut s = vec![0.0; l.len()];
-        Ok(sample_row(&l, &mut s, rng).0 as Action)
+        Ok(sample_tempered(&l, self.temperature, &mut s, rng).0 as Action)
     }
 }
 
@@ -166,24 +184,6 @@ impl HighLevelPolicy {
         let mut out = [0.0; N_SUBGOALS];
         crate::core::dist::log_softmax_row(&l[..N_SUBGOALS], &mut out);
         Ok(out)
-    }
-
-    /// The greedy subgoal.
-    pub fn choose(&self, agent: usize, obs: &[f32], kinds: &SlotKinds) -> Result<usize> {
-        Ok(argmax_row(&self.goal_values(agent, obs, kinds)?))
-    }
-
-    /// A subgoal sampled from `softmax(goal values)` with the agent's high stream.
-    pub fn sample(
-        &self,
-        agent: usize,
-        obs: &[f32],
-        kinds: &SlotKinds,
-        rng: &mut ChaCha8Rng,
-    ) -> Result<usize> {
-        let q = self.goal_values(agent, obs, kinds)?;
-        let mut s = [0.0; N_SUBGOALS];
-        Ok(sample_row(&q, &mut s, rng).0)
     }
 }
 
@@ -254,6 +254,9 @@ pub struct Pipeline {
     pub sched: SchedulerConfig,
     /// Whether the low level was trained to be run greedily by the high level.
     pub low_greedy: bool,
+    /// Whether the high level chooses among the feasible subgoals only (its training config's
+    /// `mask`; see [`Pipeline::feasible`]).
+    pub mask: bool,
     /// Which stage's high level is loaded: `high` or `mix`.
     pub stage: &'static str,
 }
@@ -272,6 +275,7 @@ impl Pipeline {
                 path: root.join(LOW_DIR).join(META_FILE),
                 msg: format!("extra.env_config: {e}"),
             })?;
+        let capacity = env.capacity;
         let hl = crate::trash::high::load(&RunDir::open(&root.join(HIGH_DIR))?)?;
         let want_high = path.file_name().is_some_and(|n| n == HIGH_DIR);
         let mix_dir = root.join(MIX_DIR);
@@ -300,12 +304,17 @@ impl Pipeline {
         Ok(Pipeline {
             path: root,
             env,
-            low: LowLevelPolicy { nets: low },
+            low: LowLevelPolicy {
+                nets: low,
+                temperature: hl.cfg.low_temperature,
+                capacity,
+            },
             high: HighLevelPolicy { nets: high },
             trigger,
             mixer,
             sched: hl.cfg.scheduler,
             low_greedy: hl.cfg.low_greedy,
+            mask: hl.cfg.mask,
             stage,
         })
     }
@@ -323,6 +332,107 @@ impl Pipeline {
     /// before small (see [`SlotKinds`]).
     pub fn seeded_kinds(&self) -> SlotKinds {
         self.low.nets.seeded_kinds()
+    }
+
+    /// The subgoals agent `agent` may be given on its raw observation `obs` (bit g: subgoal g):
+    /// all four when the pipeline does not mask, else [`crate::trash::feasible_from_observation`].
+    pub fn feasible(&self, obs: &[f32], kinds: &SlotKinds) -> u8 {
+        if !self.mask {
+            return 0b1111;
+        }
+        let s = &self.low.nets.spec;
+        crate::trash::feasible_from_observation(
+            obs,
+            s.env_agents,
+            s.env_trash,
+            kinds,
+            self.env.capacity,
+        )
+    }
+
+    /// The subgoal for agent `agent` from its goal values `q` on `obs`: the argmax, or a draw
+    /// from `softmax(q)` with `rng`, over the feasible subgoals ([`Pipeline::feasible`]). The
+    /// one rule the in-process team and the coordinator node both choose by.
+    pub fn choose_subgoal(
+        &self,
+        obs: &[f32],
+        kinds: &SlotKinds,
+        q: &[f32],
+        rng: Option<&mut ChaCha8Rng>,
+    ) -> usize {
+        let l = crate::trash::masked(q, self.feasible(obs, kinds));
+        match rng {
+            Some(rng) => {
+                let mut s = [0.0; N_SUBGOALS];
+                sample_row(&l, &mut s, rng).0
+            }
+            None => argmax_row(&l),
+        }
+    }
+
+    /// Changes one deployment setting, `key=value`, without retraining (`gmah-train eval
+    /// --set`, for the evaluation sweeps of RECIPE.md): `low_temperature=F` (> 0),
+    /// `mask=true|false`, `adaptive=true|false` (true needs a trained trigger), `eps1=F`,
+    /// `eps2=F`, `max_interval=N` (>= 1).
+    pub fn set(&mut self, key_value: &str) -> Result<()> {
+        let bad = |msg: String| TrainerError::Config(format!("--set {key_value}: {msg}"));
+        let (key, value) = key_value
+            .split_once('=')
+            .ok_or_else(|| bad("expected KEY=VALUE".into()))?;
+        let float = || -> Result<f32> {
+            value
+                .parse::<f32>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| bad(format!("`{value}` is not a number")))
+        };
+        let flag = || -> Result<bool> {
+            value
+                .parse::<bool>()
+                .map_err(|_| bad(format!("`{value}` is not true or false")))
+        };
+        match key {
+            "low_temperature" => {
+                let t = float()?;
+                if t <= 0.0 {
+                    return Err(bad("the temperature must be positive".into()));
+                }
+                self.low.temperature = t;
+            }
+            "mask" => self.mask = flag()?,
+            "adaptive" => {
+                let on = flag()?;
+                if on && self.trigger.is_none() {
+                    return Err(bad("this pipeline has no trained trigger".into()));
+                }
+                self.sched.adaptive = on;
+            }
+            "eps1" | "eps2" => {
+                let v = float()?;
+                let tr = self
+                    .trigger
+                    .as_mut()
+                    .ok_or_else(|| bad("this pipeline has no trained trigger".into()))?;
+                if key == "eps1" {
+                    tr.thresholds.eps1 = v;
+                } else {
+                    tr.thresholds.eps2 = v;
+                }
+            }
+            "max_interval" => {
+                self.sched.max_interval = value
+                    .parse::<u32>()
+                    .ok()
+                    .filter(|&c| c >= 1)
+                    .ok_or_else(|| bad(format!("`{value}` is not a whole number >= 1")))?;
+            }
+            other => {
+                return Err(bad(format!(
+                    "unknown setting `{other}` (low_temperature, mask, adaptive, eps1, eps2,                      max_interval)"
+                )))
+            }
+        }
+        Ok(())
     }
 
     /// The mode the pipeline's figures are measured with: greedy high level (it acts on its
@@ -402,12 +512,8 @@ impl<'a> TeamEvaluator<'a> {
             let mut reasons = vec![None; n];
             for i in 0..n {
                 if scheds[i].goal.is_none() {
-                    let g = if self.mode.high_sampled {
-                        let mut s = [0.0; N_SUBGOALS];
-                        sample_row(&q[i], &mut s, &mut rngs[i].0).0
-                    } else {
-                        argmax_row(&q[i])
-                    };
+                    let rng = self.mode.high_sampled.then_some(&mut rngs[i].0);
+                    let g = p.choose_subgoal(&obs[i], &kinds, &q[i], rng);
                     scheds[i].assign(g);
                     reasons[i] = pending[i].take().or(Some(SwitchReason::Initial));
                 }

@@ -74,6 +74,25 @@ pub struct HighConfig {
     pub reward: HighReward,
     /// The frozen low level acts greedily (argmax) instead of sampling.
     pub low_greedy: bool,
+    /// Feasibility masks on the subgoal choice, at training and at deployment (ours, issue 13):
+    /// no PutTrash with empty hands, no pickup when full or when no such trash is left
+    /// ([`crate::trash::feasible_goals`]). Run folders written before it existed read `false`.
+    #[serde(default = "legacy_false")]
+    pub mask: bool,
+    /// Temperature of the frozen low level's sampled actions, at training and at deployment
+    /// (ours, issue 13; 1 = the trained policy as is, smaller = closer to greedy, which
+    /// deadlocks robots that face each other). Old folders read 1.
+    #[serde(default = "legacy_one")]
+    pub low_temperature: f32,
+}
+
+fn legacy_one() -> f32 {
+    1.0
+}
+
+/// The value a key added after a run folder was written takes when that folder is read back.
+fn legacy_false() -> bool {
+    false
 }
 
 impl Default for HighConfig {
@@ -107,6 +126,8 @@ impl Default for HighConfig {
             shared: true,
             reward: HighReward::Individual,
             low_greedy: false,
+            mask: true,
+            low_temperature: 1.0,
         }
     }
 }
@@ -125,6 +146,9 @@ pub struct Smdp {
     pub terminal: Vec<bool>,
     /// Transition indices per stream, in time order.
     pub streams: Vec<Vec<usize>>,
+    /// `[transitions, 4]` feasibility-mask logit bias of each decision, or empty when the team
+    /// did not mask ([`crate::trash::mask_bias`]).
+    pub bias: Vec<f32>,
 }
 
 /// Builds the SMDP transitions of `records` (one batch of whole episodes of `n_envs` envs with
@@ -148,9 +172,13 @@ pub fn smdp_transitions(
         next_values: Vec::new(),
         terminal: Vec::new(),
         streams: vec![Vec::new(); n_envs * n_agents],
+        bias: Vec::new(),
     };
+    let masked = records
+        .iter()
+        .any(|r| r.feasible.iter().any(|&f| f != 0b1111));
     // Open segment per stream: (row, goal, log_prob, value, rewards so far).
-    type Open = (Vec<f32>, usize, f32, f32, Vec<f32>);
+    type Open = (Vec<f32>, usize, f32, f32, Vec<f32>, u8);
     let mut open: Vec<Option<Open>> = vec![None; n_envs * n_agents];
     for r in records {
         let team: f32 = r.rewards.iter().sum();
@@ -163,6 +191,7 @@ pub fn smdp_transitions(
                     lp,
                     v,
                     Vec::new(),
+                    r.feasible[ag],
                 ));
             }
             let Some(seg) = open[k].as_mut() else {
@@ -173,7 +202,10 @@ pub fn smdp_transitions(
                 HighReward::Team => team,
             });
             if r.closed[ag] {
-                let (row, g, lp, v, rs) = open[k].take().expect("checked above");
+                let (row, g, lp, v, rs, feasible) = open[k].take().expect("checked above");
+                if masked {
+                    out.bias.extend(crate::trash::mask_bias(feasible));
+                }
                 let (sum, disc) = smdp(&rs, gamma);
                 out.streams[k].push(out.goals.len());
                 out.rows.extend_from_slice(&row);
@@ -233,6 +265,7 @@ pub fn smdp_rollout(t: &Smdp, w: usize, lambda: f32) -> Rollout {
         rewards: t.rewards.clone(),
         advantages: adv,
         returns: ret,
+        logit_bias: t.bias.clone(),
     }
 }
 
@@ -244,6 +277,7 @@ pub fn high_nets(low: &AgentNets, hidden: &[usize], shared: bool, seed: u64) -> 
         n_agents: low.spec.n_agents,
         hidden: hidden.to_vec(),
         shared,
+        action_mask: false,
         ..low.spec.clone()
     };
     let mut n = AgentNets::new(&spec, seed)?;
@@ -268,6 +302,8 @@ pub fn pretrain_trigger(
     let team = Team {
         low,
         low_greedy: cfg.low_greedy,
+        mask: cfg.mask,
+        low_temperature: cfg.low_temperature,
         high,
         trigger: None,
         thresholds: cfg.trigger.thresholds,
@@ -410,6 +446,12 @@ pub fn train(
             "high: n_envs, epochs and minibatch_size must be at least 1".into(),
         ));
     }
+    if !(cfg.low_temperature > 0.0 && cfg.low_temperature.is_finite()) {
+        return Err(TrainerError::Config(format!(
+            "high: low_temperature must be a positive number, got {}",
+            cfg.low_temperature
+        )));
+    }
     let (low, low_meta) = crate::trash::low::load(&RunDir::open(low_dir)?)?;
     if !low_meta.finished {
         return Err(TrainerError::BadRun {
@@ -480,6 +522,8 @@ pub fn train(
         let team = Team {
             low: &low,
             low_greedy: cfg.low_greedy,
+            mask: cfg.mask,
+            low_temperature: cfg.low_temperature,
             high: &st.nets,
             trigger: st.trigger.as_ref(),
             thresholds: cfg.trigger.thresholds,

@@ -44,7 +44,9 @@ use crate::logger::EpisodeWindow;
 use crate::pool::Episode;
 use crate::rollout::{Rollout, Timing};
 use crate::trash::nets::{AgentNets, NetsSpec, SlotKinds};
-use crate::trash::{feasible_goals, make_env, ENV_NAME};
+use crate::trash::{
+    action_mask_from_observation, bias_of, feasible_goals, make_env, mask_in_place, ENV_NAME,
+};
 
 /// Algorithm name in `meta.json`.
 pub const ALGORITHM: &str = "gmah-trash-low";
@@ -86,6 +88,27 @@ pub struct LowConfig {
     /// Feed the networks the egocentric transform of the observation (ours; see
     /// [`crate::trash::nets::egocentric`]) instead of the raw one.
     pub egocentric: bool,
+    /// Cost subtracted from the low level's reward on every step the agent walks into another
+    /// agent or a trash (the env's own collision event; ours, issue 13: the paper's intrinsic
+    /// reward prices no collision, and the committed team collided ~16 times an episode).
+    /// Run folders written before it existed read 0 (what they were trained with).
+    #[serde(default = "legacy_zero")]
+    pub collision_cost: f32,
+    /// Cost subtracted on every step of a sub-episode (ours; 0 = the paper's reward, whose only
+    /// time pressure is the discount and the `beta * t / T_M` decay). Old folders read 0.
+    #[serde(default = "legacy_zero")]
+    pub step_cost: f32,
+    /// Mask the actions the env's own action mask rules out (a Pickup with no small trash
+    /// ahead, a Split with no big trash ahead, a Putdown outside the station: no-ops that only
+    /// cost a step), read from the observation ([`crate::trash::action_mask_from_observation`]),
+    /// at training and at deployment (ours, issue 13). Old folders read `false`.
+    #[serde(default)]
+    pub action_mask: bool,
+}
+
+/// The value a key added after a run folder was written takes when that folder is read back.
+fn legacy_zero() -> f32 {
+    0.0
 }
 
 impl Default for LowConfig {
@@ -115,6 +138,9 @@ impl Default for LowConfig {
             max_sub_steps: 48,
             subgoal_window: 200,
             egocentric: true,
+            collision_cost: 0.1,
+            step_cost: 0.0,
+            action_mask: true,
         }
     }
 }
@@ -187,6 +213,21 @@ pub fn draw_goal(
     }
 }
 
+/// The low level's reward for one step: the intrinsic reward when the subgoal is achieved,
+/// minus the collision and step costs (HER copies get the same costs: they are facts of the
+/// step, whatever goal it is relabelled with).
+fn low_reward(cfg: &LowConfig, hit: bool, collided: bool, t: u32, horizon: u32) -> f32 {
+    let mut r = if hit {
+        intrinsic_reward(cfg.beta, t, horizon)
+    } else {
+        0.0
+    };
+    if collided {
+        r -= cfg.collision_cost;
+    }
+    r - cfg.step_cost
+}
+
 /// Flat per-row buffers of one rollout (rows in the order they were produced).
 #[derive(Default)]
 struct Rows {
@@ -200,6 +241,10 @@ struct Rows {
     terminal: Vec<bool>,
     cut: Vec<bool>,
     env_t: Vec<u32>,
+    /// The agent walked into an agent or a trash on this row's step.
+    collided: Vec<bool>,
+    /// `[rows, n_actions]` action-mask bias, empty without `action_mask`.
+    bias: Vec<f32>,
 }
 
 /// GAE over `streams` (each a list of row indices in time order) of `rows`.
@@ -276,6 +321,7 @@ pub fn collect(
     let n_act = spec.n_actions;
     let w = nets.input_dim();
     let horizon = spec.max_steps;
+    let capacity = envs[0].config().capacity;
     for (e, env) in envs.iter_mut().enumerate() {
         env.reset_in_place(derive(cfg.ppo.seed, &[10, update, e as u64]));
     }
@@ -357,11 +403,15 @@ pub fn collect(
             }
             let base = j;
             for ag in 0..na_agents {
-                let (a, lp) = sample_row(
-                    &logits[(j + ag) * n_act..(j + ag + 1) * n_act],
-                    &mut scratch[..n_act],
-                    rng,
-                );
+                let mut lg = logits[(j + ag) * n_act..(j + ag + 1) * n_act].to_vec();
+                if cfg.action_mask {
+                    let raw = &batch_obs[(j + ag) * d..(j + ag + 1) * d];
+                    let allowed =
+                        action_mask_from_observation(raw, na_agents, nets.spec.env_trash, capacity);
+                    mask_in_place(&mut lg, allowed);
+                    rows.bias.extend(bias_of(allowed, n_act));
+                }
+                let (a, lp) = sample_row(&lg, &mut scratch[..n_act], rng);
                 actions[ag] = a as Action;
                 let s = step_index[j + ag];
                 let i = rows.actions.len();
@@ -376,6 +426,7 @@ pub fn collect(
                 rows.terminal.push(false);
                 rows.cut.push(false);
                 rows.env_t.push(envs[e].step_count() + 1);
+                rows.collided.push(false);
                 skip.push(idle[s]);
                 // The previous row of this stream bootstraps from this one (same sub-episode).
                 if let Some(&prev) = streams[s].last() {
@@ -400,11 +451,8 @@ pub fn collect(
                 let goal = goals[s];
                 let hit = bits & (1 << goal) != 0;
                 let feasible = feasible_goals(&envs[e], ag) & (1 << goal) != 0;
-                rows.rewards[i] = if hit {
-                    intrinsic_reward(cfg.beta, rows.env_t[i], horizon)
-                } else {
-                    0.0
-                };
+                rows.collided[i] = info.collided;
+                rows.rewards[i] = low_reward(cfg, hit, info.collided, rows.env_t[i], horizon);
                 let dead = !hit && !feasible && !st.done();
                 let timeout = seg[s].len() as u32 >= cfg.max_sub_steps;
                 rows.terminal[i] = hit || st.terminated || dead;
@@ -498,6 +546,13 @@ pub fn collect(
         rewards: pick(&rows.rewards),
         advantages: pick(&adv),
         returns: pick(&ret),
+        logit_bias: if cfg.action_mask {
+            keep.iter()
+                .flat_map(|&i| rows.bias[i * n_act..(i + 1) * n_act].iter().copied())
+                .collect()
+        } else {
+            Vec::new()
+        },
     };
     let mut row_agent: Vec<usize> = keep.iter().map(|&i| rows.agent[i]).collect();
 
@@ -516,14 +571,20 @@ pub fn collect(
                 h.inputs.extend_from_slice(&row);
                 h.agent.push(rows.agent[i]);
                 h.actions.push(rows.actions[i]);
-                h.rewards.push(if hit {
-                    intrinsic_reward(cfg.beta, rows.env_t[i], horizon)
-                } else {
-                    0.0
-                });
+                h.rewards.push(low_reward(
+                    cfg,
+                    hit,
+                    rows.collided[i],
+                    rows.env_t[i],
+                    horizon,
+                ));
                 h.terminal.push(hit);
                 h.cut.push(hit);
                 h.env_t.push(rows.env_t[i]);
+                if cfg.action_mask {
+                    h.bias
+                        .extend_from_slice(&rows.bias[i * n_act..(i + 1) * n_act]);
+                }
             }
             h_streams.push(s);
         }
@@ -532,9 +593,16 @@ pub fn collect(
     if m > 0 {
         let (logits, values) = nets.forward(&h.inputs, &h.agent)?;
         let mut lsm = vec![0.0; n_act];
+        let mut lg = vec![0.0; n_act];
         h.log_probs = (0..m)
             .map(|j| {
-                log_softmax_row(&logits[j * n_act..(j + 1) * n_act], &mut lsm);
+                lg.copy_from_slice(&logits[j * n_act..(j + 1) * n_act]);
+                if cfg.action_mask {
+                    for (l, b) in lg.iter_mut().zip(&h.bias[j * n_act..(j + 1) * n_act]) {
+                        *l += b;
+                    }
+                }
+                log_softmax_row(&lg, &mut lsm);
                 lsm[h.actions[j] as usize]
             })
             .collect();
@@ -562,6 +630,7 @@ pub fn collect(
         ro.rewards.extend_from_slice(&h.rewards);
         ro.advantages.extend_from_slice(&hadv);
         ro.returns.extend_from_slice(&hret);
+        ro.logit_bias.extend_from_slice(&h.bias);
         row_agent.extend_from_slice(&h.agent);
     }
     Ok(LowRollout {
@@ -591,6 +660,11 @@ pub fn split_rollout(ro: &Rollout, row_agent: &[usize], agent: usize) -> Rollout
         out.rewards.push(ro.rewards[i]);
         out.advantages.push(ro.advantages[i]);
         out.returns.push(ro.returns[i]);
+        if !ro.logit_bias.is_empty() {
+            let k = ro.logit_bias.len() / ro.len().max(1);
+            out.logit_bias
+                .extend_from_slice(&ro.logit_bias[i * k..(i + 1) * k]);
+        }
     }
     out
 }
@@ -746,6 +820,7 @@ pub fn train(
         env_trash: env_cfg.n_trash(),
         env_small: usize::from(env_cfg.n_small),
         egocentric: cfg.egocentric,
+        action_mask: cfg.action_mask,
         n_goals: N_SUBGOALS,
         n_actions: spec.n_actions,
         n_agents: spec.n_agents,

@@ -37,7 +37,7 @@ use std::time::Instant;
 
 use candle_core::{DType, Device, Module, Tensor, D};
 use candle_nn::{VarBuilder, VarMap};
-use gmah_env::trash_grid::TrashGridConfig;
+use gmah_env::trash_grid::{TrashGridConfig, N_SUBGOALS};
 use gmah_env::ParallelEnv;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -175,6 +175,9 @@ pub struct TdBatch {
     /// For [`MixTarget::Persist`]: `[B * N]`, 1 where the agent keeps its subgoal at the next
     /// step (its segment did not close), else 0. `None`: SPEC's target (max for every agent).
     pub continuing: Option<Tensor>,
+    /// `[B * N, 4]` feasibility-mask bias on `o'` ([`crate::trash::mask_bias`]), so the max
+    /// runs over the subgoals the agent could choose there. `None`: no mask.
+    pub next_bias: Option<Tensor>,
 }
 
 /// `Q_i(o_i, .) = log pi_h(. | o_i)` `[rows, 4]`: the log-softmax of the high level's actor
@@ -210,7 +213,10 @@ pub fn td_target(
 ) -> Result<Tensor> {
     let n_agents = target_mixer.spec.n_agents;
     let q_all = goal_values(target_high, &b.next_rows, &b.agents)?; // [B*N, 4]
-    let q_max = q_all.max(D::Minus1)?; // [B*N]
+    let q_max = match &b.next_bias {
+        Some(bias) => (&q_all + bias)?.max(D::Minus1)?,
+        None => q_all.max(D::Minus1)?,
+    }; // [B*N]
     let q_next = match &b.continuing {
         None => q_max,
         Some(c) => {
@@ -323,6 +329,8 @@ struct Transition {
     reward: f32,
     terminal: bool,
     continuing: Vec<f32>,
+    /// `[N * 4]` mask bias on `o'`, empty when the team does not mask.
+    next_bias: Vec<f32>,
 }
 
 /// A ring buffer of joint transitions.
@@ -388,6 +396,15 @@ impl Replay {
             } else {
                 None
             },
+            next_bias: if pick[0].next_bias.is_empty() {
+                None
+            } else {
+                Some(Tensor::from_vec(
+                    cat(&|t| &t.next_bias),
+                    (n * n_agents, N_SUBGOALS),
+                    &dev,
+                )?)
+            },
         })
     }
 }
@@ -405,6 +422,11 @@ fn transition(r: &StepRecord) -> Transition {
             .closed
             .iter()
             .map(|&c| if c { 0.0 } else { 1.0 })
+            .collect(),
+        next_bias: r
+            .next_feasible
+            .iter()
+            .flat_map(|&f| crate::trash::mask_bias(f))
             .collect(),
     }
 }
@@ -511,6 +533,8 @@ fn team_of<'a>(
     Team {
         low,
         low_greedy: hcfg.low_greedy,
+        mask: hcfg.mask,
+        low_temperature: hcfg.low_temperature,
         high,
         trigger,
         thresholds: hcfg.trigger.thresholds,

@@ -50,6 +50,10 @@ pub struct NetsSpec {
     pub hidden: Vec<usize>,
     /// One network for all agents (with agent id) or one per agent.
     pub shared: bool,
+    /// The low level's actions are masked by the env's action mask read from the observation
+    /// (`LowConfig::action_mask`); bundles written before it existed read `false`.
+    #[serde(default)]
+    pub action_mask: bool,
 }
 
 /// Largest feature width [`AgentNets`] handles.

@@ -18,7 +18,7 @@ use gmah_env::{Action, ParallelEnv, Status, StepInfo};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::core::dist::{argmax_row, kl_rows, sample_row};
+use crate::core::dist::{argmax_row, kl_rows, sample_row, sample_tempered};
 use crate::error::Result;
 use crate::gmah::scheduler::{
     adaptive_fires, AdaptiveThresholds, SchedulerConfig, SubgoalScheduler, SwitchReason,
@@ -56,6 +56,11 @@ pub struct StepRecord {
     pub goals: Vec<usize>,
     /// Per agent: a decision was made on `o_t`: (log-prob, value) under the high level.
     pub decided: Vec<Option<(f32, f32)>>,
+    /// Per agent: the feasibility mask the decision on `o_t` was taken under (`0b1111` when
+    /// the team does not mask).
+    pub feasible: Vec<u8>,
+    /// Per agent: the feasibility mask on `o_{t+1}` (empty when the team does not mask).
+    pub next_feasible: Vec<u8>,
     /// Value of `o_{t+1}` under the high level, per agent.
     pub next_values: Vec<f32>,
     pub rewards: Vec<f32>,
@@ -96,24 +101,47 @@ pub struct Team<'a> {
     pub trigger: Option<&'a Autoencoder>,
     pub thresholds: AdaptiveThresholds,
     pub sched: SchedulerConfig,
+    /// Temperature of the sampled low-level actions (1: as trained).
+    pub low_temperature: f32,
+    /// Choose only among the feasible subgoals ([`crate::trash::feasible_goals`]).
+    pub mask: bool,
     /// Record every step (training) or only count outcomes (evaluation).
     pub record: bool,
 }
 
-/// Chooses a subgoal from `logits` (length 4).
-pub fn choose(logits: &[f32], mode: DecisionMode, rng: &mut ChaCha8Rng) -> (usize, f32) {
+/// Chooses a subgoal from `logits` (length 4) among the `feasible` ones (bit g: subgoal g;
+/// `0b1111` or 0: all). Random choices are uniform over the feasible subgoals; the log-prob
+/// is that of the masked distribution.
+pub fn choose(
+    logits: &[f32],
+    feasible: u8,
+    mode: DecisionMode,
+    rng: &mut ChaCha8Rng,
+) -> (usize, f32) {
     let mut s = [0.0f32; N_SUBGOALS];
+    let l = crate::trash::masked(logits, feasible);
+    let uniform = |rng: &mut ChaCha8Rng| {
+        let all = feasible == 0 || feasible == 0b1111;
+        if all {
+            rng.gen_range(0..logits.len())
+        } else {
+            let opts: Vec<usize> = (0..N_SUBGOALS)
+                .filter(|g| feasible & (1 << g) != 0)
+                .collect();
+            opts[rng.gen_range(0..opts.len())]
+        }
+    };
     match mode {
-        DecisionMode::Sample => sample_row(logits, &mut s, rng),
-        DecisionMode::Greedy => (argmax_row(logits), 0.0),
+        DecisionMode::Sample => sample_row(&l, &mut s, rng),
+        DecisionMode::Greedy => (argmax_row(&l), 0.0),
         DecisionMode::EpsGreedy(eps) => {
             if rng.gen::<f32>() < eps {
-                (rng.gen_range(0..logits.len()), 0.0)
+                (uniform(rng), 0.0)
             } else {
-                (argmax_row(logits), 0.0)
+                (argmax_row(&l), 0.0)
             }
         }
-        DecisionMode::Uniform => (rng.gen_range(0..logits.len()), 0.0),
+        DecisionMode::Uniform => (uniform(rng), 0.0),
     }
 }
 
@@ -194,13 +222,17 @@ impl Team<'_> {
         while running.iter().any(|&r| r) {
             // (1) decisions.
             let mut decided: Vec<Option<(f32, f32)>> = vec![None; n_envs * na];
+            let mut feasible = vec![0b1111u8; n_envs * na];
             for e in (0..n_envs).filter(|&e| running[e]) {
                 for ag in 0..na {
                     let k = e * na + ag;
                     if scheds[k].pending().is_some() {
                         counts.initial += 1;
-                        let (g, lp) =
-                            choose(&cur_logits[k * N_SUBGOALS..(k + 1) * N_SUBGOALS], mode, rng);
+                        if self.mask {
+                            feasible[k] = crate::trash::feasible_goals(&envs[e], ag);
+                        }
+                        let logits = &cur_logits[k * N_SUBGOALS..(k + 1) * N_SUBGOALS];
+                        let (g, lp) = choose(logits, feasible[k], mode, rng);
                         scheds[k].assign(g);
                         decided[k] = Some((lp, cur_values[k]));
                     }
@@ -223,12 +255,26 @@ impl Team<'_> {
             let (ll, _) = self.low.forward(&lr, &la)?;
             timing.forward += t0.elapsed().as_secs_f64();
             let mut acts = vec![0 as Action; n_envs * na];
+            let mut lg = vec![0.0f32; n_act];
             for (j, &k) in live.iter().enumerate() {
-                let lg = &ll[j * n_act..(j + 1) * n_act];
+                lg.copy_from_slice(&ll[j * n_act..(j + 1) * n_act]);
+                if self.low.spec.action_mask {
+                    let (e, ag) = (k / na, k % na);
+                    envs[e].write_observation(ag, &mut obs);
+                    let allowed = crate::trash::action_mask_from_observation(
+                        &obs,
+                        na,
+                        self.low.spec.env_trash,
+                        envs[e].config().capacity,
+                    );
+                    crate::trash::mask_in_place(&mut lg, allowed);
+                }
+                let lg = &lg[..];
                 acts[k] = if self.low_greedy {
                     argmax_row(lg) as Action
                 } else {
-                    sample_row(lg, &mut scratch[..n_act], rng).0 as Action
+                    sample_tempered(lg, self.low_temperature, &mut scratch[..n_act], rng).0
+                        as Action
                 };
             }
             // (3) env steps.
@@ -337,6 +383,14 @@ impl Team<'_> {
                         next_state: ns,
                         goals,
                         decided: decided[e * na..(e + 1) * na].to_vec(),
+                        feasible: feasible[e * na..(e + 1) * na].to_vec(),
+                        next_feasible: if self.mask {
+                            (0..na)
+                                .map(|ag| crate::trash::feasible_goals(&envs[e], ag))
+                                .collect()
+                        } else {
+                            Vec::new()
+                        },
                         next_values: cur_values[e * na..(e + 1) * na].to_vec(),
                         rewards: rw,
                         achieved: bits,
