@@ -1,11 +1,12 @@
-//! `gmah-launch FILE [--episodes N] [--seed S] [--json] [--netns] [NAME:=VALUE...]`: starts
+//! `gmah-launch FILE [--episodes N] [--seed S] [--json] [--netns] [--hosts [--host GLOB=HOST]...
+//! [--link GLOB:SETTINGS]...] [NAME:=VALUE...]`: starts
 //! every node of a launch file (ROS 2 YAML or XML format, see `gmah_nodes::launch`) as its own
 //! process, prefixes their output like `ros2 launch` (`[robot_node-2] ...`), respawns nodes marked
 //! `respawn`, stops everything on Ctrl-C or when a required (`on_exit: shutdown`) node ends, and
 //! reports the episodes it hears on `/sim/episode_stats`.
 //!
 //! A thin binary: the supervisor is `gmah_nodes::launch::supervisor` (exit codes there), `--netns`
-//! is `gmah_nodes::launch::netns`.
+//! is `gmah_nodes::launch::netns`, `--hosts`/`--link` are `gmah_nodes::launch::hosts`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -34,6 +35,25 @@ struct Cli {
     /// under `unshare -n`).
     #[arg(long)]
     netns: bool,
+    /// A fleet on an emulated network (needs root): every node on a network namespace "host" of
+    /// its own (the launch file's `host` fields and `--host` group nodes onto one host), joined by
+    /// veth pairs to a bridge in the launcher's private namespace, one address per host
+    /// (10.77.0.N); DDS discovery is multicast over the bridge and each node's only interface is
+    /// its host's. Every namespace goes at the end, also on Ctrl-C, failure or SIGKILL.
+    #[arg(long)]
+    hosts: bool,
+    /// With --hosts: put the nodes matching GLOB (over node names: `sim`, `robot_0/robot`) on
+    /// host HOST. Repeatable; later wins over earlier and over the launch file.
+    #[arg(long = "host", value_name = "GLOB=HOST", requires = "hosts")]
+    host_groups: Vec<String>,
+    /// With --hosts: impair the links of the hosts whose name, or a node's name on them, matches
+    /// GLOB: `loss=P%` (random UDP drops by nftables, each way), `rate=N[k|m|g]bit` or
+    /// `unlimited` (tc tbf, each way), `delay=Nms`, `jitter=Nms` (tc netem: only where the
+    /// kernel has sch_netem; refused with a clear error elsewhere). E.g.
+    /// 'robot_*:loss=5%,rate=1mbit'. Repeatable; later settings win, after the launch file's
+    /// `link` entries.
+    #[arg(long = "link", value_name = "GLOB:SETTINGS", requires = "hosts")]
+    links: Vec<String>,
     /// Stop everything and fail after this many seconds.
     #[arg(long)]
     timeout: Option<f64>,
@@ -71,6 +91,9 @@ impl From<Cli> for LaunchOptions {
             record_wire: cli.record_wire,
             launch_args: cli.launch_args,
             respawn_limit: cli.respawn_limit,
+            hosts: cli.hosts,
+            host_groups: cli.host_groups,
+            links: cli.links,
         }
     }
 }
@@ -81,7 +104,11 @@ fn main() -> ExitCode {
         env_logger::Env::default().default_filter_or("warn,rustdds=off,ros2_client=error"),
     )
     .try_init();
-    if cli.netns && !netns::inside() {
+    if cli.hosts && !nix::unistd::geteuid().is_root() {
+        eprintln!("[ERROR] [launch]: --hosts needs root: it creates network namespaces, veth pairs and a bridge (and nftables/tc rules for --link); run gmah-launch as root (e.g. with sudo), or drop --hosts to run every node on this host's loopback");
+        return ExitCode::from(2);
+    }
+    if (cli.netns || cli.hosts) && !netns::inside() {
         let err = netns::reexec_in_netns();
         eprintln!("[ERROR] [launch]: {err:#}");
         return ExitCode::from(2);

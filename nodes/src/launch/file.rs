@@ -65,6 +65,18 @@ pub struct NodeSpec {
     pub output: Option<String>,
     pub params: Vec<ParamEntry>,
     pub env: Vec<(String, String)>,
+    /// `host`: the network host this node runs on with `gmah-launch --hosts` (our extension;
+    /// nodes without it get a host of their own).
+    pub host: Option<String>,
+}
+
+/// A `link` entry of a launch file (our extension): the impairment of the links of the hosts
+/// whose name, or a node's name on them, matches `pattern` (`gmah-launch --hosts` only).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkEntry {
+    pub pattern: String,
+    /// `loss=5%,rate=1mbit` as `--link` takes it after the `:`.
+    pub settings: String,
 }
 
 /// A parsed launch file.
@@ -73,6 +85,7 @@ pub struct LaunchFile {
     pub path: PathBuf,
     pub args: Vec<LaunchArg>,
     pub nodes: Vec<NodeSpec>,
+    pub links: Vec<LinkEntry>,
 }
 
 /// A node ready to start: the executable and its full command line.
@@ -84,6 +97,10 @@ pub struct ResolvedNode {
     pub respawn_delay: f64,
     pub required: bool,
     pub env: Vec<(String, String)>,
+    /// The node's name without the leading `/` (`sim`, `robot_0/robot`), for `--link` globs.
+    pub node_name: String,
+    /// Its `host` field, substituted.
+    pub host: Option<String>,
 }
 
 impl LaunchFile {
@@ -181,8 +198,27 @@ impl LaunchFile {
                     .iter()
                     .map(|(k, v)| Ok((k.clone(), sub(v)?)))
                     .collect::<Result<Vec<_>, LaunchError>>()?;
+                let exec = sub(&node.exec)?;
+                let name = match &node.name {
+                    Some(n) => sub(n)?,
+                    None => Path::new(&exec)
+                        .file_name()
+                        .map_or(exec.clone(), |f| f.to_string_lossy().into_owned()),
+                };
+                let namespace = match &node.namespace {
+                    Some(ns) => sub(ns)?,
+                    None => String::new(),
+                };
+                let namespace = namespace.trim_matches('/');
+                let node_name = if namespace.is_empty() {
+                    name
+                } else {
+                    format!("{namespace}/{name}")
+                };
                 Ok(ResolvedNode {
-                    exec: sub(&node.exec)?,
+                    exec,
+                    node_name,
+                    host: node.host.as_deref().map(sub).transpose()?,
                     argv,
                     respawn: node.respawn,
                     respawn_delay: node.respawn_delay,

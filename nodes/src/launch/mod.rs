@@ -8,8 +8,11 @@
 //! - [`report`]: the episode and summary lines (`--json` or text).
 //! - [`record`]: `--record` part folders and their merge.
 //! - [`netns`]: `--netns`, re-running the launcher in a private network namespace.
+//! - [`hosts`]: `--hosts` and `--link`, a fleet of network namespaces on a bridge with impaired
+//!   links.
 
 pub mod file;
+pub mod hosts;
 pub mod netns;
 pub mod parse;
 pub mod process;

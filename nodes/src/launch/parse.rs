@@ -7,7 +7,7 @@ use std::path::Path;
 
 use serde_yaml::Value;
 
-use super::file::{LaunchArg, LaunchError, LaunchFile, NodeSpec, ParamEntry};
+use super::file::{LaunchArg, LaunchError, LaunchFile, LinkEntry, NodeSpec, ParamEntry};
 
 fn invalid(path: &Path, reason: impl Into<String>) -> LaunchError {
     LaunchError::Invalid {
@@ -76,6 +76,30 @@ fn check_node(node: &NodeSpec, path: &Path) -> Result<(), LaunchError> {
     Ok(())
 }
 
+/// The keys of a `link` entry: `match` (a glob over host and node names) and the impairments of
+/// `gmah-launch --link` (see `super::hosts`).
+const LINK_KEYS: &[&str] = &["match", "loss", "rate", "delay", "jitter"];
+
+/// A `link` entry: `match` plus the impairments, kept as text (checked by `super::hosts`, which
+/// also reads `--link`, so both give the same errors).
+fn link_entry(items: Vec<(String, String)>, path: &Path) -> Result<LinkEntry, LaunchError> {
+    let mut pattern = None;
+    let mut settings = Vec::new();
+    for (key, value) in items {
+        if key == "match" {
+            pattern = Some(value);
+        } else {
+            settings.push(format!("{key}={value}"));
+        }
+    }
+    let pattern =
+        pattern.ok_or_else(|| invalid(path, "a link needs `match` (a glob over node names)"))?;
+    Ok(LinkEntry {
+        pattern,
+        settings: settings.join(","),
+    })
+}
+
 /// ROS 2's YAML launch format.
 pub fn parse_yaml(text: &str, path: &Path) -> Result<LaunchFile, LaunchError> {
     let doc: Value =
@@ -93,6 +117,7 @@ pub fn parse_yaml(text: &str, path: &Path) -> Result<LaunchFile, LaunchError> {
         path: path.to_path_buf(),
         args: Vec::new(),
         nodes: Vec::new(),
+        links: Vec::new(),
     };
     for item in items {
         let Some(map) = item.as_mapping().filter(|m| m.len() == 1) else {
@@ -137,6 +162,7 @@ pub fn parse_yaml(text: &str, path: &Path) -> Result<LaunchFile, LaunchError> {
                     "output",
                     "param",
                     "env",
+                    "host",
                 ];
                 for key in body.keys() {
                     let key = key.as_str().unwrap_or("?");
@@ -155,6 +181,7 @@ pub fn parse_yaml(text: &str, path: &Path) -> Result<LaunchFile, LaunchError> {
                     args: string("args")?,
                     ros_args: string("ros_args")?,
                     output: string("output")?,
+                    host: string("host")?,
                     ..Default::default()
                 };
                 if let Some(r) = string("respawn")? {
@@ -212,10 +239,27 @@ pub fn parse_yaml(text: &str, path: &Path) -> Result<LaunchFile, LaunchError> {
                 check_node(&node, path)?;
                 file.nodes.push(node);
             }
+            Some("link") => {
+                let mut items = Vec::new();
+                for (key, value) in body {
+                    let key = key.as_str().unwrap_or("?");
+                    if !LINK_KEYS.contains(&key) {
+                        return Err(invalid(
+                            path,
+                            format!(
+                                "link: unknown key `{key}` (known: {})",
+                                LINK_KEYS.join(", ")
+                            ),
+                        ));
+                    }
+                    items.push((key.to_string(), scalar_string(value, key, path)?));
+                }
+                file.links.push(link_entry(items, path)?);
+            }
             _ => {
                 return Err(invalid(
                     path,
-                    format!("unsupported launch entry {kind:?} (supported: arg, node)"),
+                    format!("unsupported launch entry {kind:?} (supported: arg, node, link)"),
                 ))
             }
         }
@@ -264,6 +308,7 @@ pub fn parse_xml(text: &str, path: &Path) -> Result<LaunchFile, LaunchError> {
         path: path.to_path_buf(),
         args: Vec::new(),
         nodes: Vec::new(),
+        links: Vec::new(),
     };
     let mut stack: Vec<String> = Vec::new();
     loop {
@@ -317,6 +362,7 @@ pub fn parse_xml(text: &str, path: &Path) -> Result<LaunchFile, LaunchError> {
                         "respawn_delay",
                         "on_exit",
                         "output",
+                        "host",
                     ],
                     path,
                 )?;
@@ -328,6 +374,7 @@ pub fn parse_xml(text: &str, path: &Path) -> Result<LaunchFile, LaunchError> {
                     args: a.get("args").cloned(),
                     ros_args: a.get("ros_args").cloned(),
                     output: a.get("output").cloned(),
+                    host: a.get("host").cloned(),
                     ..Default::default()
                 };
                 if let Some(r) = a.get("respawn") {
@@ -341,6 +388,10 @@ pub fn parse_xml(text: &str, path: &Path) -> Result<LaunchFile, LaunchError> {
                 }
                 check_node(&node, path)?;
                 file.nodes.push(node);
+            }
+            (Some("launch"), "link") => {
+                known("link", &a, LINK_KEYS, path)?;
+                file.links.push(link_entry(a.into_iter().collect(), path)?);
             }
             (Some("node"), "param") => {
                 known("param", &a, &["name", "value", "from"], path)?;

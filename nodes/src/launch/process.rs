@@ -83,6 +83,8 @@ pub(super) struct Proc {
     pub(super) quick_exits: u32,
     /// The last lines it printed.
     pub(super) tail: Arc<Mutex<VecDeque<String>>>,
+    /// `--hosts`: the network namespace of its host, entered before exec.
+    pub(super) netns: Option<Arc<std::os::fd::OwnedFd>>,
 }
 
 impl Proc {
@@ -169,7 +171,7 @@ fn forward<R: AsyncRead + Unpin + Send + 'static>(
 /// under pid 1 for good. The signal is tied to the forking *thread*; the launcher's runtime is
 /// single-threaded, so that thread is the launcher's main thread. If the launcher died between
 /// fork and `prctl`, the child's parent is already someone else: give up at once.
-fn die_with_parent(parent: i32) -> std::io::Result<()> {
+pub(super) fn die_with_parent(parent: i32) -> std::io::Result<()> {
     nix::sys::prctl::set_pdeathsig(Signal::SIGKILL).map_err(std::io::Error::from)?;
     if nix::unistd::getppid().as_raw() != parent {
         return Err(std::io::Error::from_raw_os_error(nix::libc::ESRCH));
@@ -188,6 +190,7 @@ pub(super) fn spawn(
     let spec = proc.spec.clone();
     let label = proc.label.clone();
     let tail = proc.tail.clone();
+    let netns = proc.netns.clone();
     tokio::spawn(async move {
         if !delay.is_zero() {
             tokio::time::sleep(delay).await;
@@ -200,10 +203,19 @@ pub(super) fn spawn(
             .stderr(Stdio::piped())
             .kill_on_drop(true);
         let parent = std::process::id() as i32;
-        // SAFETY: the closure runs between fork and exec and only makes two system calls
-        // (prctl, getppid), both async-signal-safe; it allocates nothing.
+        // Kept open (the Arc lives in this task) until the child has exec'd.
+        let ns_fd = netns
+            .as_ref()
+            .map(|fd| std::os::fd::AsRawFd::as_raw_fd(&**fd));
+        // SAFETY: the closure runs between fork and exec and only makes system calls (setns,
+        // prctl, getppid), all async-signal-safe; it allocates nothing.
         unsafe {
-            cmd.pre_exec(move || die_with_parent(parent));
+            cmd.pre_exec(move || {
+                if let Some(fd) = ns_fd {
+                    super::hosts::enter_netns(fd)?;
+                }
+                die_with_parent(parent)
+            });
         }
         let mut child = match cmd.spawn() {
             Ok(child) => child,

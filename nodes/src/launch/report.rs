@@ -41,7 +41,9 @@ pub fn episode_json(s: &EpisodeStats) -> serde_json::Value {
     })
 }
 
-pub fn summary_json(all: &BTreeMap<u32, EpisodeStats>) -> serde_json::Value {
+/// The summary of a run; `expected` (`--episodes`) counts the episodes that never finished as
+/// failed.
+pub fn summary_json(all: &BTreeMap<u32, EpisodeStats>, expected: Option<u32>) -> serde_json::Value {
     let n = all.len().max(1) as f64;
     let steps: u64 = all.values().map(|s| u64::from(s.steps)).sum();
     let wall: f64 = all.values().map(|s| s.wall_time_s).sum();
@@ -64,6 +66,12 @@ pub fn summary_json(all: &BTreeMap<u32, EpisodeStats>) -> serde_json::Value {
         "step_latency_p99_us": p99,
         "action_timeouts": all.values().map(|s| s.action_timeouts.iter().map(|&t| u64::from(t)).sum::<u64>()).sum::<u64>(),
         "rejected_messages": all.values().map(|s| u64::from(s.rejected_messages)).sum::<u64>(),
+        "failed_episodes": expected.filter(|&n| n > 0).map_or(0, |n| (n as usize).saturating_sub(all.len())),
+        "episode_failures": all.values().map(|s| serde_json::json!({
+            "episode": s.episode,
+            "action_timeouts": s.action_timeouts.iter().map(|&t| u64::from(t)).sum::<u64>(),
+            "rejected_messages": s.rejected_messages,
+        })).collect::<Vec<_>>(),
     })
 }
 
@@ -90,16 +98,28 @@ pub fn print_episode(json: bool, s: &EpisodeStats) {
     );
 }
 
-pub fn print_summary(json: bool, all: &BTreeMap<u32, EpisodeStats>) {
-    let v = summary_json(all);
+/// Prints the summary; `extra` (`hosts`, `links` with `--hosts`) is added to the JSON.
+pub fn print_summary(
+    json: bool,
+    all: &BTreeMap<u32, EpisodeStats>,
+    expected: Option<u32>,
+    extra: serde_json::Map<String, serde_json::Value>,
+) {
+    let mut v = summary_json(all, expected);
+    let hosts = extra.get("hosts").and_then(|h| h.as_array()).map(Vec::len);
+    if let Some(obj) = v.as_object_mut() {
+        obj.extend(extra);
+    }
     if json {
         println!("{v}");
         return;
     }
     let f = |k: &str| v[k].as_f64().unwrap_or(0.0);
     println!(
-        "[INFO] [launch]: summary: {} episodes, team return {:.3} (mean), trash delivered {:.2} (mean), full clears {} ({:.0}%), steps {}, {:.0} steps/s, step latency median {:.0} us p99 {:.0} us, action timeouts {}, rejected {}",
+        "[INFO] [launch]: summary: {} episodes ({} failed){}, team return {:.3} (mean), trash delivered {:.2} (mean), full clears {} ({:.0}%), steps {}, {:.0} steps/s, step latency median {:.0} us p99 {:.0} us, action timeouts {}, rejected {}",
         v["episodes"],
+        v["failed_episodes"],
+        hosts.map_or(String::new(), |n| format!(" on {n} hosts")),
         f("team_return"),
         f("trash_delivered"),
         v["full_clears"],

@@ -33,6 +33,9 @@ use nix::unistd::Pid;
 use tokio::sync::mpsc;
 
 use super::file::{LaunchFile, ResolvedNode};
+use super::hosts::{
+    link_from_file, links_json, parse_link, plan_hosts, Fleet, HostPlan, LinkSpec, LAUNCHER_ADDR,
+};
 use super::process::{find_executable, spawn, Event, Proc, Role};
 use super::record::{merge_recording, prepare_tap_dir};
 use super::report::{info, print_episode, print_summary};
@@ -66,6 +69,20 @@ pub struct LaunchOptions {
     /// A respawning node that exits this many times in a row within [`STARTUP_WINDOW`] of
     /// starting fails the launch (0 means the default, [`DEFAULT_RESPAWN_LIMIT`]).
     pub respawn_limit: u32,
+    /// `--hosts`: every node on a network namespace "host" of its own (or grouped by the launch
+    /// file's `host` fields and `host_groups`), joined by a bridge ([`super::hosts`]). The
+    /// launcher must already run in its own namespace (the binary re-executes itself there).
+    pub hosts: bool,
+    /// `--host GLOB=HOST`: put the nodes matching GLOB on HOST.
+    pub host_groups: Vec<String>,
+    /// `--link GLOB:SETTINGS`: link impairments, after the launch file's `link` entries.
+    pub links: Vec<String>,
+}
+
+/// The `--hosts` plan of a launch: its hosts and the links that apply.
+struct FleetPlan {
+    hosts: Vec<HostPlan>,
+    links: Vec<LinkSpec>,
 }
 
 /// A process that ends sooner than this after it started failed at start-up (bad parameters,
@@ -94,7 +111,7 @@ enum Stop {
 }
 
 /// The launch file resolved into processes, checked before anything starts.
-fn prepare(cli: &LaunchOptions) -> anyhow::Result<(Vec<Proc>, Option<PathBuf>)> {
+fn prepare(cli: &LaunchOptions) -> anyhow::Result<(Vec<Proc>, Option<PathBuf>, Option<FleetPlan>)> {
     let file = LaunchFile::load(&cli.file)?;
     let mut overrides = BTreeMap::new();
     for arg in &cli.launch_args {
@@ -123,6 +140,28 @@ fn prepare(cli: &LaunchOptions) -> anyhow::Result<(Vec<Proc>, Option<PathBuf>)> 
             nodes.iter().map(|n| n.exec.as_str()).collect::<Vec<_>>().join(", ")
         );
     }
+    let fleet_plan = if cli.hosts {
+        if cli.record_wire.is_some() {
+            bail!("--record-wire cannot be used with --hosts (the wire recorder would sit on no host); use --record");
+        }
+        let mut links = Vec::new();
+        for entry in &file.links {
+            links.push(
+                link_from_file(entry)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", cli.file.display()))?,
+            );
+        }
+        for text in &cli.links {
+            links.push(parse_link(text).map_err(anyhow::Error::msg)?);
+        }
+        let hosts = plan_hosts(&nodes, &cli.host_groups, &links).map_err(anyhow::Error::msg)?;
+        Some(FleetPlan { hosts, links })
+    } else {
+        if !cli.links.is_empty() || !cli.host_groups.is_empty() {
+            bail!("--link and --host need --hosts (links exist only between hosts)");
+        }
+        None
+    };
     let tap_dir = match &cli.record {
         Some(path) => {
             let dir = prepare_tap_dir(path)?;
@@ -145,6 +184,8 @@ fn prepare(cli: &LaunchOptions) -> anyhow::Result<(Vec<Proc>, Option<PathBuf>)> 
                 respawn_delay: 0.0,
                 required: false,
                 env: Vec::new(),
+                node_name: "gmah_record".into(),
+                host: None,
             },
         );
         roles.insert(0, Role::Recorder);
@@ -163,9 +204,10 @@ fn prepare(cli: &LaunchOptions) -> anyhow::Result<(Vec<Proc>, Option<PathBuf>)> 
             started_at: None,
             quick_exits: 0,
             tail: Arc::new(Mutex::new(VecDeque::new())),
+            netns: None,
         });
     }
-    Ok((procs, tap_dir))
+    Ok((procs, tap_dir, fleet_plan))
 }
 
 /// Runs a launch to its end and returns the exit code. `Err` is for everything found wrong
@@ -183,15 +225,49 @@ pub async fn run(cli: LaunchOptions) -> anyhow::Result<u8> {
     } else {
         cli.respawn_limit
     };
-    let (mut procs, tap_dir) = prepare(&cli)?;
+    let (mut procs, tap_dir, fleet_plan) = prepare(&cli)?;
     let json = cli.json;
+
+    // --hosts: the network first (it is removed when `fleet` is dropped, on every way out).
+    let mut params = Params::default();
+    let fleet = match &fleet_plan {
+        Some(plan) => {
+            if !super::netns::inside() {
+                bail!("--hosts must run in the launcher's own network namespace (gmah-launch re-executes itself there; do not call the supervisor directly)");
+            }
+            let fleet = Fleet::build(&plan.hosts).context("setting up --hosts")?;
+            for (hi, host) in plan.hosts.iter().enumerate() {
+                for &ni in &host.nodes {
+                    let p = &mut procs[ni];
+                    p.netns = Some(fleet.netns(hi));
+                    // Last, so it wins over the params files: the host's interface only.
+                    p.spec.argv.extend([
+                        "-p".to_string(),
+                        format!("network_interfaces:=[\"{}\"]", host.address),
+                    ]);
+                }
+            }
+            for line in fleet.describe() {
+                info(json, &line);
+            }
+            params.set(
+                "network_interfaces",
+                serde_yaml::Value::Sequence(vec![serde_yaml::Value::String(
+                    LAUNCHER_ADDR.to_string(),
+                )]),
+                "--hosts".into(),
+            );
+            Some(fleet)
+        }
+        None => None,
+    };
 
     // The launcher's own participant: it only listens to the episode stats.
     let setup = NodeSetup {
         args: RosArgs::default(),
         namespace: "/".into(),
         name: "gmah_launch".into(),
-        params: Params::default(),
+        params,
         domain: domain_id_from_env()?,
     };
     let mut node = RosNode::start(setup)?;
@@ -386,7 +462,14 @@ pub async fn run(cli: LaunchOptions) -> anyhow::Result<u8> {
         }
     }
     node.shutdown().await;
-    print_summary(json, &stats);
+    let mut extra = serde_json::Map::new();
+    if let (Some(fleet), Some(plan)) = (&fleet, &fleet_plan) {
+        extra.insert("hosts".into(), fleet.hosts_json());
+        extra.insert("links".into(), links_json(&plan.links, &plan.hosts));
+    }
+    print_summary(json, &stats, cli.episodes, extra);
+    // Every node has ended: the hosts' namespaces go with their holders.
+    drop(fleet);
     if let (Some(dir), Some(path)) = (&tap_dir, &cli.record) {
         match merge_recording(dir, path) {
             Ok(summary) => info(json, &summary),
