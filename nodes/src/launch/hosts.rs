@@ -222,6 +222,11 @@ fn default_host(node_name: &str) -> String {
     }
 }
 
+/// A glob over node names matches `robot_0/robot` as written and by its namespace `robot_0`.
+fn node_matches(glob: &str, node_name: &str) -> bool {
+    glob_match(glob, node_name) || glob_match(glob, &default_host(node_name))
+}
+
 /// Which node runs on which host, and each host's link: `groups` (`--host GLOB=HOST`, later
 /// wins) over the launch file's `host` fields over one host per node; `links` in order, later
 /// settings winning. A link or group matching nothing is an error (a typo would otherwise run an
@@ -247,7 +252,7 @@ pub fn plan_hosts(
                 "--host `{g}`: the host name must be letters, digits, `_`, `-` or `.`"
             ));
         }
-        if !nodes.iter().any(|n| glob_match(glob, &n.node_name)) {
+        if !nodes.iter().any(|n| node_matches(glob, &n.node_name)) {
             return Err(format!(
                 "--host `{g}` matches no node (nodes: {})",
                 nodes
@@ -265,7 +270,7 @@ pub fn plan_hosts(
         let grouped = parsed_groups
             .iter()
             .rev()
-            .find(|(glob, _)| glob_match(glob, &node.node_name))
+            .find(|(glob, _)| node_matches(glob, &node.node_name))
             .map(|(_, h)| h.to_string());
         let name = match grouped.or_else(|| node.host.clone()) {
             Some(h) => h,
@@ -306,7 +311,7 @@ pub fn plan_hosts(
         let mut any = false;
         for h in hosts.iter_mut() {
             let hit = glob_match(&link.pattern, &h.name)
-                || h.node_names.iter().any(|n| glob_match(&link.pattern, n));
+                || h.node_names.iter().any(|n| node_matches(&link.pattern, n));
             if hit {
                 any = true;
                 h.impairment.merge(&link.impairment);
