@@ -1,0 +1,196 @@
+#!/usr/bin/env python3
+"""The fleet tables of issue 16, measured with `gmah-launch --hosts` (needs root).
+
+- `links`: the default graph (sim, coordinator, 3 robots, each its own host) with the committed
+  GMAH team (checkpoints/gmah_trash), for every loss in --loss and rate in --rate on the robot
+  links (`--link 'robot_*:loss=L%,rate=R'`); per cell: steps/s, team return, delivered, full
+  clears, action timeouts, failed episodes.
+- `scale`: N robots (--robots, default 3 5 8) with the random policy, all nodes on one host
+  (`--netns`, loopback) against every node its own host (`--hosts`): steps/s and discovery time
+  (the sim's "all peers discovered after X ms", from its first start to every peer matched).
+
+    nice -n 10 python3 scripts/fleet_table.py links [--episodes 50] [--out nodes/results/fleet_links.json]
+    nice -n 10 python3 scripts/fleet_table.py scale [--episodes 20] [--out nodes/results/fleet_scale.json]
+
+Writes the JSON after every cell (a run that is stopped keeps what it measured) and prints a
+Markdown table. Needs target/release/{gmah-launch,sim_node,robot_node,coordinator_node}. Uses only
+the standard library.
+"""
+
+import argparse
+import json
+import os
+import pathlib
+import re
+import subprocess
+import sys
+import tempfile
+import time
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+LAUNCH = REPO / "target" / "release" / "gmah-launch"
+
+
+def run_launch(args, domain, timeout_s):
+    """Runs gmah-launch --json ARGS; returns (exit code, episodes, summary, stderr lines)."""
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), RUST_LOG="warn,rustdds=off,ros2_client=error,gmah_nodes=info")
+    start = time.time()
+    proc = subprocess.run(
+        [str(LAUNCH), *args, "--json", "--timeout", str(timeout_s)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        timeout=timeout_s + 60,
+    )
+    episodes, summary = [], None
+    for line in proc.stdout.splitlines():
+        v = json.loads(line)
+        if v.get("summary"):
+            summary = v
+        else:
+            episodes.append(v)
+    return proc.returncode, episodes, summary, proc.stderr.splitlines(), time.time() - start
+
+
+def links_table(a):
+    cells = []
+    base = {"meta": {
+        "what": "issue 16: robot-link loss x rate, committed GMAH team (checkpoints/gmah_trash), default graph, every node its own --hosts host",
+        "episodes_per_cell": a.episodes,
+        "seed": a.seed,
+        "command": f"nice -n 10 python3 scripts/fleet_table.py links --episodes {a.episodes} --seed {a.seed}",
+        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+        "machine": f"{os.cpu_count()} cores, shared with other work (steps/s are indicative)",
+        "kernel": os.uname().release,
+    }, "cells": cells}
+    for rate in a.rate:
+        for loss in a.loss:
+            link = f"robot_*:loss={loss:g}%,rate={rate}"
+            code, eps, summ, err, wall = run_launch(
+                [str(REPO / "launch_configs/default.yaml"), "--hosts", "--link", link,
+                 "--episodes", str(a.episodes), "--seed", str(a.seed)],
+                a.domain, a.timeout)
+            if summ is None:
+                summ = {}
+            cell = {
+                "loss_pct": loss,
+                "rate": rate,
+                "exit_code": code,
+                "episodes": len(eps),
+                "failed_episodes": a.episodes - len(eps),
+                "steps_per_s": summ.get("steps_per_s"),
+                "team_return": summ.get("team_return"),
+                "trash_delivered": summ.get("trash_delivered"),
+                "full_clears": summ.get("full_clears"),
+                "action_timeouts": summ.get("action_timeouts"),
+                "rejected_messages": summ.get("rejected_messages"),
+                "step_latency_median_us": summ.get("step_latency_median_us"),
+                "wall_s": round(wall, 1),
+            }
+            cells.append(cell)
+            print(json.dumps(cell), file=sys.stderr, flush=True)
+            pathlib.Path(a.out).write_text(json.dumps(base, indent=1) + "\n")
+    # The issue's target: team return within 10% of the unimpaired run at <= 5% loss.
+    ref = {c["rate"]: c["team_return"] for c in cells if c["loss_pct"] == 0}
+    for c in cells:
+        r = ref.get(c["rate"])
+        c["team_return_vs_loss0"] = (c["team_return"] / r) if (r and c["team_return"] is not None) else None
+    pathlib.Path(a.out).write_text(json.dumps(base, indent=1) + "\n")
+    print("| rate | loss | steps/s | team return | delivered | full clears | action timeouts | failed episodes |")
+    print("|---|---|---|---|---|---|---|---|")
+    f = lambda x, d=2: "-" if x is None else f"{x:.{d}f}"
+    for c in cells:
+        print(f"| {c['rate']} | {c['loss_pct']}% | {f(c['steps_per_s'], 0)} | {f(c['team_return'])} | "
+              f"{f(c['trash_delivered'])} | {c['full_clears']}/{c['episodes']} | {c['action_timeouts']} | {c['failed_episodes']} |")
+
+
+def n_robot_launch(n, tmp):
+    """A launch file and env config for N robots (the default graph's nodes, random policy)."""
+    env_cfg = tmp / f"env_{n}.yaml"
+    env_cfg.write_text(f"n_agents: {n}\n")
+    text = open(REPO / "launch_configs/default.yaml").read()
+    head, _, _ = text.partition("- node:\n    pkg: gmah_nodes\n    exec: robot_node")
+    robot = text[text.index("- node:\n    pkg: gmah_nodes\n    exec: robot_node"):]
+    robot = robot[: robot.index("- node:", 1)] if "- node:" in robot[1:] else robot
+    out = head.replace("$(dirname)", str(REPO / "launch_configs"))
+    robot = robot.replace("$(dirname)", str(REPO / "launch_configs"))
+    for i in range(n):
+        out += robot.replace("/robot_0", f"/robot_{i}").replace("{name: agent_id, value: 0}", f"{{name: agent_id, value: {i}}}")
+    # Every node reads the N-robot env config.
+    out = out.replace("    - from: " + str(REPO / "launch_configs") + "/params/default.yaml\n",
+                      "    - from: " + str(REPO / "launch_configs") + "/params/default.yaml\n"
+                      f"    - {{name: env_config, value: {env_cfg}}}\n")
+    path = tmp / f"fleet_{n}.yaml"
+    path.write_text(out)
+    return path
+
+
+def scale_table(a):
+    rows = []
+    base = {"meta": {
+        "what": "issue 16: N robots, random policy, one host (--netns, loopback) vs every node its own host (--hosts)",
+        "episodes_per_run": a.episodes,
+        "seed": a.seed,
+        "command": f"nice -n 10 python3 scripts/fleet_table.py scale --episodes {a.episodes} --seed {a.seed}",
+        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+        "machine": f"{os.cpu_count()} cores, shared with other work (steps/s are indicative)",
+        "discovery": "the sim's 'all peers discovered after X ms': from the sim's endpoints being created to every robot and the coordinator matched",
+    }, "rows": rows}
+    tmp = pathlib.Path(tempfile.mkdtemp(prefix="fleet_scale_"))
+    for n in a.robots:
+        path = n_robot_launch(n, tmp)
+        for mode in ["one_host", "hosts"]:
+            flag = "--netns" if mode == "one_host" else "--hosts"
+            code, eps, summ, err, wall = run_launch(
+                [str(path), flag, "--episodes", str(a.episodes), "--seed", str(a.seed), "policy:=random"],
+                a.domain, a.timeout)
+            disc = [float(m.group(1)) for l in err for m in [re.search(r"all peers discovered after (\d+) ms", l)] if m]
+            start_fail = [l for l in err if "ERROR" in l][:3]
+            row = {
+                "robots": n,
+                "mode": mode,
+                "exit_code": code,
+                "episodes": len(eps),
+                "steps_per_s": (summ or {}).get("steps_per_s"),
+                "action_timeouts": (summ or {}).get("action_timeouts"),
+                "discovery_ms": disc[0] if disc else None,
+                "errors": start_fail,
+            }
+            rows.append(row)
+            print(json.dumps(row), file=sys.stderr, flush=True)
+            pathlib.Path(a.out).write_text(json.dumps(base, indent=1) + "\n")
+    print("| robots | one host: steps/s | one host: discovery ms | N hosts: steps/s | N hosts: discovery ms |")
+    print("|---|---|---|---|---|")
+    for n in a.robots:
+        r = {x["mode"]: x for x in rows if x["robots"] == n}
+        g = lambda m, k: "-" if r.get(m, {}).get(k) is None else f"{r[m][k]:.0f}"
+        print(f"| {n} | {g('one_host', 'steps_per_s')} | {g('one_host', 'discovery_ms')} | {g('hosts', 'steps_per_s')} | {g('hosts', 'discovery_ms')} |")
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="table", required=True)
+    l = sub.add_parser("links")
+    l.add_argument("--episodes", type=int, default=50)
+    l.add_argument("--loss", type=float, nargs="+", default=[0, 1, 5, 10])
+    l.add_argument("--rate", nargs="+", default=["unlimited", "1mbit"])
+    l.add_argument("--out", default=str(REPO / "nodes/results/fleet_links.json"))
+    s = sub.add_parser("scale")
+    s.add_argument("--episodes", type=int, default=20)
+    s.add_argument("--robots", type=int, nargs="+", default=[3, 5, 8])
+    s.add_argument("--out", default=str(REPO / "nodes/results/fleet_scale.json"))
+    for x in (l, s):
+        x.add_argument("--seed", type=int, default=0)
+        x.add_argument("--domain", type=int, default=170)
+        x.add_argument("--timeout", type=float, default=3600)
+    a = p.parse_args()
+    if not LAUNCH.is_file():
+        sys.exit(f"{LAUNCH} is missing: cargo build --release --workspace --bins")
+    if os.geteuid() != 0:
+        sys.exit("gmah-launch --hosts needs root")
+    links_table(a) if a.table == "links" else scale_table(a)
+
+
+if __name__ == "__main__":
+    main()
