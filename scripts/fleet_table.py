@@ -108,7 +108,11 @@ def links_table(a):
 def n_robot_launch(n, tmp):
     """A launch file and env config for N robots (the default graph's nodes, random policy)."""
     env_cfg = tmp / f"env_{n}.yaml"
-    env_cfg.write_text(f"n_agents: {n}\n")
+    # N robots on row 0 of the default 10x10 grid, facing south (the default starts are columns 0,
+    # 2, 4); every other field stays SPEC 2.1's.
+    step = 2 if n <= 5 else 1
+    starts = ", ".join(f"[0, {step * i}, 1]" for i in range(n))
+    env_cfg.write_text(f"agent_starts: [{starts}]\n")
     text = open(REPO / "launch_configs/default.yaml").read()
     head, _, _ = text.partition("- node:\n    pkg: gmah_nodes\n    exec: robot_node")
     robot = text[text.index("- node:\n    pkg: gmah_nodes\n    exec: robot_node"):]
@@ -152,6 +156,8 @@ def scale_table(a):
                 "mode": mode,
                 "exit_code": code,
                 "episodes": len(eps),
+                # Checks the generated launch really ran N robots.
+                "agents_seen": len(eps[0]["agent_returns"]) if eps else None,
                 "steps_per_s": (summ or {}).get("steps_per_s"),
                 "action_timeouts": (summ or {}).get("action_timeouts"),
                 "discovery_ms": disc[0] if disc else None,
