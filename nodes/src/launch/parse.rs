@@ -556,3 +556,44 @@ launch:
         }
     }
 }
+
+#[cfg(test)]
+mod fleet_tests {
+    use super::*;
+
+    /// The `--hosts` extensions: a node's `host` and top-level `link` entries, in both formats.
+    #[test]
+    fn host_fields_and_links_read_the_same_in_yaml_and_xml() {
+        let yaml = r#"
+launch:
+- link: {match: "robot_*", loss: 5%, rate: 1mbit}
+- node: {pkg: gmah_nodes, exec: sim_node, name: sim, host: base}
+- node: {pkg: gmah_nodes, exec: robot_node, name: robot, namespace: /robot_0}
+"#;
+        let xml = r#"<launch>
+  <link match="robot_*" loss="5%" rate="1mbit"/>
+  <node pkg="gmah_nodes" exec="sim_node" name="sim" host="base"/>
+  <node pkg="gmah_nodes" exec="robot_node" name="robot" namespace="/robot_0"/>
+</launch>"#;
+        let p = Path::new("f.yaml");
+        let a = parse_yaml(yaml, p).expect("yaml");
+        let b = parse_xml(xml, p).expect("xml");
+        assert_eq!(a.nodes, b.nodes);
+        assert_eq!(a.links, b.links);
+        assert_eq!(a.nodes[0].host.as_deref(), Some("base"));
+        assert_eq!(a.links.len(), 1);
+        assert_eq!(a.links[0].pattern, "robot_*");
+        let spec = super::super::hosts::link_from_file(&a.links[0]).expect("valid link");
+        assert_eq!(spec.impairment.loss_pct, Some(5.0));
+        let nodes = a.resolve(&BTreeMap::new()).expect("resolve");
+        assert_eq!(nodes[0].host.as_deref(), Some("base"));
+        assert_eq!(nodes[1].node_name, "robot_0/robot");
+
+        let bad = "launch:\n- link: {loss: 5%}\n";
+        let e = parse_yaml(bad, p).expect_err("no match");
+        assert!(e.to_string().contains("needs `match`"), "{e}");
+        let bad = "launch:\n- link: {match: x, los: 5%}\n";
+        let e = parse_yaml(bad, p).expect_err("typo");
+        assert!(e.to_string().contains("unknown key `los`"), "{e}");
+    }
+}
