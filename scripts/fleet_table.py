@@ -10,7 +10,7 @@
   (the sim's "all peers discovered after X ms", from its first start to every peer matched).
 
     nice -n 10 python3 scripts/fleet_table.py links [--episodes 50] [--out nodes/results/fleet_links.json]
-    nice -n 10 python3 scripts/fleet_table.py scale [--episodes 20] [--out nodes/results/fleet_scale.json]
+    nice -n 10 python3 scripts/fleet_table.py scale [--episodes 10] [--trials 3] [--out nodes/results/fleet_scale.json]
 
 Writes the JSON after every cell (a run that is stopped keeps what it measured) and prints a
 Markdown table. Needs target/release/{gmah-launch,sim_node,robot_node,coordinator_node}. Uses only
@@ -22,6 +22,7 @@ import json
 import os
 import pathlib
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -53,55 +54,69 @@ def run_launch(args, domain, timeout_s):
     return proc.returncode, episodes, summary, proc.stderr.splitlines(), time.time() - start
 
 
+def links_cell(a, flag_args, **key):
+    """One cell of the links table: a launch of the committed GMAH team."""
+    code, eps, summ, err, wall = run_launch(
+        [str(REPO / "launch_configs/default.yaml"), *flag_args,
+         "--episodes", str(a.episodes), "--seed", str(a.seed)],
+        a.domain, a.timeout)
+    summ = summ or {}
+    return dict(key, **{
+        "exit_code": code,
+        "episodes": len(eps),
+        "failed_episodes": a.episodes - len(eps),
+        "steps_per_s": summ.get("steps_per_s"),
+        "team_return": summ.get("team_return"),
+        "trash_delivered": summ.get("trash_delivered"),
+        "full_clears": summ.get("full_clears"),
+        "action_timeouts": summ.get("action_timeouts"),
+        "rejected_messages": summ.get("rejected_messages"),
+        "step_latency_median_us": summ.get("step_latency_median_us"),
+        "wall_s": round(wall, 1),
+    })
+
+
 def links_table(a):
-    cells = []
+    out = pathlib.Path(a.out)
+    # Resumes: cells already in --out (same episodes and seed) are kept, not measured again.
+    old = json.loads(out.read_text()) if out.is_file() else {}
+    same = old.get("meta", {}).get("episodes_per_cell") == a.episodes and old.get("meta", {}).get("seed") == a.seed
+    cells = [c for c in old.get("cells", [])] if same else []
     base = {"meta": {
-        "what": "issue 16: robot-link loss x rate, committed GMAH team (checkpoints/gmah_trash), default graph, every node its own --hosts host",
+        "what": "issue 16: robot-link loss x rate, committed GMAH team (checkpoints/gmah_trash), default graph, every node its own --hosts host; `reference` is the same run on one host (--netns, loopback)",
         "episodes_per_cell": a.episodes,
         "seed": a.seed,
         "command": f"nice -n 10 python3 scripts/fleet_table.py links --episodes {a.episodes} --seed {a.seed}",
-        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+        "date": old.get("meta", {}).get("date") if same else time.strftime("%Y-%m-%d", time.gmtime()),
         "machine": f"{os.cpu_count()} cores, shared with other work (steps/s are indicative)",
         "kernel": os.uname().release,
-    }, "cells": cells}
+    }, "reference": old.get("reference") if same else None, "cells": cells}
     for rate in a.rate:
         for loss in a.loss:
+            if any(c["rate"] == rate and c["loss_pct"] == loss for c in cells):
+                continue
             link = f"robot_*:loss={loss:g}%,rate={rate}"
-            code, eps, summ, err, wall = run_launch(
-                [str(REPO / "launch_configs/default.yaml"), "--hosts", "--link", link,
-                 "--episodes", str(a.episodes), "--seed", str(a.seed)],
-                a.domain, a.timeout)
-            if summ is None:
-                summ = {}
-            cell = {
-                "loss_pct": loss,
-                "rate": rate,
-                "exit_code": code,
-                "episodes": len(eps),
-                "failed_episodes": a.episodes - len(eps),
-                "steps_per_s": summ.get("steps_per_s"),
-                "team_return": summ.get("team_return"),
-                "trash_delivered": summ.get("trash_delivered"),
-                "full_clears": summ.get("full_clears"),
-                "action_timeouts": summ.get("action_timeouts"),
-                "rejected_messages": summ.get("rejected_messages"),
-                "step_latency_median_us": summ.get("step_latency_median_us"),
-                "wall_s": round(wall, 1),
-            }
+            cell = links_cell(a, ["--hosts", "--link", link], loss_pct=loss, rate=rate)
             cells.append(cell)
             print(json.dumps(cell), file=sys.stderr, flush=True)
-            pathlib.Path(a.out).write_text(json.dumps(base, indent=1) + "\n")
+            out.write_text(json.dumps(base, indent=1) + "\n")
+    if base["reference"] is None:
+        base["reference"] = links_cell(a, ["--netns"], mode="one_host")
+        print(json.dumps(base["reference"]), file=sys.stderr, flush=True)
     # The issue's target: team return within 10% of the unimpaired run at <= 5% loss.
     ref = {c["rate"]: c["team_return"] for c in cells if c["loss_pct"] == 0}
     for c in cells:
         r = ref.get(c["rate"])
         c["team_return_vs_loss0"] = (c["team_return"] / r) if (r and c["team_return"] is not None) else None
-    pathlib.Path(a.out).write_text(json.dumps(base, indent=1) + "\n")
+    out.write_text(json.dumps(base, indent=1) + "\n")
     print("| rate | loss | steps/s | team return | delivered | full clears | action timeouts | failed episodes |")
     print("|---|---|---|---|---|---|---|---|")
     f = lambda x, d=2: "-" if x is None else f"{x:.{d}f}"
+    ref = base["reference"]
+    print(f"| one host (loopback) | - | {f(ref['steps_per_s'], 0)} | {f(ref['team_return'])} | "
+          f"{f(ref['trash_delivered'])} | {ref['full_clears']}/{ref['episodes']} | {ref['action_timeouts']} | {ref['failed_episodes']} |")
     for c in cells:
-        print(f"| {c['rate']} | {c['loss_pct']}% | {f(c['steps_per_s'], 0)} | {f(c['team_return'])} | "
+        print(f"| {c['rate']} | {c['loss_pct']:g}% | {f(c['steps_per_s'], 0)} | {f(c['team_return'])} | "
               f"{f(c['trash_delivered'])} | {c['full_clears']}/{c['episodes']} | {c['action_timeouts']} | {c['failed_episodes']} |")
 
 
@@ -135,8 +150,10 @@ def scale_table(a):
     base = {"meta": {
         "what": "issue 16: N robots, random policy, one host (--netns, loopback) vs every node its own host (--hosts)",
         "episodes_per_run": a.episodes,
+        "trials": a.trials,
+        "policy": "random (the committed GMAH team is trained for N=3 only: its networks take 3 agents' inputs)",
         "seed": a.seed,
-        "command": f"nice -n 10 python3 scripts/fleet_table.py scale --episodes {a.episodes} --seed {a.seed}",
+        "command": f"nice -n 10 python3 scripts/fleet_table.py scale --episodes {a.episodes} --trials {a.trials} --seed {a.seed}",
         "date": time.strftime("%Y-%m-%d", time.gmtime()),
         "machine": f"{os.cpu_count()} cores, shared with other work (steps/s are indicative)",
         "discovery": "the sim's 'all peers discovered after X ms': from the sim's endpoints being created to every robot and the coordinator matched",
@@ -146,22 +163,31 @@ def scale_table(a):
         path = n_robot_launch(n, tmp)
         for mode in ["one_host", "hosts"]:
             flag = "--netns" if mode == "one_host" else "--hosts"
-            code, eps, summ, err, wall = run_launch(
-                [str(path), flag, "--episodes", str(a.episodes), "--seed", str(a.seed), "policy:=random"],
-                a.domain, a.timeout)
-            disc = [float(m.group(1)) for l in err for m in [re.search(r"all peers discovered after (\d+) ms", l)] if m]
-            start_fail = [l for l in err if "ERROR" in l][:3]
+            trials = []
+            for t in range(a.trials):
+                code, eps, summ, err, wall = run_launch(
+                    [str(path), flag, "--episodes", str(a.episodes), "--seed", str(a.seed + 1000 * t), "policy:=random"],
+                    a.domain, a.timeout)
+                disc = [float(m.group(1)) for l in err for m in [re.search(r"all peers discovered after (\d+) ms", l)] if m]
+                trials.append({
+                    "exit_code": code,
+                    "episodes": len(eps),
+                    # Checks the generated launch really ran N robots.
+                    "agents_seen": len(eps[0]["agent_returns"]) if eps else None,
+                    "steps_per_s": (summ or {}).get("steps_per_s"),
+                    "action_timeouts": (summ or {}).get("action_timeouts"),
+                    "discovery_ms": disc[0] if disc else None,
+                    "errors": [l for l in err if "ERROR" in l][:3],
+                })
+            med = lambda k: statistics.median([x[k] for x in trials if x[k] is not None] or [float("nan")])
             row = {
                 "robots": n,
                 "mode": mode,
-                "exit_code": code,
-                "episodes": len(eps),
-                # Checks the generated launch really ran N robots.
-                "agents_seen": len(eps[0]["agent_returns"]) if eps else None,
-                "steps_per_s": (summ or {}).get("steps_per_s"),
-                "action_timeouts": (summ or {}).get("action_timeouts"),
-                "discovery_ms": disc[0] if disc else None,
-                "errors": start_fail,
+                "steps_per_s_median": med("steps_per_s"),
+                "discovery_ms_median": med("discovery_ms"),
+                "discovery_ms": [x["discovery_ms"] for x in trials],
+                "failed_runs": sum(1 for x in trials if x["exit_code"] != 0 or x["agents_seen"] != n),
+                "trials": trials,
             }
             rows.append(row)
             print(json.dumps(row), file=sys.stderr, flush=True)
@@ -171,7 +197,7 @@ def scale_table(a):
     for n in a.robots:
         r = {x["mode"]: x for x in rows if x["robots"] == n}
         g = lambda m, k: "-" if r.get(m, {}).get(k) is None else f"{r[m][k]:.0f}"
-        print(f"| {n} | {g('one_host', 'steps_per_s')} | {g('one_host', 'discovery_ms')} | {g('hosts', 'steps_per_s')} | {g('hosts', 'discovery_ms')} |")
+        print(f"| {n} | {g('one_host', 'steps_per_s_median')} | {g('one_host', 'discovery_ms_median')} | {g('hosts', 'steps_per_s_median')} | {g('hosts', 'discovery_ms_median')} |")
 
 
 def main():
@@ -183,7 +209,8 @@ def main():
     l.add_argument("--rate", nargs="+", default=["unlimited", "1mbit"])
     l.add_argument("--out", default=str(REPO / "nodes/results/fleet_links.json"))
     s = sub.add_parser("scale")
-    s.add_argument("--episodes", type=int, default=20)
+    s.add_argument("--episodes", type=int, default=10)
+    s.add_argument("--trials", type=int, default=3)
     s.add_argument("--robots", type=int, nargs="+", default=[3, 5, 8])
     s.add_argument("--out", default=str(REPO / "nodes/results/fleet_scale.json"))
     for x in (l, s):
