@@ -7,7 +7,7 @@
   clears, action timeouts, failed episodes.
 - `scale`: N robots (--robots, default 3 5 8) with the random policy, all nodes on one host
   (`--netns`, loopback) against every node its own host (`--hosts`): steps/s and discovery time
-  (the sim's "all peers discovered after X ms", from its first start to every peer matched).
+  (from the nodes being started to the sim having matched every robot and the coordinator).
 
     nice -n 10 python3 scripts/fleet_table.py links [--episodes 50] [--out nodes/results/fleet_links.json]
     nice -n 10 python3 scripts/fleet_table.py scale [--episodes 10] [--trials 3] [--out nodes/results/fleet_scale.json]
@@ -26,6 +26,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
@@ -33,30 +34,50 @@ LAUNCH = REPO / "target" / "release" / "gmah-launch"
 
 
 def run_launch(args, domain, timeout_s):
-    """Runs gmah-launch --json ARGS; returns (exit code, episodes, summary, stderr lines)."""
+    """Runs gmah-launch --json ARGS; returns (exit code, episodes, summary, stderr lines, wall s,
+    discovery ms). Discovery is timed here, from the launcher's first "process started" line to
+    the sim's "all peers discovered" line (both read from the launcher's stderr as they come)."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), RUST_LOG="warn,rustdds=off,ros2_client=error,gmah_nodes=info")
     start = time.time()
-    proc = subprocess.run(
+    proc = subprocess.Popen(
         [str(LAUNCH), *args, "--json", "--timeout", str(timeout_s)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         env=env,
-        timeout=timeout_s + 60,
     )
+    err, stamps = [], {}
+
+    def read_err():
+        for line in proc.stderr:
+            now = time.monotonic()
+            if "process started with pid" in line:
+                stamps.setdefault("started", now)
+            if "all peers discovered" in line:
+                stamps.setdefault("discovered", now)
+            err.append(line.rstrip("\n"))
+
+    reader = threading.Thread(target=read_err, daemon=True)
+    reader.start()
+    out = proc.stdout.read()
+    proc.wait(timeout=timeout_s + 60)
+    reader.join(timeout=10)
     episodes, summary = [], None
-    for line in proc.stdout.splitlines():
+    for line in out.splitlines():
         v = json.loads(line)
         if v.get("summary"):
             summary = v
         else:
             episodes.append(v)
-    return proc.returncode, episodes, summary, proc.stderr.splitlines(), time.time() - start
+    disc = None
+    if "started" in stamps and "discovered" in stamps:
+        disc = 1000.0 * (stamps["discovered"] - stamps["started"])
+    return proc.returncode, episodes, summary, err, time.time() - start, disc
 
 
 def links_cell(a, flag_args, **key):
     """One cell of the links table: a launch of the committed GMAH team."""
-    code, eps, summ, err, wall = run_launch(
+    code, eps, summ, err, wall, _ = run_launch(
         [str(REPO / "launch_configs/default.yaml"), *flag_args,
          "--episodes", str(a.episodes), "--seed", str(a.seed)],
         a.domain, a.timeout)
@@ -156,7 +177,7 @@ def scale_table(a):
         "command": f"nice -n 10 python3 scripts/fleet_table.py scale --episodes {a.episodes} --trials {a.trials} --seed {a.seed}",
         "date": time.strftime("%Y-%m-%d", time.gmtime()),
         "machine": f"{os.cpu_count()} cores, shared with other work (steps/s are indicative)",
-        "discovery": "the sim's 'all peers discovered after X ms': from the sim's endpoints being created to every robot and the coordinator matched",
+        "discovery": "from the launcher's first 'process started' line to the sim's 'all peers discovered' line (process start-up included); sim_wait_ms is the sim's own figure (from its endpoints existing, often ~0 because the peers were up first)",
     }, "rows": rows}
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="fleet_scale_"))
     for n in a.robots:
@@ -165,10 +186,10 @@ def scale_table(a):
             flag = "--netns" if mode == "one_host" else "--hosts"
             trials = []
             for t in range(a.trials):
-                code, eps, summ, err, wall = run_launch(
+                code, eps, summ, err, wall, disc_ms = run_launch(
                     [str(path), flag, "--episodes", str(a.episodes), "--seed", str(a.seed + 1000 * t), "policy:=random"],
                     a.domain, a.timeout)
-                disc = [float(m.group(1)) for l in err for m in [re.search(r"all peers discovered after (\d+) ms", l)] if m]
+                sim_wait = [float(m.group(1)) for l in err for m in [re.search(r"all peers discovered after (\d+) ms", l)] if m]
                 trials.append({
                     "exit_code": code,
                     "episodes": len(eps),
@@ -176,7 +197,8 @@ def scale_table(a):
                     "agents_seen": len(eps[0]["agent_returns"]) if eps else None,
                     "steps_per_s": (summ or {}).get("steps_per_s"),
                     "action_timeouts": (summ or {}).get("action_timeouts"),
-                    "discovery_ms": disc[0] if disc else None,
+                    "discovery_ms": disc_ms,
+                    "sim_wait_ms": sim_wait[0] if sim_wait else None,
                     "errors": [l for l in err if "ERROR" in l][:3],
                 })
             med = lambda k: statistics.median([x[k] for x in trials if x[k] is not None] or [float("nan")])
