@@ -2,7 +2,8 @@
 //! test inside its own network namespace on its own ROS_DOMAIN_ID (160..=166): two hosts give the
 //! one-host results, a 10%-loss run finishes every episode, a host whose link is down for 2 s
 //! rejoins, and no namespace or process outlives the launcher (normal end, Ctrl-C, a failure,
-//! SIGKILL). Needs root, iproute2 and nftables.
+//! SIGKILL), launch-file `host:`/`link` entries place and impair nodes, bad input is refused.
+//! Needs root, iproute2 and nftables.
 //!
 //! The binaries must be built first: `cargo build --release --workspace --bins`.
 
@@ -480,4 +481,77 @@ fn hosts_refuses_bad_input_and_no_root_clearly() {
         assert!(err.contains("sch_netem"), "{err}");
         assert!(!err.contains("process started"), "{err}");
     }
+}
+
+#[test]
+fn launch_file_host_fields_and_links_place_and_impair_nodes() {
+    if !in_netns(
+        "launch_file_host_fields_and_links_place_and_impair_nodes",
+        165,
+        Duration::from_secs(200),
+    ) {
+        return;
+    }
+    // The default graph with sim and coordinator grouped by `host:` fields and a `link` entry.
+    let text = std::fs::read_to_string(repo().join("launch_configs/default.yaml"))
+        .expect("default launch file")
+        .replace(
+            "$(dirname)",
+            &repo().join("launch_configs").display().to_string(),
+        )
+        .replace("    name: sim\n", "    name: sim\n    host: base\n")
+        .replace(
+            "    name: coordinator\n",
+            "    name: coordinator\n    host: base\n",
+        )
+        .replacen(
+            "\n- node:",
+            "\n- link: {match: \"robot_2\", rate: 30mbit}\n- node:",
+            1,
+        );
+    let dir = std::env::temp_dir().join(format!("gmah_fleet_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let file = dir.join("fleet.yaml");
+    std::fs::write(&file, text).expect("write launch file");
+    let mut launch = Launch::start_file(
+        &file,
+        &[
+            "--episodes",
+            "1",
+            "--timeout",
+            "120",
+            "--hosts",
+            "policy:=random",
+        ],
+    );
+    launch.next_episode(Duration::from_secs(120));
+    let code = launch.wait(Duration::from_secs(60));
+    assert_eq!(code, 0, "{}", launch.log_tail(40));
+    let sum = summary(&launch);
+    let hosts: Vec<(String, Vec<String>)> = sum["hosts"]
+        .as_array()
+        .expect("hosts")
+        .iter()
+        .map(|h| {
+            (
+                h["name"].as_str().expect("name").to_string(),
+                h["nodes"]
+                    .as_array()
+                    .expect("nodes")
+                    .iter()
+                    .map(|n| n.as_str().expect("node").to_string())
+                    .collect(),
+            )
+        })
+        .collect();
+    assert_eq!(hosts.len(), 4, "{sum}");
+    assert_eq!(
+        hosts[0],
+        ("base".into(), vec!["sim".into(), "coordinator".into()])
+    );
+    assert_eq!(sum["links"].as_array().map(Vec::len), Some(1), "{sum}");
+    assert_eq!(sum["links"][0]["hosts"], serde_json::json!(["robot_2"]));
+    assert_eq!(sum["hosts"][3]["link"]["rate_bit_s"], 30_000_000);
+    assert!(sum["hosts"][1]["link"]["rate_bit_s"].is_null(), "{sum}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
