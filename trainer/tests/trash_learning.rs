@@ -42,9 +42,14 @@ fn tiny_pipeline_beats_random() {
         gmah.line(),
         rnd.line()
     );
-    // Team return is not asserted at this budget: the low level is trained on the intrinsic
-    // reward only (SPEC §3.1), which does not price collisions, and an early low level still
-    // bumps into trash often (measured: ~60 collisions per episode at 80k frames, ~20 for the
-    // committed model); the delivered trash is the task's progress measure.
+    // With collisions priced in the low level's reward (issue 13), the team return beats a
+    // random team's too (measured at this budget: 3.52 against -4.43, 13.7 collisions per
+    // episode against 5.9).
+    assert!(
+        gmah.team_return > rnd.team_return + 3.0,
+        "{} vs {}",
+        gmah.line(),
+        rnd.line()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
