@@ -97,6 +97,21 @@ pub trait ParallelEnv {
     /// Writes agent `agent`'s observation into `out` (`observation_dim` long).
     fn write_observation(&self, agent: usize, out: &mut [f32]);
 
+    /// Writes every agent's observation into `out` (`[agent][observation_dim]`,
+    /// `n_agents * observation_dim` long): exactly what `write_observation` writes for each
+    /// agent. An environment overrides it when writing all agents at once is cheaper (shared
+    /// work); [`crate::vec_env::VecEnv`] uses it.
+    fn write_observations(&self, out: &mut [f32]) {
+        let od = self.spec().observation_dim;
+        for (agent, o) in out
+            .chunks_exact_mut(od)
+            .take(self.spec().n_agents)
+            .enumerate()
+        {
+            self.write_observation(agent, o);
+        }
+    }
+
     /// Writes the global state into `out` (`state_dim` long).
     fn write_state(&self, out: &mut [f32]);
 

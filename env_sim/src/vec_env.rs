@@ -157,10 +157,7 @@ impl<E: ParallelEnv> VecEnv<E> {
     fn write_env_views(&mut self, e: usize) {
         let (na, od) = (self.spec.n_agents, self.spec.observation_dim);
         let env = &self.envs[e];
-        let obs = &mut self.obs[e * na * od..(e + 1) * na * od];
-        for (agent, out) in obs.chunks_exact_mut(od).enumerate() {
-            env.write_observation(agent, out);
-        }
+        env.write_observations(&mut self.obs[e * na * od..(e + 1) * na * od]);
         if self.write_state {
             let sd = self.spec.state_dim;
             env.write_state(&mut self.state[e * sd..(e + 1) * sd]);
@@ -216,10 +213,7 @@ impl<E: ParallelEnv> VecEnv<E> {
             if status.done() {
                 finished += 1;
                 let env = &self.envs[e];
-                let final_obs = &mut self.final_obs[e * na * od..(e + 1) * na * od];
-                for (agent, out) in final_obs.chunks_exact_mut(od).enumerate() {
-                    env.write_observation(agent, out);
-                }
+                env.write_observations(&mut self.final_obs[e * na * od..(e + 1) * na * od]);
                 if self.write_state {
                     let sd = self.spec.state_dim;
                     env.write_state(&mut self.final_state[e * sd..(e + 1) * sd]);

@@ -58,10 +58,32 @@ fn layouts() -> impl Strategy<Value = TrashLayout> {
 
 /// Plays `actions` on both the simulator and the reference, comparing everything.
 fn compare(layout: &TrashLayout, actions: &[Vec<u8>]) -> Result<usize, TestCaseError> {
-    let mut env = TrashGrid::new(TrashGridConfig::default()).expect("default config");
+    compare_on(&TrashGridConfig::default(), layout, actions)
+}
+
+/// [`compare`] under any configuration with the default rewards.
+fn compare_on(
+    config: &TrashGridConfig,
+    layout: &TrashLayout,
+    actions: &[Vec<u8>],
+) -> Result<usize, TestCaseError> {
+    let mut env = TrashGrid::new(config.clone()).expect("valid config");
     env.reset_with_layout(layout)
         .map_err(|e| TestCaseError::fail(e.to_string()))?;
-    let mut reference = Reference::new(layout);
+    let station = [
+        i32::from(config.station_rows[0]),
+        i32::from(config.station_rows[1]),
+        i32::from(config.station_cols[0]),
+        i32::from(config.station_cols[1]),
+    ];
+    let mut reference = Reference::with_grid(
+        layout,
+        config.rows.into(),
+        config.cols.into(),
+        station,
+        config.capacity.into(),
+    );
+    let n = config.n_agents();
     invariant(&env).map_err(TestCaseError::fail)?;
     let mut deliveries = 0;
     for (k, joint) in actions.iter().enumerate() {
@@ -85,13 +107,23 @@ fn compare(layout: &TrashLayout, actions: &[Vec<u8>]) -> Result<usize, TestCaseE
             "{}",
             ctx
         );
-        for i in 0..3 {
+        for i in 0..n {
             prop_assert_eq!(&got.obs[i], &reference.obs(i), "{} agent {}", ctx, i);
         }
+        // The all-agents writer (what `VecEnv` uses) writes the same, bit for bit.
+        let mut all = vec![f32::NAN; n * env.spec().observation_dim];
+        env.write_observations(&mut all);
+        let each: Vec<u32> = got.obs.concat().iter().map(|x| x.to_bits()).collect();
+        prop_assert_eq!(
+            all.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+            each,
+            "{}",
+            ctx
+        );
         prop_assert_eq!(env.state(), reference.state(), "{}", ctx);
         invariant(&env).map_err(|m| TestCaseError::fail(format!("{ctx}: {m}")))?;
         for a in env.agents() {
-            prop_assert!(a.load <= 3);
+            prop_assert!(a.load <= config.capacity);
         }
         deliveries += infos
             .iter()
@@ -108,8 +140,77 @@ fn compare(layout: &TrashLayout, actions: &[Vec<u8>]) -> Result<usize, TestCaseE
     Ok(deliveries)
 }
 
+/// The largest Trash-Grid (issue 16): 16 agents on 16 x 16, 12 small and 12 big trash, a
+/// 2 x 4 station in the bottom-right corner, capacity 2.
+fn big_config() -> TrashGridConfig {
+    TrashGridConfig {
+        rows: 16,
+        cols: 16,
+        agent_starts: (0..16).map(|i| [0, i, 1]).collect(),
+        n_small: 12,
+        n_big: 12,
+        spawn_rows: [3, 12],
+        spawn_cols: [0, 15],
+        station_rows: [14, 15],
+        station_cols: [12, 15],
+        capacity: 2,
+        ..Default::default()
+    }
+}
+
+/// Any valid layout of [`big_config`]: agents and trash on distinct random cells (trash outside
+/// the station), random headings, T in 1..=128.
+fn big_layouts() -> impl Strategy<Value = TrashLayout> {
+    let station = |cell: u16| cell / 16 >= 14 && cell % 16 >= 12;
+    (
+        Just((0..256u16).collect::<Vec<u16>>()).prop_shuffle(),
+        proptest::collection::vec(0..4u8, 16),
+        prop_oneof![Just(128u32), 1..=40u32],
+    )
+        .prop_map(move |(cells, dirs, max_steps)| {
+            let at = |cell: u16| ((cell / 16) as u8, (cell % 16) as u8);
+            let agents = cells[..16]
+                .iter()
+                .zip(&dirs)
+                .map(|(&cell, &dir)| AgentPlacement {
+                    row: at(cell).0,
+                    col: at(cell).1,
+                    dir,
+                })
+                .collect();
+            let trash = cells[16..]
+                .iter()
+                .filter(|&&cell| !station(cell))
+                .take(24)
+                .enumerate()
+                .map(|(i, &cell)| TrashPlacement {
+                    row: at(cell).0,
+                    col: at(cell).1,
+                    kind: if i % 2 == 0 {
+                        TrashKind::Small
+                    } else {
+                        TrashKind::Big
+                    },
+                })
+                .collect();
+            TrashLayout {
+                agents,
+                trash,
+                max_steps,
+            }
+        })
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 300, ..ProptestConfig::default() })]
+
+    #[test]
+    fn the_largest_grid_matches_the_reference(
+        layout in big_layouts(),
+        actions in proptest::collection::vec(proptest::collection::vec(0..6u8, 16), 1..160),
+    ) {
+        compare_on(&big_config(), &layout, &actions)?;
+    }
 
     #[test]
     fn simulator_matches_the_reference_and_keeps_its_invariants(

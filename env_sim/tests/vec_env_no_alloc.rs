@@ -77,6 +77,43 @@ fn vec_env_step_does_not_allocate() {
     );
 }
 
+/// The largest configuration (16 agents on 16 x 16, issue 16) too.
+#[test]
+fn vec_env_step_does_not_allocate_at_the_largest_size() {
+    let config = TrashGridConfig {
+        rows: 16,
+        cols: 16,
+        agent_starts: (0..16).map(|i| [0, i, 1]).collect(),
+        n_small: 12,
+        n_big: 12,
+        spawn_rows: [3, 12],
+        spawn_cols: [0, 15],
+        station_rows: [14, 15],
+        station_cols: [12, 15],
+        max_steps: 20,
+        ..Default::default()
+    };
+    let envs: Vec<TrashGrid> = (0..4)
+        .map(|_| TrashGrid::new(config.clone()).unwrap())
+        .collect();
+    let mut venv = VecEnv::new(envs, 9)
+        .unwrap()
+        .with_state()
+        .with_action_masks();
+    let mut actions = vec![0u8; 4 * 16];
+    let mut rng = 5u64;
+    let before = allocations();
+    for _ in 0..200 {
+        for a in actions.iter_mut() {
+            rng = splitmix64(rng);
+            *a = (rng % 6) as u8;
+        }
+        venv.step(&actions).unwrap();
+    }
+    assert_eq!(allocations() - before, 0, "VecEnv::step allocated");
+    assert!(venv.episodes_finished() >= 4 * 9);
+}
+
 #[test]
 fn in_place_env_methods_do_not_allocate() {
     let mut env = TrashGrid::new(TrashGridConfig::default()).unwrap();

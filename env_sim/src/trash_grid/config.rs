@@ -10,7 +10,7 @@ pub const MAX_SIDE: usize = 16;
 /// Number of cells of the fixed-size grid arrays.
 pub const MAX_CELLS: usize = MAX_SIDE * MAX_SIDE;
 /// Most agents a Trash-Grid can have.
-pub const MAX_AGENTS: usize = 8;
+pub const MAX_AGENTS: usize = 16;
 /// Most trash items (small + big) a Trash-Grid can have.
 pub const MAX_TRASH: usize = 32;
 /// Most station cells a Trash-Grid can have.

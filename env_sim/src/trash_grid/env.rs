@@ -27,6 +27,10 @@ const NO_SLOT: u8 = u8::MAX;
 const DROW: [u8; 4] = [0, 1, 0, u8::MAX];
 /// Longest observation tail (trash slots and station cells).
 const TAIL: usize = 3 * MAX_TRASH + 2 * MAX_STATION_CELLS;
+/// Width of the blocks the tail is written in (one AVX or two SSE registers of f32).
+const W: usize = 8;
+/// The tail arrays are kept in `W`-wide blocks, so the writer's loads need no bounds checks.
+const TAIL_BLOCKS: usize = TAIL.div_ceil(W);
 const DCOL: [u8; 4] = [1, 0, u8::MAX, 0];
 
 /// One agent's state.
@@ -142,9 +146,9 @@ pub struct TrashGrid {
     // slot ((0, 0, 0) once gone) and (row, col) per station cell; `tail_row` / `tail_col` are 1
     // where an entry is a row / column to be made relative. Updated on reset, pickup and split.
     tail_len: usize,
-    tail_abs: [f32; TAIL],
-    tail_row: [f32; TAIL],
-    tail_col: [f32; TAIL],
+    tail_abs: [[f32; W]; TAIL_BLOCKS],
+    tail_row: [[f32; W]; TAIL_BLOCKS],
+    tail_col: [[f32; W]; TAIL_BLOCKS],
 }
 
 #[inline(always)]
@@ -212,17 +216,18 @@ impl TrashGrid {
             status: Status::default(),
             started: false,
             tail_len: 3 * config.n_trash() + 2 * config.n_station_cells(),
-            tail_abs: [0.0; TAIL],
-            tail_row: [0.0; TAIL],
-            tail_col: [0.0; TAIL],
+            tail_abs: [[0.0; W]; TAIL_BLOCKS],
+            tail_row: [[0.0; W]; TAIL_BLOCKS],
+            tail_col: [[0.0; W]; TAIL_BLOCKS],
             config,
         };
         let mut k = 3 * env.n_trash;
         for r in env.station[0]..=env.station[1] {
             for c in env.station[2]..=env.station[3] {
-                env.tail_abs[k..k + 2].copy_from_slice(&[f32::from(r), f32::from(c)]);
-                env.tail_row[k..k + 2].copy_from_slice(&[1.0, 0.0]);
-                env.tail_col[k..k + 2].copy_from_slice(&[0.0, 1.0]);
+                env.tail_abs.as_flattened_mut()[k..k + 2]
+                    .copy_from_slice(&[f32::from(r), f32::from(c)]);
+                env.tail_row.as_flattened_mut()[k..k + 2].copy_from_slice(&[1.0, 0.0]);
+                env.tail_col.as_flattened_mut()[k..k + 2].copy_from_slice(&[0.0, 1.0]);
                 k += 2;
             }
         }
@@ -281,9 +286,13 @@ impl TrashGrid {
                 TrashKind::Big => 2.0,
             };
             let k = 3 * i;
-            self.tail_abs[k..k + 3].copy_from_slice(&[f32::from(p.row), f32::from(p.col), kind]);
-            self.tail_row[k..k + 3].copy_from_slice(&[1.0, 0.0, 0.0]);
-            self.tail_col[k..k + 3].copy_from_slice(&[0.0, 1.0, 0.0]);
+            self.tail_abs.as_flattened_mut()[k..k + 3].copy_from_slice(&[
+                f32::from(p.row),
+                f32::from(p.col),
+                kind,
+            ]);
+            self.tail_row.as_flattened_mut()[k..k + 3].copy_from_slice(&[1.0, 0.0, 0.0]);
+            self.tail_col.as_flattened_mut()[k..k + 3].copy_from_slice(&[0.0, 1.0, 0.0]);
         }
         self.step = 0;
         self.delivered = 0;
@@ -384,89 +393,221 @@ impl TrashGrid {
         (r < self.rows && c < self.cols).then(|| idx(r, c))
     }
 
+    /// Every agent's `(row, col, load, dir)` as floats, shared by all agents' observations.
+    #[inline(always)]
+    fn agents_abs(&self) -> [[f32; 4]; MAX_AGENTS] {
+        let mut abs = [[0.0; 4]; MAX_AGENTS];
+        for (o, a) in abs.iter_mut().zip(&self.agents[..self.n_agents]) {
+            *o = [
+                f32::from(a.row),
+                f32::from(a.col),
+                f32::from(a.load),
+                f32::from(a.dir),
+            ];
+        }
+        abs
+    }
+
+    /// Writes the head of agent `agent`'s observation (its own `(row, col, load, dir)`, then
+    /// the other agents' relative ones, SPEC §2.1 layout) into `out[..4 * n_agents]` and returns
+    /// its `(row, col)`; `abs` is [`Self::agents_abs`]. Every entry is a small integer, so each
+    /// subtraction here and in the tail is exact.
+    #[inline(always)]
+    fn write_head(
+        &self,
+        abs: &[[f32; 4]; MAX_AGENTS],
+        agent: usize,
+        out: &mut [f32],
+    ) -> (f32, f32) {
+        let n = self.n_agents;
+        let me = abs[agent];
+        let (sr, sc) = (me[0], me[1]);
+        let (own, others) = out[..4 * n].split_at_mut(4);
+        own.copy_from_slice(&me);
+        // The other agents in id order, skipping `agent`: the k-th is agent k, or k + 1 from
+        // `agent` on (one loop of n - 1 trips for every agent, so its branch predicts well).
+        for (k, o) in others.chunks_exact_mut(4).enumerate() {
+            let a = abs[k + usize::from(k >= agent)];
+            o[0] = a[0] - sr;
+            o[1] = a[1] - sc;
+            o[2] = a[2];
+            o[3] = a[3];
+        }
+        (sr, sc)
+    }
+
+    /// Writes the tail (`tail_len` entries) of the observation of an agent at `(sr, sc)`.
+    #[inline(always)]
+    fn write_tail_portable(&self, sr: f32, sc: f32, out: &mut [f32]) {
+        let abs = self.tail_abs.as_flattened();
+        let (row, col) = (self.tail_row.as_flattened(), self.tail_col.as_flattened());
+        for (((o, &a), &r), &c) in out[..self.tail_len].iter_mut().zip(abs).zip(row).zip(col) {
+            *o = a - r * sr - c * sc;
+        }
+    }
+
+    /// [`Self::write_tail_portable`] in 8-wide AVX blocks with the same operations in the same
+    /// order (`(abs - row * sr) - col * sc`, no FMA), hence the same bits: the full blocks,
+    /// then one block ending exactly at `tail_len`, which overlaps the previous one and
+    /// rewrites its entries with the same values.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    #[inline]
+    unsafe fn write_tail_avx(&self, sr: f32, sc: f32, out: &mut [f32]) {
+        use std::arch::x86_64::{
+            _mm256_loadu_ps, _mm256_mul_ps, _mm256_set1_ps, _mm256_storeu_ps, _mm256_sub_ps,
+        };
+        let len = self.tail_len;
+        if len < W {
+            self.write_tail_portable(sr, sc, out);
+            return;
+        }
+        let out = &mut out[..len];
+        let (vr, vc) = (_mm256_set1_ps(sr), _mm256_set1_ps(sc));
+        let abs = self.tail_abs.as_flattened();
+        let (row, col) = (self.tail_row.as_flattened(), self.tail_col.as_flattened());
+        let mut block = |s: usize| {
+            // Every slice is at least s + W long (s + W <= len <= TAIL), checked here once.
+            let (o, a, r, c) = (
+                &mut out[s..s + W],
+                &abs[s..s + W],
+                &row[s..s + W],
+                &col[s..s + W],
+            );
+            // SAFETY: each pointer starts a slice of W = 8 f32s; the loads and the store are
+            // unaligned ones, which any address allows.
+            unsafe {
+                let a = _mm256_loadu_ps(a.as_ptr());
+                let r = _mm256_mul_ps(_mm256_loadu_ps(r.as_ptr()), vr);
+                let c = _mm256_mul_ps(_mm256_loadu_ps(c.as_ptr()), vc);
+                _mm256_storeu_ps(o.as_mut_ptr(), _mm256_sub_ps(_mm256_sub_ps(a, r), c));
+            }
+        };
+        let mut s = 0;
+        while s + W <= len {
+            block(s);
+            s += W;
+        }
+        if s < len {
+            block(len - W);
+        }
+    }
+
+    /// [`ParallelEnv::write_observations`] compiled with AVX, so that the tail writer inlines.
+    ///
+    /// # Safety
+    /// The CPU must support AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn write_observations_avx(&self, out: &mut [f32]) {
+        let od = self.spec.observation_dim;
+        let abs = self.agents_abs();
+        for (agent, o) in out[..self.n_agents * od].chunks_exact_mut(od).enumerate() {
+            let (sr, sc) = self.write_head(&abs, agent, o);
+            // SAFETY: this function runs only where the CPU has AVX.
+            unsafe { self.write_tail_avx(sr, sc, &mut o[4 * self.n_agents..]) };
+        }
+    }
+
     /// Applies agent `i`'s action and judges its events (SPEC §2.1 rule 3).
+    ///
+    /// Written for random actions: which action it is and whether a move succeeds are
+    /// selects, not branches (a mispredicted branch per agent cost more than the whole rest of
+    /// the step); what is left are branches on rare events (a pickup, delivery or split that
+    /// succeeds). The rules and their order are those of the match they replace.
     #[inline(always)]
     fn act(&mut self, i: usize, action: Action, discount: f32) -> (f32, TrashInfo) {
-        let mut info = TrashInfo::default();
-        let mut reward = self.step_reward;
+        // Turning left is +3, right +1 (mod 4); the other actions keep the heading. Eight
+        // entries so that `action & 7` indexes it without a check (actions are < 6 here).
+        const TURN: [u8; 8] = [0, 3, 1, 0, 0, 0, 0, 0];
         let a = self.agents[i];
+        let own = idx(a.row, a.col);
         let ahead = self.ahead_idx(a);
-        match action {
-            FORWARD => {
-                if let Some(cell) = ahead {
-                    match self.grid[cell] {
-                        EMPTY | STATION => {
-                            let own = idx(a.row, a.col);
-                            self.grid[own] = self.base_grid[own];
-                            self.grid[cell] = AGENT;
-                            self.agents[i].row = (cell / MAX_SIDE) as u8;
-                            self.agents[i].col = (cell % MAX_SIDE) as u8;
-                        }
-                        _ => {
-                            info.collided = true;
-                            reward += self.collision_reward;
-                        }
-                    }
-                }
-            }
-            LEFT => self.agents[i].dir = (a.dir + 3) & 3,
-            RIGHT => self.agents[i].dir = (a.dir + 1) & 3,
-            PICKUP => {
-                if let Some(cell) = ahead {
-                    if self.grid[cell] == SMALL && a.load < self.capacity {
-                        let slot = usize::from(self.slot_at[cell]);
-                        self.grid[cell] = EMPTY;
-                        self.slot_at[cell] = NO_SLOT;
-                        self.trash[slot].state = TrashState::Carried { agent: i as u8 };
-                        let k = 3 * slot;
-                        self.tail_abs[k..k + 3].fill(0.0);
-                        self.tail_row[k..k + 3].fill(0.0);
-                        self.tail_col[k..k + 3].fill(0.0);
-                        self.agents[i].load += 1;
-                        if self.trash[slot].was_big {
-                            info.picked_split_piece = true;
-                            info.achieved |= 1 << PICKUP_B_TRASH;
-                        } else {
-                            info.picked_small = true;
-                            info.achieved |= 1 << PICKUP_S_TRASH;
-                        }
-                    }
-                }
-            }
-            PUTDOWN => {
-                if a.load > 0 && self.base_grid[idx(a.row, a.col)] == STATION {
-                    let carried = TrashState::Carried { agent: i as u8 };
-                    for slot in &mut self.trash[..self.n_trash] {
-                        if slot.state == carried {
-                            slot.state = TrashState::Delivered;
-                        }
-                    }
-                    self.delivered += a.load;
-                    self.agents[i].load = 0;
-                    info.delivered = a.load;
-                    info.achieved |= 1 << PUT_TRASH;
-                    reward += f32::from(a.load) * self.delivery_reward * discount;
-                }
-            }
-            SPLIT => {
-                if let Some(cell) = ahead {
-                    if self.grid[cell] == BIG {
-                        self.grid[cell] = SMALL;
-                        let slot = usize::from(self.slot_at[cell]);
-                        self.trash[slot].kind = TrashKind::Small;
-                        self.tail_abs[3 * slot + 2] = 1.0;
-                        info.split = true;
-                    }
-                }
-            }
-            _ => unreachable!("actions are checked before any agent acts"),
-        }
-        if let Some(cell) = self.ahead_idx(self.agents[i]) {
-            if matches!(self.grid[cell], SMALL | BIG) {
-                info.facing_trash = true;
-                info.achieved |= 1 << FIND_TRASH;
+        let inside = ahead.is_some();
+        let cell = ahead.unwrap_or(own);
+        // Both cells are read unconditionally and combined with masks (all ones when true),
+        // which the compiler keeps branch-free.
+        let mask = |b: bool| 0u8.wrapping_sub(u8::from(b));
+        // What is ahead; `NO_SLOT` (no cell code) outside the grid.
+        let g = self.grid[cell] | !mask(inside);
+        let forward = action == FORWARD;
+        let free = (g == EMPTY) | (g == STATION);
+        let moved = forward & free;
+        let collided = forward & inside & !free;
+        // A move: the own cell gets its empty code back, the cell ahead the agent. Without a
+        // move both writes store what is there (`cell == own` when outside the grid).
+        let m = mask(moved);
+        let own_code = (self.base_grid[own] & m) | (self.grid[own] & !m);
+        self.grid[own] = own_code;
+        let ahead_code = (AGENT & m) | (self.grid[cell] & !m);
+        self.grid[cell] = ahead_code;
+        let row = (((cell / MAX_SIDE) as u8) & m) | (a.row & !m);
+        let col = (((cell % MAX_SIDE) as u8) & m) | (a.col & !m);
+        let dir = (a.dir + TURN[usize::from(action & 7)]) & 3;
+        let mut now = AgentState {
+            row,
+            col,
+            dir,
+            load: a.load,
+        };
+        let mut info = TrashInfo {
+            collided,
+            ..TrashInfo::default()
+        };
+        let mut reward = if collided {
+            self.step_reward + self.collision_reward
+        } else {
+            self.step_reward
+        };
+        if (action == PICKUP) & (g == SMALL) & (a.load < self.capacity) {
+            let slot = usize::from(self.slot_at[cell]);
+            self.grid[cell] = EMPTY;
+            self.slot_at[cell] = NO_SLOT;
+            self.trash[slot].state = TrashState::Carried { agent: i as u8 };
+            let k = 3 * slot;
+            self.tail_abs.as_flattened_mut()[k..k + 3].fill(0.0);
+            self.tail_row.as_flattened_mut()[k..k + 3].fill(0.0);
+            self.tail_col.as_flattened_mut()[k..k + 3].fill(0.0);
+            now.load += 1;
+            if self.trash[slot].was_big {
+                info.picked_split_piece = true;
+                info.achieved |= 1 << PICKUP_B_TRASH;
+            } else {
+                info.picked_small = true;
+                info.achieved |= 1 << PICKUP_S_TRASH;
             }
         }
+        if (action == PUTDOWN) & (a.load > 0) & (self.base_grid[own] == STATION) {
+            let carried = TrashState::Carried { agent: i as u8 };
+            for slot in &mut self.trash[..self.n_trash] {
+                if slot.state == carried {
+                    slot.state = TrashState::Delivered;
+                }
+            }
+            self.delivered += a.load;
+            now.load = 0;
+            info.delivered = a.load;
+            info.achieved |= 1 << PUT_TRASH;
+            reward += f32::from(a.load) * self.delivery_reward * discount;
+        }
+        if (action == SPLIT) & (g == BIG) {
+            self.grid[cell] = SMALL;
+            let slot = usize::from(self.slot_at[cell]);
+            self.trash[slot].kind = TrashKind::Small;
+            self.tail_abs.as_flattened_mut()[3 * slot + 2] = 1.0;
+            info.split = true;
+        }
+        // Stored whole: byte stores followed by a 4-byte load of the same agent (here, or at
+        // its next step) defeat store-to-load forwarding.
+        self.agents[i] = now;
+        let facing = self
+            .ahead_idx(now)
+            .is_some_and(|c| (self.grid[c] == SMALL) | (self.grid[c] == BIG));
+        info.facing_trash = facing;
+        info.achieved |= u8::from(facing) << FIND_TRASH;
         (reward, info)
     }
 }
@@ -538,33 +679,32 @@ impl ParallelEnv for TrashGrid {
     fn write_observation(&self, agent: usize, out: &mut [f32]) {
         assert!(agent < self.n_agents, "agent {agent} of {}", self.n_agents);
         let out = &mut out[..self.spec.observation_dim];
-        let me = self.agents[agent];
-        let (sr, sc) = (f32::from(me.row), f32::from(me.col));
-        out[0] = sr;
-        out[1] = sc;
-        out[2] = f32::from(me.load);
-        out[3] = f32::from(me.dir);
-        let (others, rest) = out[4..].split_at_mut(4 * (self.n_agents - 1));
-        for (chunk, other) in others.chunks_exact_mut(4).zip(
-            self.agents[..self.n_agents]
-                .iter()
-                .enumerate()
-                .filter(|&(j, _)| j != agent)
-                .map(|(_, o)| o),
-        ) {
-            chunk[0] = f32::from(other.row) - sr;
-            chunk[1] = f32::from(other.col) - sc;
-            chunk[2] = f32::from(other.load);
-            chunk[3] = f32::from(other.dir);
+        let abs = self.agents_abs();
+        let (sr, sc) = self.write_head(&abs, agent, out);
+        let tail = &mut out[4 * self.n_agents..];
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU has AVX, checked just above (the check is a cached load).
+            unsafe { self.write_tail_avx(sr, sc, tail) };
+            return;
         }
-        let n = self.tail_len;
-        for (((o, &abs), &row), &col) in rest[..n]
-            .iter_mut()
-            .zip(&self.tail_abs[..n])
-            .zip(&self.tail_row[..n])
-            .zip(&self.tail_col[..n])
-        {
-            *o = abs - row * sr - col * sc;
+        self.write_tail_portable(sr, sc, tail);
+    }
+
+    /// All agents at once (the agents' floats are made once). Panics if `out` is shorter than
+    /// `n_agents * observation_dim`.
+    fn write_observations(&self, out: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU has AVX, checked just above (the check is a cached load).
+            unsafe { self.write_observations_avx(out) };
+            return;
+        }
+        let od = self.spec.observation_dim;
+        let abs = self.agents_abs();
+        for (agent, o) in out[..self.n_agents * od].chunks_exact_mut(od).enumerate() {
+            let (sr, sc) = self.write_head(&abs, agent, o);
+            self.write_tail_portable(sr, sc, &mut o[4 * self.n_agents..]);
         }
     }
 
@@ -602,5 +742,88 @@ impl ParallelEnv for TrashGrid {
 
     fn step_count(&self) -> u32 {
         self.step
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vec_env::splitmix64;
+
+    /// Every observation writer gives the same bits: the per-agent one, the all-agents one,
+    /// and (where the CPU has AVX) the portable tail against the AVX tail, on tails shorter
+    /// than one 8-wide block, an exact multiple of it, and with an overlapping last block.
+    #[test]
+    fn observation_writers_agree_bit_for_bit() {
+        let configs = [
+            TrashGridConfig::default(), // tail 46: five blocks and an overlapping one
+            TrashGridConfig {
+                // tail 3 * 1 + 2 * 1 = 5: shorter than a block
+                rows: 4,
+                cols: 4,
+                agent_starts: vec![[0, 0, 1]],
+                n_small: 1,
+                n_big: 0,
+                spawn_rows: [1, 2],
+                spawn_cols: [0, 2],
+                station_rows: [3, 3],
+                station_cols: [3, 3],
+                ..Default::default()
+            },
+            TrashGridConfig {
+                // tail 3 * 4 + 2 * 2 = 16: two whole blocks; 16 agents on 16 x 16
+                rows: 16,
+                cols: 16,
+                agent_starts: (0..16).map(|i| [0, i, 1]).collect(),
+                n_small: 2,
+                n_big: 2,
+                spawn_rows: [3, 12],
+                spawn_cols: [0, 15],
+                station_rows: [15, 15],
+                station_cols: [14, 15],
+                ..Default::default()
+            },
+        ];
+        for config in configs {
+            let mut env = TrashGrid::new(config).unwrap();
+            let spec = env.spec();
+            let (n, od) = (spec.n_agents, spec.observation_dim);
+            let mut rewards = vec![0.0; n];
+            let mut infos = vec![TrashInfo::default(); n];
+            let mut actions = vec![0u8; n];
+            let mut rng = 3u64;
+            for seed in 0..20 {
+                env.reset_in_place(seed);
+                while env.is_running() {
+                    for a in &mut actions {
+                        rng = splitmix64(rng);
+                        *a = (rng % 6) as u8;
+                    }
+                    env.step_in_place(&actions, &mut rewards, &mut infos)
+                        .unwrap();
+                    let mut all = vec![f32::NAN; n * od];
+                    env.write_observations(&mut all);
+                    let abs = env.agents_abs();
+                    for agent in 0..n {
+                        let mut one = vec![f32::NAN; od];
+                        env.write_observation(agent, &mut one);
+                        let mut portable = vec![f32::NAN; od];
+                        let (sr, sc) = env.write_head(&abs, agent, &mut portable);
+                        env.write_tail_portable(sr, sc, &mut portable[4 * n..]);
+                        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                        assert_eq!(bits(&one), bits(&all[agent * od..(agent + 1) * od]));
+                        assert_eq!(bits(&one), bits(&portable), "agent {agent}");
+                        #[cfg(target_arch = "x86_64")]
+                        if std::arch::is_x86_feature_detected!("avx") {
+                            let mut avx = vec![f32::NAN; od];
+                            let (sr, sc) = env.write_head(&abs, agent, &mut avx);
+                            // SAFETY: the CPU has AVX, checked just above.
+                            unsafe { env.write_tail_avx(sr, sc, &mut avx[4 * n..]) };
+                            assert_eq!(bits(&avx), bits(&portable), "agent {agent}");
+                        }
+                    }
+                }
+            }
+        }
     }
 }

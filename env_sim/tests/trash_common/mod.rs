@@ -23,8 +23,9 @@ pub struct RefTrash {
     pub on_grid: bool,
 }
 
-/// The reference model, default configuration (10 x 10, station rows 8..=9 x cols 6..=9,
-/// capacity 3, R = 1, beta = 0.5, -0.1 collision, -0.01 step).
+/// The reference model, the default rewards (R = 1, beta = 0.5, -0.1 collision, -0.01 step)
+/// and by default the default grid (10 x 10, station rows 8..=9 x cols 6..=9, capacity 3);
+/// [`Reference::with_grid`] takes another grid size, station and capacity.
 #[derive(Debug, Clone)]
 pub struct Reference {
     pub agents: Vec<RefAgent>,
@@ -32,6 +33,11 @@ pub struct Reference {
     pub t: u32,
     pub max_steps: u32,
     pub delivered: usize,
+    pub rows: i32,
+    pub cols: i32,
+    /// First row, last row, first col, last col.
+    pub station: [i32; 4],
+    pub capacity: i32,
 }
 
 pub fn in_station(row: i32, col: i32) -> bool {
@@ -65,7 +71,34 @@ impl Reference {
             t: 0,
             max_steps: layout.max_steps,
             delivered: 0,
+            rows: 10,
+            cols: 10,
+            station: [8, 9, 6, 9],
+            capacity: 3,
         }
+    }
+
+    /// The reference on a `rows` x `cols` grid with station `[first row, last row, first col,
+    /// last col]` and carrying capacity `capacity`.
+    pub fn with_grid(
+        layout: &TrashLayout,
+        rows: i32,
+        cols: i32,
+        station: [i32; 4],
+        capacity: i32,
+    ) -> Self {
+        Self {
+            rows,
+            cols,
+            station,
+            capacity,
+            ..Self::new(layout)
+        }
+    }
+
+    fn in_station(&self, row: i32, col: i32) -> bool {
+        let s = self.station;
+        (s[0]..=s[1]).contains(&row) && (s[2]..=s[3]).contains(&col)
     }
 
     fn ahead(a: &RefAgent) -> (i32, i32) {
@@ -98,7 +131,7 @@ impl Reference {
             let mut info = TrashInfo::default();
             let mut r: f32 = -0.01;
             let (ar, ac) = Self::ahead(&self.agents[i]);
-            let inside = (0..10).contains(&ar) && (0..10).contains(&ac);
+            let inside = (0..self.rows).contains(&ar) && (0..self.cols).contains(&ac);
             match action {
                 0 => {
                     if inside {
@@ -115,7 +148,7 @@ impl Reference {
                 2 => self.agents[i].dir = (self.agents[i].dir + 1) % 4,
                 3 => {
                     if let Some(k) = self.trash_at(ar, ac) {
-                        if !self.trash[k].big && self.agents[i].load < 3 {
+                        if !self.trash[k].big && self.agents[i].load < self.capacity {
                             self.trash[k].on_grid = false;
                             self.agents[i].load += 1;
                             if self.trash[k].was_big {
@@ -129,8 +162,9 @@ impl Reference {
                     }
                 }
                 4 => {
+                    let in_station = self.in_station(self.agents[i].row, self.agents[i].col);
                     let a = &mut self.agents[i];
-                    if in_station(a.row, a.col) && a.load > 0 {
+                    if in_station && a.load > 0 {
                         let load = a.load as u8;
                         info.delivered = load;
                         info.achieved |= 1 << 3;
@@ -187,8 +221,8 @@ impl Reference {
                 o.extend([0.0, 0.0, 0.0]);
             }
         }
-        for r in 8..=9 {
-            for c in 6..=9 {
+        for r in self.station[0]..=self.station[1] {
+            for c in self.station[2]..=self.station[3] {
                 o.extend([(r - me.row) as f32, (c - me.col) as f32]);
             }
         }
@@ -197,8 +231,8 @@ impl Reference {
 
     pub fn state(&self) -> Vec<f32> {
         let mut s = vec![];
-        for r in 0..10 {
-            for c in 0..10 {
+        for r in 0..self.rows {
+            for c in 0..self.cols {
                 let code = if self.agent_at(r, c) {
                     1.0
                 } else if let Some(k) = self.trash_at(r, c) {
@@ -207,7 +241,7 @@ impl Reference {
                     } else {
                         2.0
                     }
-                } else if in_station(r, c) {
+                } else if self.in_station(r, c) {
                     4.0
                 } else {
                     0.0
