@@ -393,41 +393,31 @@ impl TrashGrid {
         (r < self.rows && c < self.cols).then(|| idx(r, c))
     }
 
-    /// Every agent's `(row, col, load, dir)` as floats, shared by all agents' observations.
+    /// Writes the head of agent `agent`'s observation (its own `(row, col, load, dir)`, then
+    /// the other agents' relative ones, SPEC §2.1 layout) into `out[..4 * n_agents]` and returns
+    /// its `(row, col)`. Every entry is a small integer, so each subtraction here and in the
+    /// tail is exact. (The agents are converted where they are read: a stack array of them,
+    /// made once per env, stalled on store-to-load forwarding.)
     #[inline(always)]
-    fn agents_abs(&self) -> [[f32; 4]; MAX_AGENTS] {
-        let mut abs = [[0.0; 4]; MAX_AGENTS];
-        for (o, a) in abs.iter_mut().zip(&self.agents[..self.n_agents]) {
-            *o = [
+    fn write_head(&self, agent: usize, out: &mut [f32]) -> (f32, f32) {
+        let n = self.n_agents;
+        let agents = &self.agents[..n];
+        let f = |a: &AgentState| {
+            [
                 f32::from(a.row),
                 f32::from(a.col),
                 f32::from(a.load),
                 f32::from(a.dir),
-            ];
-        }
-        abs
-    }
-
-    /// Writes the head of agent `agent`'s observation (its own `(row, col, load, dir)`, then
-    /// the other agents' relative ones, SPEC §2.1 layout) into `out[..4 * n_agents]` and returns
-    /// its `(row, col)`; `abs` is [`Self::agents_abs`]. Every entry is a small integer, so each
-    /// subtraction here and in the tail is exact.
-    #[inline(always)]
-    fn write_head(
-        &self,
-        abs: &[[f32; 4]; MAX_AGENTS],
-        agent: usize,
-        out: &mut [f32],
-    ) -> (f32, f32) {
-        let n = self.n_agents;
-        let me = abs[agent];
+            ]
+        };
+        let me = f(&agents[agent]);
         let (sr, sc) = (me[0], me[1]);
         let (own, others) = out[..4 * n].split_at_mut(4);
         own.copy_from_slice(&me);
         // The other agents in id order, skipping `agent`: the k-th is agent k, or k + 1 from
         // `agent` on (one loop of n - 1 trips for every agent, so its branch predicts well).
         for (k, o) in others.chunks_exact_mut(4).enumerate() {
-            let a = abs[k + usize::from(k >= agent)];
+            let a = f(&agents[k + usize::from(k >= agent)]);
             o[0] = a[0] - sr;
             o[1] = a[1] - sc;
             o[2] = a[2];
@@ -504,9 +494,8 @@ impl TrashGrid {
     #[target_feature(enable = "avx")]
     unsafe fn write_observations_avx(&self, out: &mut [f32]) {
         let od = self.spec.observation_dim;
-        let abs = self.agents_abs();
         for (agent, o) in out[..self.n_agents * od].chunks_exact_mut(od).enumerate() {
-            let (sr, sc) = self.write_head(&abs, agent, o);
+            let (sr, sc) = self.write_head(agent, o);
             // SAFETY: this function runs only where the CPU has AVX.
             unsafe { self.write_tail_avx(sr, sc, &mut o[4 * self.n_agents..]) };
         }
@@ -679,8 +668,7 @@ impl ParallelEnv for TrashGrid {
     fn write_observation(&self, agent: usize, out: &mut [f32]) {
         assert!(agent < self.n_agents, "agent {agent} of {}", self.n_agents);
         let out = &mut out[..self.spec.observation_dim];
-        let abs = self.agents_abs();
-        let (sr, sc) = self.write_head(&abs, agent, out);
+        let (sr, sc) = self.write_head(agent, out);
         let tail = &mut out[4 * self.n_agents..];
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx") {
@@ -701,9 +689,8 @@ impl ParallelEnv for TrashGrid {
             return;
         }
         let od = self.spec.observation_dim;
-        let abs = self.agents_abs();
         for (agent, o) in out[..self.n_agents * od].chunks_exact_mut(od).enumerate() {
-            let (sr, sc) = self.write_head(&abs, agent, o);
+            let (sr, sc) = self.write_head(agent, o);
             self.write_tail_portable(sr, sc, &mut o[4 * self.n_agents..]);
         }
     }
@@ -803,12 +790,11 @@ mod tests {
                         .unwrap();
                     let mut all = vec![f32::NAN; n * od];
                     env.write_observations(&mut all);
-                    let abs = env.agents_abs();
                     for agent in 0..n {
                         let mut one = vec![f32::NAN; od];
                         env.write_observation(agent, &mut one);
                         let mut portable = vec![f32::NAN; od];
-                        let (sr, sc) = env.write_head(&abs, agent, &mut portable);
+                        let (sr, sc) = env.write_head(agent, &mut portable);
                         env.write_tail_portable(sr, sc, &mut portable[4 * n..]);
                         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                         assert_eq!(bits(&one), bits(&all[agent * od..(agent + 1) * od]));
@@ -816,7 +802,7 @@ mod tests {
                         #[cfg(target_arch = "x86_64")]
                         if std::arch::is_x86_feature_detected!("avx") {
                             let mut avx = vec![f32::NAN; od];
-                            let (sr, sc) = env.write_head(&abs, agent, &mut avx);
+                            let (sr, sc) = env.write_head(agent, &mut avx);
                             // SAFETY: the CPU has AVX, checked just above.
                             unsafe { env.write_tail_avx(sr, sc, &mut avx[4 * n..]) };
                             assert_eq!(bits(&avx), bits(&portable), "agent {agent}");
