@@ -76,6 +76,9 @@ pub enum Command {
         #[arg(long, default_value_t = 256)]
         max_steps: u32,
     },
+    /// Time the PPO update and a batch-1 forward alone (DoorKey's PPO shapes); prints JSON
+    /// (`scripts/bench-vs-pytorch` sets it beside PyTorch; see `gmah_trainer::bench_update`).
+    BenchUpdate(crate::bench_update::BenchUpdateArgs),
     /// Evaluate a run folder's policy on fresh episodes.
     Eval {
         #[arg(long, required_unless_present = "policy")]
@@ -302,6 +305,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     "rayon_threads": std::env::var("RAYON_NUM_THREADS").unwrap_or_default(),
                 }))?
             );
+            Ok(())
+        }
+        Command::BenchUpdate(args) => {
+            let report = crate::bench_update::run(&args)?;
+            println!("{}", serde_json::to_string(&report)?);
             Ok(())
         }
         Command::Eval {

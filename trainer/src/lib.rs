@@ -8,6 +8,7 @@
 //!   adaptive trigger, the subgoal scheduler).
 
 pub mod algos;
+pub mod bench_update;
 pub mod checkpoint;
 pub mod cli;
 pub mod core;
