@@ -18,6 +18,7 @@ pub mod experiment;
 pub mod gmah;
 pub mod harness;
 pub mod logger;
+pub mod malloc_tuning;
 pub mod marl;
 pub mod plot;
 pub mod pool;

@@ -10,6 +10,7 @@ fn main() -> ExitCode {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
+    gmah_trainer::malloc_tuning::keep_freed_memory();
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     match gmah_trainer::cli::run(gmah_trainer::cli::Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
