@@ -4,6 +4,7 @@
 //!   (auto-reset on done, as training does);
 //! - `trash/step`: the step alone;
 //! - `trash/obs_write`: writing the 3 observations alone (the floor the step is compared to);
+//!   both write them with `write_observations`, as `VecEnv` does;
 //! - `trash/vec_env_64`: one `VecEnv` step of 64 envs (throughput counted in env steps).
 //!
 //! Run: `cargo bench -p gmah_env --bench env_step`.
@@ -47,9 +48,7 @@ fn benches(c: &mut Criterion) {
                 seed += 1;
                 env.reset_in_place(seed);
             }
-            for (agent, out) in obs.chunks_exact_mut(58).enumerate() {
-                env.write_observation(agent, out);
-            }
+            env.write_observations(&mut obs);
             black_box(&obs);
         })
     });
@@ -69,9 +68,7 @@ fn benches(c: &mut Criterion) {
     });
     group.bench_function("obs_write", |b| {
         b.iter(|| {
-            for (agent, out) in obs.chunks_exact_mut(58).enumerate() {
-                black_box(&env).write_observation(agent, out);
-            }
+            black_box(&env).write_observations(&mut obs);
             black_box(&obs);
         })
     });

@@ -183,10 +183,13 @@ impl<E: ParallelEnv> VecEnv<E> {
                 got: actions.len(),
             });
         }
-        if let Some(i) = actions
-            .iter()
-            .position(|&a| usize::from(a) >= self.spec.n_actions)
-        {
+        // The largest action first (a vectorised reduction), the position only when it is bad.
+        let largest = actions.iter().fold(0, |m: Action, &a| m.max(a));
+        if usize::from(largest) >= self.spec.n_actions {
+            let i = actions
+                .iter()
+                .position(|&a| usize::from(a) >= self.spec.n_actions)
+                .expect("some action is out of range");
             return Err(EnvError::InvalidAction {
                 agent: i % na,
                 action: actions[i],
