@@ -27,10 +27,8 @@ const NO_SLOT: u8 = u8::MAX;
 const DROW: [u8; 4] = [0, 1, 0, u8::MAX];
 /// Longest observation tail (trash slots and station cells).
 const TAIL: usize = 3 * MAX_TRASH + 2 * MAX_STATION_CELLS;
-/// Width of the blocks the tail is written in (one AVX or two SSE registers of f32).
+/// Width of the blocks the AVX tail writer works in (one AVX register of f32).
 const W: usize = 8;
-/// The tail arrays are kept in `W`-wide blocks, so the writer's loads need no bounds checks.
-const TAIL_BLOCKS: usize = TAIL.div_ceil(W);
 const DCOL: [u8; 4] = [1, 0, u8::MAX, 0];
 
 /// One agent's state.
@@ -146,9 +144,9 @@ pub struct TrashGrid {
     // slot ((0, 0, 0) once gone) and (row, col) per station cell; `tail_row` / `tail_col` are 1
     // where an entry is a row / column to be made relative. Updated on reset, pickup and split.
     tail_len: usize,
-    tail_abs: [[f32; W]; TAIL_BLOCKS],
-    tail_row: [[f32; W]; TAIL_BLOCKS],
-    tail_col: [[f32; W]; TAIL_BLOCKS],
+    tail_abs: [f32; TAIL],
+    tail_row: [f32; TAIL],
+    tail_col: [f32; TAIL],
 }
 
 #[inline(always)]
@@ -216,18 +214,17 @@ impl TrashGrid {
             status: Status::default(),
             started: false,
             tail_len: 3 * config.n_trash() + 2 * config.n_station_cells(),
-            tail_abs: [[0.0; W]; TAIL_BLOCKS],
-            tail_row: [[0.0; W]; TAIL_BLOCKS],
-            tail_col: [[0.0; W]; TAIL_BLOCKS],
+            tail_abs: [0.0; TAIL],
+            tail_row: [0.0; TAIL],
+            tail_col: [0.0; TAIL],
             config,
         };
         let mut k = 3 * env.n_trash;
         for r in env.station[0]..=env.station[1] {
             for c in env.station[2]..=env.station[3] {
-                env.tail_abs.as_flattened_mut()[k..k + 2]
-                    .copy_from_slice(&[f32::from(r), f32::from(c)]);
-                env.tail_row.as_flattened_mut()[k..k + 2].copy_from_slice(&[1.0, 0.0]);
-                env.tail_col.as_flattened_mut()[k..k + 2].copy_from_slice(&[0.0, 1.0]);
+                env.tail_abs[k..k + 2].copy_from_slice(&[f32::from(r), f32::from(c)]);
+                env.tail_row[k..k + 2].copy_from_slice(&[1.0, 0.0]);
+                env.tail_col[k..k + 2].copy_from_slice(&[0.0, 1.0]);
                 k += 2;
             }
         }
@@ -286,13 +283,9 @@ impl TrashGrid {
                 TrashKind::Big => 2.0,
             };
             let k = 3 * i;
-            self.tail_abs.as_flattened_mut()[k..k + 3].copy_from_slice(&[
-                f32::from(p.row),
-                f32::from(p.col),
-                kind,
-            ]);
-            self.tail_row.as_flattened_mut()[k..k + 3].copy_from_slice(&[1.0, 0.0, 0.0]);
-            self.tail_col.as_flattened_mut()[k..k + 3].copy_from_slice(&[0.0, 1.0, 0.0]);
+            self.tail_abs[k..k + 3].copy_from_slice(&[f32::from(p.row), f32::from(p.col), kind]);
+            self.tail_row[k..k + 3].copy_from_slice(&[1.0, 0.0, 0.0]);
+            self.tail_col[k..k + 3].copy_from_slice(&[0.0, 1.0, 0.0]);
         }
         self.step = 0;
         self.delivered = 0;
@@ -429,8 +422,8 @@ impl TrashGrid {
     /// Writes the tail (`tail_len` entries) of the observation of an agent at `(sr, sc)`.
     #[inline(always)]
     fn write_tail_portable(&self, sr: f32, sc: f32, out: &mut [f32]) {
-        let abs = self.tail_abs.as_flattened();
-        let (row, col) = (self.tail_row.as_flattened(), self.tail_col.as_flattened());
+        let abs = &self.tail_abs[..];
+        let (row, col) = (&self.tail_row[..], &self.tail_col[..]);
         for (((o, &a), &r), &c) in out[..self.tail_len].iter_mut().zip(abs).zip(row).zip(col) {
             *o = a - r * sr - c * sc;
         }
@@ -457,8 +450,8 @@ impl TrashGrid {
         }
         let out = &mut out[..len];
         let (vr, vc) = (_mm256_set1_ps(sr), _mm256_set1_ps(sc));
-        let abs = self.tail_abs.as_flattened();
-        let (row, col) = (self.tail_row.as_flattened(), self.tail_col.as_flattened());
+        let abs = &self.tail_abs[..];
+        let (row, col) = (&self.tail_row[..], &self.tail_col[..]);
         let mut block = |s: usize| {
             // Every slice is at least s + W long (s + W <= len <= TAIL), checked here once.
             let (o, a, r, c) = (
@@ -504,9 +497,9 @@ impl TrashGrid {
     /// Applies agent `i`'s action and judges its events (SPEC §2.1 rule 3).
     ///
     /// Written for random actions: which action it is and whether a move succeeds are
-    /// selects, not branches (a mispredicted branch per agent cost more than the whole rest of
-    /// the step); what is left are branches on rare events (a pickup, delivery or split that
-    /// succeeds). The rules and their order are those of the match they replace.
+    /// selects, not branches (random actions mispredicted a 6-way branch about 5 times in 6);
+    /// what is left are branches on rare events (a pickup, delivery or split that succeeds).
+    /// The rules and their order are those of the match this replaced (`b2ae4dc`).
     #[inline(always)]
     fn act(&mut self, i: usize, action: Action, discount: f32) -> (f32, TrashInfo) {
         // Turning left is +3, right +1 (mod 4); the other actions keep the heading. Eight
@@ -557,9 +550,9 @@ impl TrashGrid {
             self.slot_at[cell] = NO_SLOT;
             self.trash[slot].state = TrashState::Carried { agent: i as u8 };
             let k = 3 * slot;
-            self.tail_abs.as_flattened_mut()[k..k + 3].fill(0.0);
-            self.tail_row.as_flattened_mut()[k..k + 3].fill(0.0);
-            self.tail_col.as_flattened_mut()[k..k + 3].fill(0.0);
+            self.tail_abs[k..k + 3].fill(0.0);
+            self.tail_row[k..k + 3].fill(0.0);
+            self.tail_col[k..k + 3].fill(0.0);
             now.load += 1;
             if self.trash[slot].was_big {
                 info.picked_split_piece = true;
@@ -586,11 +579,9 @@ impl TrashGrid {
             self.grid[cell] = SMALL;
             let slot = usize::from(self.slot_at[cell]);
             self.trash[slot].kind = TrashKind::Small;
-            self.tail_abs.as_flattened_mut()[3 * slot + 2] = 1.0;
+            self.tail_abs[3 * slot + 2] = 1.0;
             info.split = true;
         }
-        // Stored whole: byte stores followed by a 4-byte load of the same agent (here, or at
-        // its next step) defeat store-to-load forwarding.
         self.agents[i] = now;
         let facing = self
             .ahead_idx(now)
@@ -679,8 +670,8 @@ impl ParallelEnv for TrashGrid {
         self.write_tail_portable(sr, sc, tail);
     }
 
-    /// All agents at once (the agents' floats are made once). Panics if `out` is shorter than
-    /// `n_agents * observation_dim`.
+    /// All agents at once (one AVX check, and the tail writer inlined). Panics if `out` is
+    /// shorter than `n_agents * observation_dim`.
     fn write_observations(&self, out: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx") {
