@@ -157,10 +157,7 @@ impl<E: ParallelEnv> VecEnv<E> {
     fn write_env_views(&mut self, e: usize) {
         let (na, od) = (self.spec.n_agents, self.spec.observation_dim);
         let env = &self.envs[e];
-        let obs = &mut self.obs[e * na * od..(e + 1) * na * od];
-        for (agent, out) in obs.chunks_exact_mut(od).enumerate() {
-            env.write_observation(agent, out);
-        }
+        env.write_observations(&mut self.obs[e * na * od..(e + 1) * na * od]);
         if self.write_state {
             let sd = self.spec.state_dim;
             env.write_state(&mut self.state[e * sd..(e + 1) * sd]);
@@ -186,10 +183,13 @@ impl<E: ParallelEnv> VecEnv<E> {
                 got: actions.len(),
             });
         }
-        if let Some(i) = actions
-            .iter()
-            .position(|&a| usize::from(a) >= self.spec.n_actions)
-        {
+        // The largest action first (a vectorised reduction), the position only when it is bad.
+        let largest = actions.iter().fold(0, |m: Action, &a| m.max(a));
+        if usize::from(largest) >= self.spec.n_actions {
+            let i = actions
+                .iter()
+                .position(|&a| usize::from(a) >= self.spec.n_actions)
+                .expect("some action is out of range");
             return Err(EnvError::InvalidAction {
                 agent: i % na,
                 action: actions[i],
@@ -216,10 +216,7 @@ impl<E: ParallelEnv> VecEnv<E> {
             if status.done() {
                 finished += 1;
                 let env = &self.envs[e];
-                let final_obs = &mut self.final_obs[e * na * od..(e + 1) * na * od];
-                for (agent, out) in final_obs.chunks_exact_mut(od).enumerate() {
-                    env.write_observation(agent, out);
-                }
+                env.write_observations(&mut self.final_obs[e * na * od..(e + 1) * na * od]);
                 if self.write_state {
                     let sd = self.spec.state_dim;
                     env.write_state(&mut self.final_state[e * sd..(e + 1) * sd]);

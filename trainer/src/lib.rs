@@ -8,6 +8,7 @@
 //!   adaptive trigger, the subgoal scheduler).
 
 pub mod algos;
+pub mod bench_update;
 pub mod checkpoint;
 pub mod cli;
 pub mod core;
@@ -17,6 +18,7 @@ pub mod experiment;
 pub mod gmah;
 pub mod harness;
 pub mod logger;
+pub mod malloc_tuning;
 pub mod marl;
 pub mod plot;
 pub mod pool;
