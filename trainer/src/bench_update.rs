@@ -94,6 +94,7 @@ fn synthetic_rollout(rows: usize, input_dim: usize, n_actions: usize, seed: u64)
         rewards,
         advantages,
         returns,
+        logit_bias: Vec::new(),
     }
 }
 
