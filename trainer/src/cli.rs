@@ -107,6 +107,14 @@ pub enum Command {
         /// (`episode`, `t`, `goals`, `reasons`, `actions`, `rewards`, `q_tot`).
         #[arg(long, value_name = "FILE")]
         trace: Option<PathBuf>,
+        /// Trash-Grid pipelines: evaluate on seeded layouts with K1 small and K2 big trash
+        /// (K1 + K2 at most the pipeline's 10 slots; the missing slots read as gone).
+        #[arg(long, value_name = "K1,K2")]
+        trash: Option<String>,
+        /// Trash-Grid pipelines: every episode starts from this explicit layout (JSON, as
+        /// `gmah-env trash layout` writes it).
+        #[arg(long, value_name = "FILE")]
+        layout: Option<PathBuf>,
     },
 }
 
@@ -330,8 +338,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             json,
             set,
             trace,
+            trash,
+            layout,
         } => {
-            let deploy = crate::trash::cli::DeployOpts { set, trace };
+            let deploy = crate::trash::cli::DeployOpts {
+                set,
+                trace,
+                trash,
+                layout,
+            };
             if episodes == 0 {
                 bail!("--episodes must be at least 1");
             }

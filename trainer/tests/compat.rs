@@ -1,6 +1,7 @@
 //! Run folders written before the shared harness keep working: `gmah-train eval --json` prints
-//! byte-identical reports for them and for the committed `checkpoints/gmah_trash` (the
-//! expected outputs were printed by commit d6d8eed's binary into `tests/fixtures/v1-eval/`),
+//! byte-identical reports for them and for the pipeline that was committed as
+//! `checkpoints/gmah_trash` until issue 13 replaced it (now `fixtures/v1/gmah_trash_committed`;
+//! the expected outputs were printed by commit d6d8eed's binary into `tests/fixtures/v1-eval/`),
 //! an old mixer folder resumes and finishes, and an old folder missing a key is refused with
 //! the file and the key named, never read with a silent default.
 
@@ -45,9 +46,9 @@ fn expected(name: &str) -> String {
 #[test]
 fn eval_reports_are_byte_identical_to_the_old_code() {
     assert_eq!(
-        eval_json("checkpoints/gmah_trash", 100),
+        eval_json("trainer/tests/fixtures/v1/gmah_trash_committed", 100),
         expected("gmah_trash-100.json"),
-        "checkpoints/gmah_trash"
+        "the previously committed checkpoints/gmah_trash"
     );
     for name in ["ppo", "a2c", "gmah-high", "mappo", "ippo", "coma", "qmix"] {
         let run = format!("trainer/tests/fixtures/v1/{name}");

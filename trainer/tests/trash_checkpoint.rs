@@ -1,6 +1,8 @@
 //! The committed pretrained GMAH (`checkpoints/gmah_trash/`, see its RECIPE.md) still loads and
-//! still reaches the issue's figure on 100 evaluation episodes (T = 128): >= 9.5 of 10 trash
-//! delivered on average, all 10 in >= 80% of episodes, cleared episodes <= 64 steps on average.
+//! still reaches its figures on 100 evaluation episodes (T = 128), with a margin for the small
+//! sample: team return >= 7.3 (issue 13's goal), all 10 trash in >= 99% of episodes, <= 1.5
+//! collisions and cleared episodes <= 42 steps on average (1000 episodes: 7.565, 100%, 1.06,
+//! 40.4).
 //! The evaluation is deterministic (same seed, same numbers), so a change to loading or
 //! inference that alters behaviour shows up here.
 
@@ -22,11 +24,10 @@ fn committed_gmah_reaches_the_figure() {
     let eps = ev.evaluate(100, 12345).unwrap();
     let r = report("committed", 12345, &eps);
     println!("{}", r.line());
-    assert!(r.trash_delivered >= 9.5, "{}", r.line());
-    assert!(r.full_clear_rate >= 0.8, "{}", r.line());
-    assert!(r.cleared_episode_length <= 64.0, "{}", r.line());
-    // A random team gets about -4.46 (SPEC §3.5).
-    assert!(r.team_return > 0.0, "{}", r.line());
+    assert!(r.team_return >= 7.3, "{}", r.line());
+    assert!(r.full_clear_rate >= 0.99, "{}", r.line());
+    assert!(r.collisions <= 1.5, "{}", r.line());
+    assert!(r.cleared_episode_length <= 42.0, "{}", r.line());
     // Deterministic: the same evaluation again gives the same episodes.
     assert_eq!(eps[..10], ev.evaluate(10, 12345).unwrap()[..]);
 }

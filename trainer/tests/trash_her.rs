@@ -60,6 +60,8 @@ fn rec(
         next_values: next_values.to_vec(),
         rewards: rewards.to_vec(),
         achieved: vec![0, 0],
+        feasible: vec![0b1111, 0b1111],
+        next_feasible: Vec::new(),
         closed: closed.to_vec(),
         status: Status {
             terminated,
@@ -135,4 +137,26 @@ fn smdp_transitions_sum_rewards_and_discount_by_duration() {
         ro.advantages
     );
     assert!((ro.returns[s0[0]] - (0.329_655 + 0.5)).abs() < 1e-5);
+}
+
+#[test]
+fn smdp_transitions_carry_the_feasibility_mask_of_each_decision() {
+    // Agent 0 decided with PutTrash ruled out, agent 1 with everything feasible.
+    let mut r = rec(
+        [Some((-0.5, 0.1)), Some((-0.7, 0.2))],
+        [1, 2],
+        [0.0, 0.0],
+        [true, true],
+        [0.0, 0.0],
+        false,
+    );
+    r.feasible = vec![0b0111, 0b1111];
+    let t = smdp_transitions(&[r.clone()], 1, 2, 1, HighReward::Individual, 0.9);
+    let m = gmah_trainer::trash::MASKED_LOGIT;
+    assert_eq!(t.bias, vec![0.0, 0.0, 0.0, m, 0.0, 0.0, 0.0, 0.0]);
+    assert_eq!(smdp_rollout(&t, 1, 0.95).logit_bias, t.bias);
+    // A team that does not mask leaves the bias empty (PPO then adds nothing).
+    r.feasible = vec![0b1111, 0b1111];
+    let t = smdp_transitions(&[r], 1, 2, 1, HighReward::Individual, 0.9);
+    assert!(t.bias.is_empty());
 }

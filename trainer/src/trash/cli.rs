@@ -59,11 +59,51 @@ pub struct DeployOpts {
     pub set: Vec<String>,
     /// JSON-lines file for every step of every episode.
     pub trace: Option<PathBuf>,
+    /// `K1,K2`: other trash counts.
+    pub trash: Option<String>,
+    /// An explicit layout file every episode starts from.
+    pub layout: Option<PathBuf>,
 }
 
 impl DeployOpts {
     pub fn is_empty(&self) -> bool {
-        self.set.is_empty() && self.trace.is_none()
+        self.set.is_empty() && self.trace.is_none() && self.trash.is_none() && self.layout.is_none()
+    }
+
+    /// The environment to evaluate on: `base` with `--trash`'s counts, and `--layout`'s
+    /// layout checked against it.
+    fn env(
+        &self,
+        base: &gmah_env::trash_grid::TrashGridConfig,
+    ) -> anyhow::Result<(
+        gmah_env::trash_grid::TrashGridConfig,
+        Option<gmah_env::trash_grid::TrashLayout>,
+    )> {
+        let mut cfg = base.clone();
+        if let Some(k) = &self.trash {
+            let parsed = k.split_once(',').and_then(|(a, b)| {
+                Some((a.trim().parse::<u8>().ok()?, b.trim().parse::<u8>().ok()?))
+            });
+            let Some((k1, k2)) = parsed else {
+                bail!("--trash {k}: expected K1,K2 (two whole numbers, e.g. 3,7)");
+            };
+            cfg.n_small = k1;
+            cfg.n_big = k2;
+            gmah_env::trash_grid::TrashGrid::new(cfg.clone())
+                .with_context(|| format!("--trash {k}"))?;
+        }
+        let layout = match &self.layout {
+            None => None,
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading {}", path.display()))?;
+                Some(
+                    gmah_env::trash_grid::TrashLayout::from_json(&text, &cfg)
+                        .with_context(|| format!("--layout {}", path.display()))?,
+                )
+            }
+        };
+        Ok((cfg, layout))
     }
 }
 
@@ -191,8 +231,12 @@ pub fn eval(
                 pipe.default_mode(seed)
             };
             let ev = crate::trash::deploy::TeamEvaluator::new(&pipe, mode);
+            let (env_cfg, layout) = deploy.env(&pipe.env)?;
             let eps = match &deploy.trace {
-                None => ev.evaluate(episodes, seed)?,
+                None => ev.evaluate_on(&env_cfg, layout.as_ref(), episodes, seed)?,
+                Some(_) if deploy.trash.is_some() || layout.is_some() => {
+                    bail!("--trace records the pipeline's own environment; drop --trash / --layout")
+                }
                 Some(path) => write_traces(&ev, episodes, seed, path)?,
             };
             let label = format!(

@@ -467,6 +467,18 @@ pub struct TeamEvaluator<'a> {
     pub mode: ActMode,
 }
 
+/// An observation of an env with `k_env` trash slots as one with `k_pipe >= k_env` slots: the
+/// extra slots read (0, 0, 0), exactly what a slot whose trash is gone reads (SPEC §2.1 rule
+/// 2), so a pipeline trained with K1 + K2 = 10 can be evaluated on layouts with fewer trash.
+pub fn pad_trash_slots(raw: &[f32], n_agents: usize, k_env: usize, k_pipe: usize) -> Vec<f32> {
+    let head = 4 * n_agents + 3 * k_env;
+    let mut out = Vec::with_capacity(raw.len() + 3 * (k_pipe - k_env));
+    out.extend_from_slice(&raw[..head]);
+    out.resize(head + 3 * (k_pipe - k_env), 0.0);
+    out.extend_from_slice(&raw[head..]);
+    out
+}
+
 impl<'a> TeamEvaluator<'a> {
     pub fn new(pipeline: &'a Pipeline, mode: ActMode) -> Self {
         TeamEvaluator { pipeline, mode }
@@ -493,8 +505,26 @@ impl<'a> TeamEvaluator<'a> {
             .collect();
         let mut scheds = vec![SubgoalScheduler::new(); n];
         let mut pending: Vec<Option<SwitchReason>> = vec![Some(SwitchReason::Initial); n];
+        let k_env = env.trash().len();
+        let k_pipe = p.low.nets.spec.env_trash;
+        if k_env > k_pipe {
+            return Err(TrainerError::Config(format!(
+                "the env has {k_env} trash slots, the pipeline's networks read {k_pipe}: \
+                 layouts with fewer trash are padded, more cannot be read"
+            )));
+        }
         let kinds = SlotKinds::from_env(env);
-        let mut obs: Vec<Vec<f32>> = env.observations();
+        let observe = |env: &TrashGrid| -> Vec<Vec<f32>> {
+            let raw = env.observations();
+            if k_env == k_pipe {
+                raw
+            } else {
+                raw.iter()
+                    .map(|o| pad_trash_slots(o, n, k_env, k_pipe))
+                    .collect()
+            }
+        };
+        let mut obs: Vec<Vec<f32>> = observe(env);
         let mut q: Vec<[f32; N_SUBGOALS]> = (0..n)
             .map(|i| p.high.goal_values(i, &obs[i], &kinds))
             .collect::<Result<_>>()?;
@@ -558,7 +588,7 @@ impl<'a> TeamEvaluator<'a> {
             if st.done() {
                 break;
             }
-            let next_obs = env.observations();
+            let next_obs = observe(env);
             let next_q: Vec<[f32; N_SUBGOALS]> = (0..n)
                 .map(|i| p.high.goal_values(i, &next_obs[i], &kinds))
                 .collect::<Result<_>>()?;
@@ -587,10 +617,26 @@ impl<'a> TeamEvaluator<'a> {
 
     /// Evaluates `episodes` episodes; episode k is seeded `derive(seed, [k])`.
     pub fn evaluate(&self, episodes: usize, seed: u64) -> Result<Vec<TeamEpisode>> {
-        let mut env = TrashGrid::new(self.pipeline.env.clone())?;
+        self.evaluate_on(&self.pipeline.env, None, episodes, seed)
+    }
+
+    /// [`TeamEvaluator::evaluate`] on another environment configuration (e.g. other trash
+    /// counts, at most the pipeline's slots) and, with `layout`, every episode starting from
+    /// that explicit layout (episode k then differs only by its sampling streams).
+    pub fn evaluate_on(
+        &self,
+        env_cfg: &TrashGridConfig,
+        layout: Option<&gmah_env::trash_grid::TrashLayout>,
+        episodes: usize,
+        seed: u64,
+    ) -> Result<Vec<TeamEpisode>> {
+        let mut env = TrashGrid::new(env_cfg.clone())?;
         (0..episodes)
             .map(|k| {
-                env.reset_in_place(derive(seed, &[k as u64]));
+                match layout {
+                    Some(l) => env.reset_with_layout(l)?,
+                    None => env.reset_in_place(derive(seed, &[k as u64])),
+                }
                 self.run_episode(&mut env, k as u64, None)
             })
             .collect()

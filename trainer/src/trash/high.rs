@@ -124,10 +124,13 @@ impl Default for HighConfig {
                 ..TriggerConfig::default()
             },
             shared: true,
-            reward: HighReward::Individual,
+            // Team reward (ours, issue 13): measured on the same low level, 7.51 against 7.45
+            // team return and 41.3 against 42.5 steps per cleared episode (RECIPE.md).
+            reward: HighReward::Team,
             low_greedy: false,
             mask: true,
-            low_temperature: 1.0,
+            // Measured in RECIPE.md: 0.5 clears in fewer steps than 1 at the same collisions.
+            low_temperature: 0.5,
         }
     }
 }

@@ -138,8 +138,9 @@ impl Default for LowConfig {
             max_sub_steps: 48,
             subgoal_window: 200,
             egocentric: true,
-            collision_cost: 0.1,
-            step_cost: 0.0,
+            // Measured in RECIPE.md (issue 13): 0.5 / 0.02 against 0.3 / 0.01 and 0.1 / 0.
+            collision_cost: 0.5,
+            step_cost: 0.02,
             action_mask: true,
         }
     }

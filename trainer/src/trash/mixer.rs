@@ -296,14 +296,16 @@ pub struct MixConfig {
 impl Default for MixConfig {
     fn default() -> Self {
         MixConfig {
-            total_frames: 60_000,
+            // The paper's 100k steps; the high level's learning rate from a sweep (RECIPE.md:
+            // 3e-5 harms the team, 1e-5 and 3e-6 are neutral within the noise).
+            total_frames: 100_000,
             n_envs: 8,
             epsilon: 0.05,
             buffer_size: 50_000,
             batch_size: 128,
             updates_per_step: 0.125,
             lr: 5e-4,
-            high_lr: 1e-5,
+            high_lr: 3e-6,
             mixer_only_updates: 4_000,
             gamma: 0.99,
             target_interval: 200,

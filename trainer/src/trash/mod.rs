@@ -36,9 +36,22 @@
 //!   sub-episode is cut after 48 steps (bootstrapped) or when its subgoal becomes impossible.
 //! - Goal values for the mixer are `log pi_h(g | o)` (log-softmax of the actor's outputs), and
 //!   the mixer trains alone for its first updates ([`mixer`]).
-//! - The trigger thresholds are the DoorKey sweep's eps1 = 0.5, eps2 = 0.3, pinned; an
-//!   evaluation-time sweep on Trash-Grid (RECIPE.md) found the trigger's effect within the noise
-//!   to slightly negative, and clearly harmful when it fires more (eps1 >= 0.7).
+//! - The trigger thresholds are the DoorKey sweep's eps1 = 0.5, eps2 = 0.3, pinned; on the
+//!   committed pipeline the trigger helps slightly (+0.04 team return against GMAH-no,
+//!   RECIPE.md).
+//! - Issue 13's levers, each measured in `checkpoints/gmah_trash/RECIPE.md` (on by default; run
+//!   folders written before them read them as off):
+//!   - the low level's reward subtracts a collision cost (0.5) and a step cost (0.02)
+//!     ([`low::LowConfig`]);
+//!   - the low level only picks actions the env's action mask allows, read from the robot's own
+//!     observation ([`action_mask_from_observation`]);
+//!   - the high level only picks feasible subgoals, read from the observation
+//!     ([`feasible_from_observation`]), at training (the PPO ratio uses the masked policy) and
+//!     at deployment, and the mixer's max target runs over them;
+//!   - the frozen low level samples at temperature 0.5 under the high level, at training and at
+//!     deployment ([`high::HighConfig`]`::low_temperature`);
+//!   - the high level is trained on the team reward; the mixer fine-tunes for 100k steps at a
+//!     high-level learning rate of 3e-6.
 
 pub mod cli;
 pub mod deploy;
