@@ -137,13 +137,20 @@ const BUDGET_FIELDS: [&str; 2] = ["total_frames", "total_steps"];
 
 /// `Some(message)` when the stored config `have` differs from `cfg` in anything but a budget
 /// field; the message names the first differing field and both values.
-pub fn mismatch<C: Serialize>(
+///
+/// The stored config is read back through `C` first, so a key added after the folder was
+/// written takes the value its field declares for old folders (e.g. `collision_cost` reads 0
+/// in a folder trained before it existed) instead of counting as a difference.
+pub fn mismatch<C: Serialize + DeserializeOwned>(
     cfg: &C,
     have: &serde_json::Value,
     path: &Path,
 ) -> Result<Option<String>> {
     let mut want = as_json(cfg, path)?;
-    let mut have = have.clone();
+    let mut have = match serde_json::from_value::<C>(have.clone()) {
+        Ok(read) => as_json(&read, path)?,
+        Err(_) => have.clone(),
+    };
     for v in [&mut want, &mut have] {
         strip_budget(v);
     }

@@ -15,7 +15,7 @@
 //! `high/`, before fine-tuning), `mappo`, `qmix`, `coma`, `ippo`, and the untrained references
 //! `scripted` ([`gmah_env::trash_grid::ScriptedTeam`]) and `random` (one evaluation each).
 //!
-//! Budgets: GMAH's high stage gets N minus the mix budget (default [`MixConfig`]'s 60k), so its
+//! Budgets: GMAH's high stage gets N minus the mix budget (default [`MixConfig`]'s 100k), so its
 //! high + mix steps equal N; its low level (`--low-steps`, default [`LowConfig`]'s 3M) and the
 //! trigger's autoencoder are pre-training, counted and reported apart and not in N.
 //!
@@ -99,7 +99,7 @@ pub struct TrashExperimentArgs {
     /// GMAH low-level pre-training steps per seed (default: LowConfig's, 3,000,000).
     #[arg(long)]
     pub low_steps: Option<u64>,
-    /// GMAH mixer fine-tuning steps, part of --steps (default: MixConfig's, 60,000).
+    /// GMAH mixer fine-tuning steps, part of --steps (default: MixConfig's, 100,000).
     #[arg(long)]
     pub mix_steps: Option<u64>,
     /// Evaluation episodes per trained run (and per reference policy).
@@ -555,7 +555,7 @@ mod tests {
         assert_eq!(c.methods.len(), METHODS.len());
         assert_eq!(
             (c.high_steps, c.mix_steps, c.low_steps),
-            (940_000, 60_000, 3_000_000)
+            (900_000, 100_000, 3_000_000)
         );
         let g = c.gmah_config();
         assert_eq!(g.high.ppo.total_frames + g.mix.total_frames, 1_000_000);
@@ -573,7 +573,7 @@ mod tests {
         let e = TrashExperimentConfig::resolve(&args(50_000, None, None), "c".into())
             .unwrap_err()
             .to_string();
-        assert!(e.contains("--mix-steps") && e.contains("60000"), "{e}");
+        assert!(e.contains("--mix-steps") && e.contains("100000"), "{e}");
     }
 
     #[test]
