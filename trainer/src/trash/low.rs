@@ -45,7 +45,7 @@ use crate::pool::Episode;
 use crate::rollout::{Rollout, Timing};
 use crate::trash::nets::{AgentNets, NetsSpec, SlotKinds};
 use crate::trash::{
-    action_mask_from_observation, bias_of, feasible_goals, make_env, mask_in_place, ENV_NAME,
+    action_mask_from_observation, feasible_goals, make_env, mask_in_place, ENV_NAME,
 };
 
 /// Algorithm name in `meta.json`.
@@ -353,6 +353,7 @@ pub fn collect(
     let mut actions: Vec<Action> = vec![0; na_agents];
     let mut frames = 0u64;
     let mut reasons = [0u64; 4];
+    let mut lg = vec![0.0f32; n_act];
     let mut step_rows: Vec<f32> = Vec::new();
     let mut step_agents: Vec<usize> = Vec::new();
     let mut step_index: Vec<usize> = Vec::new();
@@ -404,13 +405,15 @@ pub fn collect(
             }
             let base = j;
             for ag in 0..na_agents {
-                let mut lg = logits[(j + ag) * n_act..(j + ag + 1) * n_act].to_vec();
+                lg.copy_from_slice(&logits[(j + ag) * n_act..(j + ag + 1) * n_act]);
                 if cfg.action_mask {
                     let raw = &batch_obs[(j + ag) * d..(j + ag + 1) * d];
                     let allowed =
                         action_mask_from_observation(raw, na_agents, nets.spec.env_trash, capacity);
                     mask_in_place(&mut lg, allowed);
-                    rows.bias.extend(bias_of(allowed, n_act));
+                    let start = rows.bias.len();
+                    rows.bias.resize(start + n_act, 0.0);
+                    mask_in_place(&mut rows.bias[start..], allowed);
                 }
                 let (a, lp) = sample_row(&lg, &mut scratch[..n_act], rng);
                 actions[ag] = a as Action;

@@ -205,13 +205,6 @@ pub fn mask_in_place(logits: &mut [f32], allowed: u8) {
     }
 }
 
-/// The additive bias of [`mask_in_place`] for `n` entries.
-pub fn bias_of(allowed: u8, n: usize) -> Vec<f32> {
-    let mut b = vec![0.0; n];
-    mask_in_place(&mut b, allowed);
-    b
-}
-
 /// Logit of a subgoal the feasibility mask rules out: large and negative, so softmax gives it
 /// probability 0, but finite, so log-probabilities and KLs stay finite.
 pub const MASKED_LOGIT: f32 = -1e9;
@@ -221,13 +214,7 @@ pub const MASKED_LOGIT: f32 = -1e9;
 /// trash left) masks nothing: the agent's choice then does not matter.
 pub fn mask_bias(feasible: u8) -> [f32; gmah_env::trash_grid::N_SUBGOALS] {
     let mut b = [0.0; gmah_env::trash_grid::N_SUBGOALS];
-    if feasible != 0 {
-        for (g, x) in b.iter_mut().enumerate() {
-            if feasible & (1 << g) == 0 {
-                *x = MASKED_LOGIT;
-            }
-        }
-    }
+    mask_in_place(&mut b, feasible);
     b
 }
 

@@ -242,9 +242,19 @@ impl Team<'_> {
             let live: Vec<usize> = (0..n_envs * na).filter(|&k| running[k / na]).collect();
             let mut lr = Vec::with_capacity(live.len() * wl);
             let mut la = Vec::with_capacity(live.len());
-            for &k in &live {
+            // The env's action mask per live agent, from the same observation (0b11_1111: all).
+            let mut allowed = vec![0b11_1111u8; live.len()];
+            for (j, &k) in live.iter().enumerate() {
                 let (e, ag) = (k / na, k % na);
                 envs[e].write_observation(ag, &mut obs);
+                if self.low.spec.action_mask {
+                    allowed[j] = crate::trash::action_mask_from_observation(
+                        &obs,
+                        na,
+                        self.low.spec.env_trash,
+                        envs[e].config().capacity,
+                    );
+                }
                 let g = scheds[k].goal.expect("assigned above");
                 self.low
                     .write_row(&obs, &kinds[e], Some(g), ag, &mut row[..wl], &mut scratch);
@@ -259,15 +269,7 @@ impl Team<'_> {
             for (j, &k) in live.iter().enumerate() {
                 lg.copy_from_slice(&ll[j * n_act..(j + 1) * n_act]);
                 if self.low.spec.action_mask {
-                    let (e, ag) = (k / na, k % na);
-                    envs[e].write_observation(ag, &mut obs);
-                    let allowed = crate::trash::action_mask_from_observation(
-                        &obs,
-                        na,
-                        self.low.spec.env_trash,
-                        envs[e].config().capacity,
-                    );
-                    crate::trash::mask_in_place(&mut lg, allowed);
+                    crate::trash::mask_in_place(&mut lg, allowed[j]);
                 }
                 let lg = &lg[..];
                 acts[k] = if self.low_greedy {
