@@ -647,7 +647,7 @@ fn gmah_graph_reproduces_the_in_process_team_evaluator() {
     }
     use gmah_env::ParallelEnv;
     use gmah_nodes::lockstep::ActionDigest;
-    use gmah_trainer::trash::deploy::{Pipeline, TeamEvaluator};
+    use gmah_trainer::gmah::trash::deploy::{Pipeline, TeamEvaluator};
     let seed = 3u64;
     let cp = format!("checkpoint:={}", checkpoint.display());
     let mut launch = Launch::start(&[

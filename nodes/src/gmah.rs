@@ -1,4 +1,4 @@
-//! The GMAH policies of a trained Trash-Grid pipeline folder (`gmah_trainer::trash::deploy`)
+//! The GMAH policies of a trained Trash-Grid pipeline folder (`gmah_trainer::gmah::trash::deploy`)
 //! behind the node traits: [`GmahRobot`] (the frozen low level, one robot), [`GmahSubgoals`]
 //! (the high level's goal values, the subgoal choice and the adaptive trigger) and
 //! [`GmahMixer`] (the fine-tuned goal mixer). The random streams follow the trainer's
@@ -16,7 +16,7 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context as _};
 use gmah_msgs::Limits;
-use gmah_trainer::trash::deploy::{agent_rngs, ActMode, Pipeline, SlotKinds};
+use gmah_trainer::gmah::trash::deploy::{agent_rngs, ActMode, Pipeline, SlotKinds};
 use rand_chacha::ChaCha8Rng;
 
 use crate::policy::{GoalMixer, RobotPolicy, Schedule, SubgoalPolicy};
@@ -224,7 +224,7 @@ mod tests {
     use super::*;
     use gmah_env::trash_grid::{TrashGrid, TrashInfo, TrashKind, TrashLayout, TrashState};
     use gmah_env::ParallelEnv;
-    use gmah_trainer::trash::deploy::TeamEvaluator;
+    use gmah_trainer::gmah::trash::deploy::TeamEvaluator;
 
     fn committed() -> Arc<Pipeline> {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../checkpoints/gmah_trash");

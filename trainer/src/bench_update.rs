@@ -21,7 +21,7 @@ use serde::Serialize;
 
 use crate::algos::ppo::{ppo_update, PpoConfig};
 use crate::core::nn::{ActorCritic, PolicySpec};
-use crate::core::optim::{Adam, AdamParams};
+use crate::core::optim::Adam;
 use crate::core::rng::rng_for;
 use crate::rollout::Rollout;
 
@@ -120,13 +120,7 @@ pub fn run(args: &BenchUpdateArgs) -> Result<UpdateReport> {
     };
     let varmap = VarMap::new();
     let net = ActorCritic::new(&pspec, &varmap, &mut rng_for(args.seed, 0))?;
-    let mut opt = Adam::new(
-        &varmap,
-        AdamParams {
-            max_grad_norm: Some(cfg.max_grad_norm),
-            ..AdamParams::default()
-        },
-    )?;
+    let mut opt = Adam::clipped(&varmap, cfg.max_grad_norm)?;
     let ro = synthetic_rollout(cfg.batch(), net.input_dim(), spec.n_actions, args.seed);
     let mut rng = rng_for(args.seed, 3);
 

@@ -251,6 +251,15 @@ pub struct RunDir {
 }
 
 impl Meta {
+    /// `extra.<key>` read as `T`; a missing or malformed value is an error naming `run`'s
+    /// `meta.json` and the key.
+    pub fn extra_as<T: DeserializeOwned>(&self, key: &str, run: &RunDir) -> Result<T> {
+        serde_json::from_value(self.extra[key].clone()).map_err(|e| TrainerError::BadRun {
+            path: run.file(META_FILE),
+            msg: format!("extra.{key}: {e}"),
+        })
+    }
+
     /// The saved observation normaliser, checked against the model's input width `dim` (a
     /// normaliser of another length is refused, naming the run's `meta.json`).
     pub fn obs_norm_for(&self, dim: usize, run: &RunDir) -> Result<Option<RunningMeanStd>> {
@@ -340,6 +349,19 @@ impl RunDir {
     pub fn meta(&self) -> Result<Meta> {
         let mut meta: Meta = read_json(&self.file(META_FILE))?;
         crate::harness::legacy::upgrade_meta(&mut meta);
+        Ok(meta)
+    }
+
+    /// [`RunDir::meta`] of a folder that must hold an `algorithm` run; another algorithm's
+    /// folder is refused as "not `what`".
+    pub fn meta_of(&self, algorithm: &str, what: &str) -> Result<Meta> {
+        let meta = self.meta()?;
+        if meta.algorithm != algorithm {
+            return Err(TrainerError::BadRun {
+                path: self.path.clone(),
+                msg: format!("holds a `{}` run, not {what}", meta.algorithm),
+            });
+        }
         Ok(meta)
     }
 

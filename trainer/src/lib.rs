@@ -1,30 +1,39 @@
 //! `gmah_trainer`: GMAH and its baselines on candle, and the `gmah-train` binary's library.
 //!
+//! Layers, each importing only from the ones above it in this list:
+//!
 //! - [`core`]: the learning core every algorithm uses (networks, init, distributions, GAE,
-//!   normalisation, optimiser, schedules, target updates, RNG state).
-//! - [`pool`], [`rollout`]: batched environment stepping and on-policy rollouts.
-//! - [`checkpoint`], [`logger`], [`harness`]: run folders, atomic checkpoints, CSV logs, resume.
-//! - [`algos`]: PPO and A2C; [`gmah`]: the hierarchical method (low level, high level,
-//!   adaptive trigger, the subgoal scheduler).
+//!   normalisation, optimiser, schedules, target updates, RNG state); [`error`], [`stats`],
+//!   [`plot`].
+//! - [`checkpoint`], [`logger`], [`harness`]: run folders, atomic checkpoints, CSV logs, the one
+//!   run harness and `--config` loader; [`pool`], [`rollout`]: batched env stepping and
+//!   on-policy rollouts.
+//! - [`envs`]: per-environment adapters (DoorKey, Trash-Grid): factories, feasible subgoals and
+//!   actions, features, evaluation metrics.
+//! - [`algos`]: the baselines, one algorithm per file (PPO, A2C, MAPPO, IPPO, COMA, QMIX).
+//!   [`gmah`]: the paper's method, its rules shared by both environments written once (HER and
+//!   the intrinsic reward, the scheduler, the trigger, the goal mixer), and its stages per
+//!   environment ([`gmah::doorkey`], [`gmah::trash`]).
+//! - [`registry`]: every algorithm by its `meta.json` name, and evaluating a run folder.
+//! - [`cli`], [`experiment`], [`bench_update`]: the `gmah-train` commands on top; nothing below
+//!   imports them.
 
 pub mod algos;
 pub mod bench_update;
 pub mod checkpoint;
 pub mod cli;
 pub mod core;
+pub mod envs;
 pub mod error;
-pub mod eval;
 pub mod experiment;
 pub mod gmah;
 pub mod harness;
 pub mod logger;
 pub mod malloc_tuning;
-pub mod marl;
 pub mod plot;
 pub mod pool;
 pub mod registry;
 pub mod rollout;
 pub mod stats;
-pub mod trash;
 
 pub use error::{Result, TrainerError};

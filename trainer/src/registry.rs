@@ -6,16 +6,22 @@ use std::path::Path;
 
 use anyhow::{bail, Context};
 
+use gmah_env::doorkey::{DoorKey, DoorKeyConfig};
+
+use crate::algos::ppo;
 use crate::checkpoint::{RunDir, META_FILE};
+use crate::core::rng::rng_for;
+use crate::envs::doorkey::eval::{evaluate as run_episodes, report, EvalReport, FlatController};
+use crate::gmah::trash::evaluate::DeployOpts;
 
 /// How runs of an algorithm are evaluated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Family {
-    /// Single-agent DoorKey policies (`gmah_trainer::cli::eval_run`).
+    /// Single-agent DoorKey policies (`gmah_trainer::registry::eval_doorkey`).
     DoorKey,
-    /// A stage of the Trash-Grid GMAH pipeline (`trash::deploy::Pipeline`).
+    /// A stage of the Trash-Grid GMAH pipeline ([`crate::gmah::trash::evaluate`]).
     TrashGmah,
-    /// A Trash-Grid MARL baseline (`marl::cli::eval_run`).
+    /// A Trash-Grid MARL baseline ([`crate::algos::marl::policy::eval_run`]).
     Marl,
 }
 
@@ -118,7 +124,7 @@ pub fn recognise(path: &Path) -> anyhow::Result<Recognised> {
         };
         return Ok(Recognised::Run(a));
     }
-    if crate::trash::deploy::find_pipeline(path).is_some() {
+    if crate::gmah::trash::deploy::find_pipeline(path).is_some() {
         return Ok(Recognised::Pipeline);
     }
     bail!(
@@ -128,16 +134,33 @@ pub fn recognise(path: &Path) -> anyhow::Result<Recognised> {
     )
 }
 
-/// `gmah-train eval --run path`: evaluates the folder with its algorithm's evaluator and
-/// prints the report (JSON with `json`).
+/// A finished evaluation, rendered both ways `gmah-train eval` prints it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Evaluation {
+    /// The report as pretty JSON (`--json`).
+    pub json: String,
+    /// One human-readable line.
+    pub line: String,
+}
+
+impl Evaluation {
+    /// Renders `report` (its JSON keeps the struct's field order).
+    pub fn of<R: serde::Serialize>(report: &R, line: String) -> anyhow::Result<Self> {
+        Ok(Evaluation {
+            json: serde_json::to_string_pretty(report)?,
+            line,
+        })
+    }
+}
+
+/// `gmah-train eval --run path`: evaluates the folder with its algorithm's evaluator.
 pub fn evaluate(
     path: &Path,
     episodes: usize,
     greedy: bool,
     seed: u64,
-    json: bool,
-    deploy: &crate::trash::cli::DeployOpts,
-) -> anyhow::Result<()> {
+    deploy: &DeployOpts,
+) -> anyhow::Result<Evaluation> {
     let recognised = recognise(path)?;
     if let Recognised::Run(_) = recognised {
         check_config(path)?;
@@ -157,23 +180,25 @@ pub fn evaluate(
             "{}: --set and --trace apply to Trash-Grid GMAH pipelines only",
             path.display()
         ),
-        Family::Marl => crate::marl::cli::eval(path, episodes, greedy, seed, json),
+        Family::Marl => {
+            let rep = crate::algos::marl::policy::eval_run(path, episodes, greedy, seed)?;
+            Evaluation::of(&rep, rep.line())
+        }
         Family::TrashGmah => {
-            crate::trash::cli::eval(Some(path), None, None, episodes, greedy, seed, json, deploy)
+            let rep = crate::gmah::trash::evaluate::evaluate_folder(
+                path, episodes, greedy, seed, deploy,
+            )?;
+            Evaluation::of(&rep, rep.line())
         }
         Family::DoorKey => {
-            let rep = crate::cli::eval_run(path, episodes, greedy, seed)
+            let rep = eval_doorkey(path, episodes, greedy, seed)
                 .with_context(|| format!("evaluating {}", path.display()))?;
-            if json {
-                println!("{}", serde_json::to_string_pretty(&rep)?);
-            } else {
-                println!(
-                    "{}: {} over {} episodes: mean return {:.4}, median {:.4}, min {:.4}, success {:.1}%, mean length {:.1}",
-                    rep.run, rep.algorithm, rep.episodes, rep.mean_return, rep.median_return,
-                    rep.min_return, 100.0 * rep.success_rate, rep.mean_length
-                );
-            }
-            Ok(())
+            let line = format!(
+                "{}: {} over {} episodes: mean return {:.4}, median {:.4}, min {:.4}, success {:.1}%, mean length {:.1}",
+                rep.run, rep.algorithm, rep.episodes, rep.mean_return, rep.median_return,
+                rep.min_return, 100.0 * rep.success_rate, rep.mean_length
+            );
+            Evaluation::of(&rep, line)
         }
     }
 }
@@ -232,4 +257,50 @@ mod tests {
         }
         assert!(find("vdn").is_none());
     }
+}
+
+/// Evaluates the policy of a DoorKey run folder (PPO, A2C or a GMAH high level).
+pub fn eval_doorkey(
+    run: &Path,
+    episodes: usize,
+    greedy: bool,
+    seed: u64,
+) -> anyhow::Result<EvalReport> {
+    let dir = RunDir::open(run)?;
+    let meta = dir.meta()?;
+    let env_cfg: DoorKeyConfig = serde_json::from_value(meta.extra["env_config"].clone())
+        .with_context(|| {
+            format!(
+                "{}: extra.env_config",
+                dir.file(crate::checkpoint::META_FILE).display()
+            )
+        })?;
+    if meta.env != "doorkey" {
+        bail!(
+            "{}: env `{}` is not supported by eval yet",
+            run.display(),
+            meta.env
+        );
+    }
+    let mut env = DoorKey::new(env_cfg)?;
+    let (rets, lens, succ) = match meta.algorithm.as_str() {
+        "ppo" | "a2c" => {
+            let (policy, _) = ppo::load_flat_policy(&dir)?;
+            let mut ctrl = FlatController::new(&policy, rng_for(seed, 99), greedy);
+            run_episodes(&mut env, &mut ctrl, episodes, seed)?
+        }
+        "gmah-high" => {
+            let mut ctrl = crate::gmah::doorkey::high::GmahController::load(&dir, seed, greedy)?;
+            run_episodes(&mut env, &mut ctrl, episodes, seed)?
+        }
+        other => bail!("{}: cannot evaluate algorithm `{other}`", run.display()),
+    };
+    Ok(report(
+        &run.display().to_string(),
+        &meta.algorithm,
+        greedy,
+        &rets,
+        &lens,
+        &succ,
+    ))
 }

@@ -69,12 +69,12 @@ fn eval_reports_are_byte_identical_to_the_old_code() {
 fn an_old_mixer_folder_resumes_finishes_and_evaluates() {
     let pipe = common::tmp("compat-mix");
     copy_dir(&repo().join("trainer/tests/fixtures/v1/trash"), &pipe);
-    let cfg: gmah_trainer::trash::pipeline::TrashConfig = serde_json::from_str(
+    let cfg: gmah_trainer::gmah::trash::pipeline::TrashConfig = serde_json::from_str(
         &std::fs::read_to_string(repo().join("trainer/tests/fixtures/v1/trash-config.json"))
             .unwrap(),
     )
     .unwrap();
-    let s = gmah_trainer::trash::mixer::train(
+    let s = gmah_trainer::gmah::trash::mix::train(
         &cfg.mix,
         &cfg.env,
         &pipe,
@@ -94,7 +94,7 @@ fn an_old_mixer_folder_resumes_finishes_and_evaluates() {
     let steps: Vec<u64> = serde_json::from_value(meta.extra["optimizer_steps"].clone()).unwrap();
     assert_eq!(steps.len(), 2, "{steps:?}");
     assert!(meta.extra["grad_steps"].as_u64().unwrap() > 0);
-    let p = gmah_trainer::trash::deploy::Pipeline::load(&pipe).unwrap();
+    let p = gmah_trainer::gmah::trash::deploy::Pipeline::load(&pipe).unwrap();
     assert_eq!(p.stage, "mix");
     let _ = std::fs::remove_dir_all(pipe);
 }
@@ -108,12 +108,12 @@ fn an_old_folder_missing_a_key_is_refused_naming_file_and_key() {
         serde_json::from_str(&std::fs::read_to_string(&meta_path).unwrap()).unwrap();
     meta["extra"].as_object_mut().unwrap().remove("env_state");
     std::fs::write(&meta_path, serde_json::to_vec(&meta).unwrap()).unwrap();
-    let cfg: gmah_trainer::gmah::low::LowConfig =
+    let cfg: gmah_trainer::gmah::doorkey::low::LowConfig =
         serde_json::from_str(&std::fs::read_to_string(d.join("config.json")).unwrap()).unwrap();
-    let e = gmah_trainer::gmah::low::train(
+    let e = gmah_trainer::gmah::doorkey::low::train(
         &cfg,
         "doorkey",
-        &gmah_trainer::cli::doorkey_factory(64),
+        &gmah_trainer::envs::doorkey::factory(64),
         &d,
         &common::opts(64),
     )
@@ -136,7 +136,7 @@ fn an_old_folder_missing_a_key_is_refused_naming_file_and_key() {
     let e = gmah_trainer::algos::ppo::train(
         &cfg,
         "doorkey",
-        &gmah_trainer::cli::doorkey_factory(64),
+        &gmah_trainer::envs::doorkey::factory(64),
         &p,
         &common::opts(64),
     )

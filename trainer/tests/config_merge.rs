@@ -33,9 +33,9 @@ where
 #[test]
 fn a_partial_nested_config_keeps_every_other_default() {
     use gmah_trainer::algos::{a2c::A2cConfig, ppo::PpoConfig};
-    use gmah_trainer::gmah::{high::HighConfig, low::LowConfig};
-    use gmah_trainer::marl::{coma::ComaConfig, mappo::MappoConfig, qmix::QmixConfig};
-    use gmah_trainer::trash::pipeline::TrashConfig;
+    use gmah_trainer::algos::{coma::ComaConfig, mappo::MappoConfig, qmix::QmixConfig};
+    use gmah_trainer::gmah::doorkey::{high::HighConfig, low::LowConfig};
+    use gmah_trainer::gmah::trash::pipeline::TrashConfig;
     check(
         "ppo",
         PpoConfig::default(),
@@ -90,7 +90,7 @@ fn a_partial_nested_config_keeps_every_other_default() {
     );
     check(
         "ippo",
-        gmah_trainer::marl::ippo::default_config(),
+        gmah_trainer::algos::ippo::default_config(),
         serde_json::json!({"env": {"max_steps": 64}}),
         |c| c.env.max_steps = 64,
     );
@@ -117,9 +117,12 @@ fn unknown_fields_and_non_objects_are_refused_by_name() {
         "unknown",
         serde_json::json!({"ppo": {"learning_rate": 1.0}}),
     );
-    let e = load(Some(&p), gmah_trainer::gmah::low::LowConfig::default())
-        .unwrap_err()
-        .to_string();
+    let e = load(
+        Some(&p),
+        gmah_trainer::gmah::doorkey::low::LowConfig::default(),
+    )
+    .unwrap_err()
+    .to_string();
     assert!(
         e.contains("learning_rate") && e.contains(&*p.to_string_lossy()),
         "{e}"

@@ -116,12 +116,15 @@ fn config_files_never_panic() {
             serde_json::to_vec(&json_value(&mut rng, 0)).unwrap()
         };
         std::fs::write(&p, &bytes).unwrap();
-        let low = config::load(Some(&p), gmah_trainer::gmah::low::LowConfig::default());
+        let low = config::load(
+            Some(&p),
+            gmah_trainer::gmah::doorkey::low::LowConfig::default(),
+        );
         let trash = config::load(
             Some(&p),
-            gmah_trainer::trash::pipeline::TrashConfig::default(),
+            gmah_trainer::gmah::trash::pipeline::TrashConfig::default(),
         );
-        let qmix = config::load(Some(&p), gmah_trainer::marl::qmix::QmixConfig::default());
+        let qmix = config::load(Some(&p), gmah_trainer::algos::qmix::QmixConfig::default());
         // Whatever loads must also pass (or be refused by) the size check, without panicking.
         if let Ok(c) = low {
             let _ = config::check_sizes(&c);

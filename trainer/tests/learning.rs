@@ -5,10 +5,10 @@ mod common;
 
 use gmah_trainer::algos::{a2c, ppo};
 use gmah_trainer::checkpoint::RunDir;
-use gmah_trainer::cli::doorkey_factory;
 use gmah_trainer::core::rng::rng_for;
-use gmah_trainer::eval::FlatController;
-use gmah_trainer::gmah::{high, low};
+use gmah_trainer::envs::doorkey::eval::FlatController;
+use gmah_trainer::envs::doorkey::factory;
+use gmah_trainer::gmah::doorkey::{high, low};
 
 const T: u32 = 256;
 const EPISODES: usize = 200;
@@ -28,7 +28,7 @@ fn ppo_beats_random() {
         lr: 1e-3,
         ..Default::default()
     };
-    ppo::train(&cfg, "doorkey", &doorkey_factory(T), &d, &common::opts(T)).unwrap();
+    ppo::train(&cfg, "doorkey", &factory(T), &d, &common::opts(T)).unwrap();
     let (trained, random) = (
         flat_eval(&d),
         common::random_baseline(T, EPISODES).mean_return,
@@ -47,7 +47,7 @@ fn a2c_beats_random() {
         lr: 2e-3,
         ..Default::default()
     };
-    a2c::train(&cfg, "doorkey", &doorkey_factory(T), &d, &common::opts(T)).unwrap();
+    a2c::train(&cfg, "doorkey", &factory(T), &d, &common::opts(T)).unwrap();
     let (trained, random) = (
         flat_eval(&d),
         common::random_baseline(T, EPISODES).mean_return,
@@ -100,7 +100,7 @@ fn subgoal_rate(policy: Option<&low::GoalPolicy>) -> f64 {
 
 #[test]
 fn gmah_low_learns_subgoals_and_high_beats_random() {
-    let make = doorkey_factory(T);
+    let make = factory(T);
     let low_dir = common::tmp("learn-low");
     // Fewer, larger minibatches than SPEC's defaults (10 epochs x 64) keep the test short.
     let mut lc = low::LowConfig::default();

@@ -2,7 +2,8 @@
 //! refused with a clear message, and a tiny run of every algorithm is evaluable with the
 //! Trash-Grid keys.
 
-use gmah_trainer::marl::cli::{eval_run, train, MarlAlgo};
+use gmah_trainer::algos::marl::policy::{eval_run, MarlAlgo};
+use gmah_trainer::cli::marl::train;
 use gmah_trainer::registry::{recognise, Family, Recognised};
 
 fn tmp(name: &str) -> std::path::PathBuf {

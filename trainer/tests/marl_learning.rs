@@ -6,9 +6,10 @@
 use std::path::{Path, PathBuf};
 
 use gmah_env::trash_grid::TrashGridConfig;
-use gmah_trainer::marl::cli::{eval_run, train, MarlAlgo};
+use gmah_trainer::algos::marl::policy::{eval_run, MarlAlgo};
+use gmah_trainer::cli::marl::train;
+use gmah_trainer::envs::trash::eval::eval_random;
 use gmah_trainer::registry::{recognise, Family, Recognised};
-use gmah_trainer::trash::eval::eval_random;
 
 const EPISODES: usize = 50;
 const SEED: u64 = 777;

@@ -10,11 +10,12 @@ use common::{small_mappo, small_qmix};
 
 use std::path::{Path, PathBuf};
 
+use gmah_trainer::algos::marl::policy::eval_run;
+use gmah_trainer::algos::marl::REPLAY_FILE;
+use gmah_trainer::algos::qmix::QmixConfig;
+use gmah_trainer::algos::{mappo, qmix};
 use gmah_trainer::checkpoint::{load_tensors, save_tensors, METRICS_FILE, MODEL_FILE, OPTIM_FILE};
 use gmah_trainer::harness::RunOpts;
-use gmah_trainer::marl::cli::eval_run;
-use gmah_trainer::marl::qmix::QmixConfig;
-use gmah_trainer::marl::{mappo, qmix, REPLAY_FILE};
 
 fn tmp(name: &str) -> PathBuf {
     common::tmp(&format!("marl-resume-{name}"))

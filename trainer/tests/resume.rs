@@ -10,15 +10,16 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use common::{copy_dir, small_mappo, small_qmix, tenv};
+use gmah_trainer::algos::coma::ComaConfig;
+use gmah_trainer::algos::mappo::{CriticInput, MappoConfig, RewardMode};
+use gmah_trainer::algos::marl::{REPLAY_FILE, TEAM_FILE};
 use gmah_trainer::algos::{a2c, ppo};
+use gmah_trainer::algos::{coma, ippo, mappo, qmix};
 use gmah_trainer::checkpoint::{load_tensors, save_tensors, RunDir, MODEL_FILE, OPTIM_FILE};
-use gmah_trainer::cli::doorkey_factory;
-use gmah_trainer::gmah::{high, low};
+use gmah_trainer::envs::doorkey::factory;
+use gmah_trainer::gmah::doorkey::{high, low};
+use gmah_trainer::gmah::trash::pipeline::TrashConfig;
 use gmah_trainer::harness::RunOpts;
-use gmah_trainer::marl::coma::ComaConfig;
-use gmah_trainer::marl::mappo::{CriticInput, MappoConfig, RewardMode};
-use gmah_trainer::marl::{coma, ippo, mappo, qmix, REPLAY_FILE, TEAM_FILE};
-use gmah_trainer::trash::pipeline::TrashConfig;
 
 const T: u32 = 64;
 
@@ -162,7 +163,7 @@ fn assert_same_run(name: &str, a: &Path, b: &Path) {
 }
 
 fn cases(trash_low: PathBuf) -> Vec<Case> {
-    let make = || doorkey_factory(T);
+    let make = || factory(T);
     let low_full = common::tmp("resume-low-full");
     low::train(&small_low(), "doorkey", &make(), &low_full, &opts(None)).unwrap();
     let tc = small_trash();
@@ -222,7 +223,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
         Case {
             name: "gmah-trash-low",
             train: Box::new(move |d, s| {
-                gmah_trainer::trash::low::train(&tc1.low, &tc1.env, d, &to1(s)).unwrap();
+                gmah_trainer::gmah::trash::low::train(&tc1.low, &tc1.env, d, &to1(s)).unwrap();
             }),
             stop: 1,
             full: None,
@@ -231,7 +232,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
         Case {
             name: "gmah-trash-high",
             train: Box::new(move |d, s| {
-                gmah_trainer::trash::high::train(&tc2.high, &tc2.env, &trash_low, d, &to2(s))
+                gmah_trainer::gmah::trash::high::train(&tc2.high, &tc2.env, &trash_low, d, &to2(s))
                     .unwrap();
             }),
             stop: 1,
@@ -316,7 +317,7 @@ fn every_trainer_resumes_exactly_also_from_old_folders() {
 
 #[test]
 fn corrupt_and_wrong_shape_checkpoints_are_refused_with_names() {
-    let make = doorkey_factory(T);
+    let make = factory(T);
     let cfg = small_ppo();
     let d = common::tmp("corrupt");
     ppo::train(&cfg, "doorkey", &make, &d, &opts(Some(1))).unwrap();

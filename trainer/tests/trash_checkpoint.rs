@@ -8,8 +8,8 @@
 
 use std::path::PathBuf;
 
-use gmah_trainer::trash::deploy::{Pipeline, TeamEvaluator};
-use gmah_trainer::trash::eval::report;
+use gmah_trainer::envs::trash::eval::report;
+use gmah_trainer::gmah::trash::deploy::{Pipeline, TeamEvaluator};
 
 fn committed() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../checkpoints/gmah_trash")

@@ -4,8 +4,8 @@
 use gmah_env::trash_grid::{TrashGrid, TrashGridConfig, TrashInfo, TrashLayout};
 use gmah_env::{ParallelEnv, Status, StepInfo};
 use gmah_trainer::gmah::her::{intrinsic_reward, relabel_failed, smdp, Relabel};
-use gmah_trainer::trash::high::{smdp_rollout, smdp_transitions, HighReward};
-use gmah_trainer::trash::team::StepRecord;
+use gmah_trainer::gmah::trash::high::{smdp_rollout, smdp_transitions, HighReward};
+use gmah_trainer::gmah::trash::team::StepRecord;
 
 const LAYOUT: &str = r#"{"agents":[[0,0,0],[0,2,1],[0,4,1]],
  "trash":[[1,0,"small"],[5,5,"small"],[5,6,"small"],[5,7,"small"],[5,8,"small"],
@@ -152,7 +152,7 @@ fn smdp_transitions_carry_the_feasibility_mask_of_each_decision() {
     );
     r.feasible = vec![0b0111, 0b1111];
     let t = smdp_transitions(&[r.clone()], 1, 2, 1, HighReward::Individual, 0.9);
-    let m = gmah_trainer::trash::MASKED_LOGIT;
+    let m = gmah_trainer::envs::trash::MASKED_LOGIT;
     assert_eq!(t.bias, vec![0.0, 0.0, 0.0, m, 0.0, 0.0, 0.0, 0.0]);
     assert_eq!(smdp_rollout(&t, 1, 0.95).logit_bias, t.bias);
     // A team that does not mask leaves the bias empty (PPO then adds nothing).

@@ -3,9 +3,9 @@
 
 use std::path::PathBuf;
 
-use gmah_trainer::trash::deploy::{Pipeline, TeamEvaluator};
-use gmah_trainer::trash::eval::{eval_random, report};
-use gmah_trainer::trash::pipeline::{run, Stage, TrashConfig};
+use gmah_trainer::envs::trash::eval::{eval_random, report};
+use gmah_trainer::gmah::trash::deploy::{Pipeline, TeamEvaluator};
+use gmah_trainer::gmah::trash::pipeline::{run, Stage, TrashConfig};
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("gmah-trash-{name}-{}", std::process::id()));

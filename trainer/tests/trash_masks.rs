@@ -5,11 +5,11 @@
 
 use gmah_env::trash_grid::{ScriptedTeam, TrashGrid, TrashGridConfig};
 use gmah_env::ParallelEnv;
-use gmah_trainer::trash::nets::SlotKinds;
-use gmah_trainer::trash::team::{choose, DecisionMode};
-use gmah_trainer::trash::{
+use gmah_trainer::envs::trash::{
     action_mask_from_observation, feasible_from_observation, feasible_goals, masked, MASKED_LOGIT,
 };
+use gmah_trainer::gmah::trash::nets::SlotKinds;
+use gmah_trainer::gmah::trash::team::{choose, DecisionMode};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

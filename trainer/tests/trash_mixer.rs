@@ -3,8 +3,8 @@
 //! example.
 
 use candle_core::{DType, Device, Tensor, Var};
-use gmah_trainer::trash::mixer::{q_tot_chosen, td_target, GoalMixer, MixerSpec, TdBatch};
-use gmah_trainer::trash::nets::{AgentNets, NetsSpec};
+use gmah_trainer::gmah::trash::mix::{q_tot_chosen, td_target, GoalMixer, MixerSpec, TdBatch};
+use gmah_trainer::gmah::trash::nets::{AgentNets, NetsSpec};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -155,7 +155,7 @@ fn td_target_and_chosen_q_tot_match_hand_computation() {
     assert!((yp[1] - 0.5).abs() < 1e-6, "{yp:?}");
     // A feasibility mask on o' that leaves agent 1 only goal 0 (ln 1/8): the max runs over the
     // feasible goals, the same target as `persist` above.
-    let m = gmah_trainer::trash::MASKED_LOGIT;
+    let m = gmah_trainer::envs::trash::MASKED_LOGIT;
     let mut bias = vec![0.0f32; 16];
     bias[5..8].fill(m);
     let masked = TdBatch {

@@ -7,8 +7,8 @@
 
 use gmah_env::trash_grid::{TrashGrid, TrashGridConfig, TrashInfo, TrashLayout};
 use gmah_env::ParallelEnv;
-use gmah_trainer::trash::feasible_goals;
-use gmah_trainer::trash::nets::{egocentric, egocentric_dim, SlotKinds};
+use gmah_trainer::envs::trash::feasible_goals;
+use gmah_trainer::gmah::trash::nets::{egocentric, egocentric_dim, SlotKinds};
 
 const SMALL: [(u8, u8); 5] = [(1, 2), (3, 1), (4, 5), (5, 7), (6, 3)];
 const BIG: [(u8, u8); 5] = [(1, 0), (7, 8), (3, 6), (5, 0), (6, 6)];

@@ -6,8 +6,8 @@ use gmah_trainer::core::rng::rng_for;
 use gmah_trainer::gmah::scheduler::{
     cosine, AdaptiveThresholds, SchedulerConfig, SubgoalScheduler, SwitchReason,
 };
+use gmah_trainer::gmah::trash::deploy::Trigger;
 use gmah_trainer::gmah::trigger::{Autoencoder, TriggerConfig};
-use gmah_trainer::trash::deploy::Trigger;
 
 fn logp(p: [f32; 4]) -> [f32; 4] {
     p.map(f32::ln)

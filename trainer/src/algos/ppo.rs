@@ -22,13 +22,13 @@ use crate::checkpoint::{load_into_varmap, Meta, MODEL_FILE};
 use crate::core::dist::log_prob_and_entropy;
 use crate::core::nn::{ActorCritic, PolicySpec};
 use crate::core::normalize::RunningMeanStd;
-use crate::core::optim::{linear_lr, Adam, AdamParams};
+use crate::core::optim::{linear_lr, Adam};
 use crate::core::rng::{derive, rng_for};
 use crate::error::{Result, TrainerError};
-use crate::harness::{Net, Opened, Optim, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
+use crate::harness::{Opened, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
 use crate::logger::EpisodeWindow;
 use crate::pool::EnvPool;
-use crate::rollout::{collect, Rollout};
+use crate::rollout::{collect, Rollout, Timing};
 
 // ------------------------------------------------------------------------------------------
 // Config
@@ -405,13 +405,7 @@ impl<E: ParallelEnv> FlatState<E> {
         let pool = EnvPool::new(envs, derive(seed, &[1]))?;
         let mut policy = build_policy(spec.observation_dim, spec.n_actions, hidden, seed)?;
         policy.norm = norm_obs.then(|| RunningMeanStd::new(spec.observation_dim));
-        let opt = Adam::new(
-            &policy.varmap,
-            AdamParams {
-                max_grad_norm: Some(max_grad_norm),
-                ..Default::default()
-            },
-        )?;
+        let opt = Adam::clipped(&policy.varmap, max_grad_norm)?;
         Ok(FlatState {
             policy,
             opt,
@@ -425,15 +419,14 @@ impl<E: ParallelEnv> FlatState<E> {
 
 impl<E: ParallelEnv> TrainState for FlatState<E> {
     fn parts(&mut self) -> Parts<'_> {
-        Parts {
-            nets: vec![Net::plain(&self.policy.varmap)],
-            targets: Vec::new(),
-            optims: vec![Optim::plain(&mut self.opt)],
-            rng: &mut self.rng,
-            obs_norm: Some(&mut self.policy.norm),
-            pool: Some(&mut self.pool),
-            window: Some(&mut self.window),
-        }
+        Parts::single(
+            &self.policy.varmap,
+            &mut self.opt,
+            &mut self.rng,
+            &mut self.policy.norm,
+            &mut self.pool,
+            &mut self.window,
+        )
     }
 
     /// What [`load_flat_policy`] rebuilds the network from.
@@ -443,6 +436,56 @@ impl<E: ParallelEnv> TrainState for FlatState<E> {
             "n_actions": self.policy.net.spec.n_actions,
             "hidden": self.hidden,
         })
+    }
+}
+
+/// A state [`update_loop`] trains: one actor-critic with its optimiser and RNG, and the window
+/// logged averages come from.
+pub trait PpoState: TrainState {
+    fn learner(&mut self) -> (&ActorCritic, &mut Adam, &mut ChaCha8Rng);
+    fn window(&self) -> &EpisodeWindow;
+}
+
+/// The update loop of every PPO-trained single-policy stage (PPO itself and both DoorKey GMAH
+/// levels): restore `st` from the folder, then per update a rollout from `collect` (which
+/// returns it with the env frames it took), one PPO update (none on an empty rollout), a log
+/// row and a checkpoint on schedule; then finish and summarise.
+pub fn update_loop<S: PpoState>(
+    run: &mut Run,
+    st: &mut S,
+    p: &PpoConfig,
+    mut collect: impl FnMut(&mut S, &mut Timing) -> Result<(Rollout, u64)>,
+) -> Result<RunSummary> {
+    let n_updates = p.n_updates();
+    run.restore(st)?;
+    while run.update < n_updates && !run.stop_requested() {
+        let t_update = Instant::now();
+        let lr = linear_lr(p.lr, run.update, n_updates, p.anneal_lr);
+        let (ro, frames) = collect(st, &mut run.timing)?;
+        let t0 = Instant::now();
+        let stats = if ro.is_empty() {
+            LossStats::default()
+        } else {
+            let (net, opt, rng) = st.learner();
+            ppo_update(net, opt, &ro, p, lr, rng)?
+        };
+        run.timing.update += t0.elapsed().as_secs_f64();
+        run.end_update(frames, t_update, st.window(), &stats, lr, true)?;
+        if run.due(p.checkpoint_every) && run.update < n_updates {
+            run.checkpoint(st, false)?;
+        }
+    }
+    let finished = run.update >= n_updates;
+    run.finish(st, finished)?;
+    Ok(run.summary(st.window(), finished))
+}
+
+impl<E: ParallelEnv> PpoState for FlatState<E> {
+    fn learner(&mut self) -> (&ActorCritic, &mut Adam, &mut ChaCha8Rng) {
+        (&self.policy.net, &mut self.opt, &mut self.rng)
+    }
+    fn window(&self) -> &EpisodeWindow {
+        &self.window
     }
 }
 
@@ -478,10 +521,7 @@ pub fn train<E: ParallelEnv>(
         cfg.seed,
         "ppo",
     )?;
-    run.restore(&mut st)?;
-    while run.update < n_updates && !run.stop_requested() {
-        let t_update = Instant::now();
-        let lr = linear_lr(cfg.lr, run.update, n_updates, cfg.anneal_lr);
+    update_loop(&mut run, &mut st, cfg, |st, timing| {
         let ro = collect(
             &mut st.pool,
             &st.policy.net,
@@ -491,19 +531,11 @@ pub fn train<E: ParallelEnv>(
             cfg.gamma,
             cfg.gae_lambda,
             &mut st.window,
-            &mut run.timing,
+            timing,
         )?;
-        let t0 = Instant::now();
-        let stats = ppo_update(&st.policy.net, &mut st.opt, &ro, cfg, lr, &mut st.rng)?;
-        run.timing.update += t0.elapsed().as_secs_f64();
-        run.end_update(ro.len() as u64, t_update, &st.window, &stats, lr, true)?;
-        if run.due(cfg.checkpoint_every) && run.update < n_updates {
-            run.checkpoint(&mut st, false)?;
-        }
-    }
-    let finished = run.update >= n_updates;
-    run.finish(&mut st, finished)?;
-    Ok(run.summary(&st.window, finished))
+        let frames = ro.len() as u64;
+        Ok((ro, frames))
+    })
 }
 
 #[cfg(test)]

@@ -76,6 +76,16 @@ pub fn clip_coef(norm: f64, max_norm: f64) -> f64 {
 }
 
 impl Adam {
+    /// Adam at the default settings with the gradient norm clipped to `max_grad_norm` (what
+    /// every PPO-family trainer here uses).
+    pub fn clipped(varmap: &VarMap, max_grad_norm: f64) -> Result<Self> {
+        let params = AdamParams {
+            max_grad_norm: Some(max_grad_norm),
+            ..AdamParams::default()
+        };
+        Adam::new(varmap, params)
+    }
+
     pub fn new(varmap: &VarMap, params: AdamParams) -> Result<Self> {
         let mut slots = Vec::new();
         for (name, var) in named_vars(varmap) {

@@ -110,6 +110,29 @@ pub struct Parts<'a> {
     pub window: Option<&'a mut dyn Window>,
 }
 
+impl<'a> Parts<'a> {
+    /// One network and its optimiser, no target: the shape of every single-policy state (PPO,
+    /// A2C and the DoorKey GMAH levels).
+    pub fn single(
+        varmap: &'a VarMap,
+        opt: &'a mut Adam,
+        rng: &'a mut ChaCha8Rng,
+        obs_norm: &'a mut Option<RunningMeanStd>,
+        pool: &'a mut dyn Pool,
+        window: &'a mut dyn Window,
+    ) -> Self {
+        Parts {
+            nets: vec![Net::plain(varmap)],
+            targets: Vec::new(),
+            optims: vec![Optim::plain(opt)],
+            rng,
+            obs_norm: Some(obs_norm),
+            pool: Some(pool),
+            window: Some(window),
+        }
+    }
+}
+
 /// Binary state too large or too dense for JSON, written to its own file.
 pub struct Blob {
     pub file: &'static str,

@@ -6,12 +6,14 @@
 use std::path::{Path, PathBuf};
 
 use gmah_env::trash_grid::TrashGridConfig;
-use gmah_trainer::marl::mappo::MappoConfig;
-use gmah_trainer::marl::qmix::QmixConfig;
+use gmah_trainer::algos::mappo::MappoConfig;
+use gmah_trainer::algos::qmix::QmixConfig;
 
 use gmah_env::doorkey::{DoorKey, DoorKeyConfig};
 use gmah_trainer::core::rng::rng_for;
-use gmah_trainer::eval::{evaluate, report, Controller, EvalReport, RandomController};
+use gmah_trainer::envs::doorkey::eval::{
+    evaluate, report, Controller, EvalReport, RandomController,
+};
 use gmah_trainer::harness::RunOpts;
 
 /// The learning columns of a run's metrics CSV: every column but `perf/steps_per_s` (the 10th;

@@ -1,0 +1,266 @@
+//! Multi-agent baselines on Trash-Grid (SPEC §3.5, issue 6): MAPPO, QMIX, COMA and IPPO.
+//!
+//! | algorithm | file | actor | critic / value | data |
+//! |---|---|---|---|---|
+//! | MAPPO | [`mappo`](crate::algos::mappo) | shared MLP on `[obs_i / 9 | agent one-hot]` | V(s) on the global state, value normalisation | on-policy rollouts, GAE |
+//! | IPPO | [`ippo`](crate::algos::ippo) | as MAPPO | V(o_i, i) on the local observation | as MAPPO ([`crate::algos::mappo::train_with`]) |
+//! | COMA | [`coma`](crate::algos::coma) | as MAPPO | Q(s, o_i, i, u_-i) -> one value per own action, counterfactual baseline | whole episodes, TD(lambda) |
+//! | QMIX | [`qmix`](crate::algos::qmix) | GRU agent on `[obs_i | last action | agent id]` -> Q_i | monotonic mixer, hypernetworks on s | episode replay, double Q, target nets |
+//!
+//! This file holds what the four share: the Trash-Grid batch stepper [`TeamEnvs`] (raw
+//! observations, global state, action masks, per-episode team statistics with the keys of
+//! [`crate::envs::trash::eval`]), the input scaling, the shared actor and its evaluation policy, and the
+//! run-folder plumbing [`MarlRun`] (config, `metrics.csv` with CleanRL names, `team.csv`,
+//! checkpoints and resuming, below).
+//!
+//! Input scaling is fixed, not learned: observations are small integers (|x| <= 9) and the state
+//! holds cell codes 0..=4 and loads/directions 0..=3, so `obs / 9` and `state / 4` keep every input
+//! in [-1, 1] with nothing to checkpoint. Frame counting follows [`crate::envs::trash`]: one step is one
+//! joint environment step (N agent samples).
+//!
+//! ## Checkpoints and resuming
+//!
+//! [`MarlRun`] is the shared [`crate::harness::Run`] plus `team.csv` and the team-episode
+//! window; the files follow the harness's one key convention ([`crate::harness::state`]):
+//! online networks under their names (`actor.*`, `critic.*`, `agent.*`, `mixer.*`), target
+//! networks (COMA critic, QMIX agent + mixer) as `target.<name>`, the env batch's positions in
+//! `pool` (each env's episode index and the joint actions of its current episode, replayed on
+//! resume), the algorithm's counters in `extra` (`ret_norm`; `episodes_done`,
+//! `last_target_update`), and QMIX's replay buffer in `replay.bin`. QMIX's epsilon schedule is
+//! a function of the step count, so nothing else is stored. A resumed run continues
+//! bit-identically (`tests/resume.rs`); a finished folder returns its summary without building
+//! anything, so `gmah-train experiment` can skip it.
+//!
+//! `replay.bin` stores the buffer as it is held in memory: observations and states as i8
+//! (their values are the env's small integers), action masks 8 per byte, actions as u8, team
+//! rewards as f32, so it is exact (about 37 KB per T = 128 episode).
+
+pub mod policy;
+mod run;
+
+pub use crate::envs::trash::{Dims, TeamEnvs};
+pub use run::*;
+
+use std::collections::VecDeque;
+use std::io::Write;
+use std::path::Path;
+
+use candle_core::{DType, Device, Module, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use gmah_env::trash_grid::TrashGridConfig;
+use gmah_env::Action;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{RunDir, META_FILE, MODEL_FILE};
+use crate::core::dist::{argmax_row, sample_row};
+use crate::core::nn::Mlp;
+use crate::core::optim::Adam;
+use crate::envs::trash::eval::{report, TeamEpisode, TrashReport};
+use crate::error::{Result, TrainerError};
+use crate::harness::{
+    Blob, Extra, Net, Opened as Opened2, Optim, Run, RunOpts, RunSpec, TrainState, Window,
+};
+use crate::logger::Row;
+
+/// Scale of the raw observation values (|x| <= 9 on the default grid).
+pub const OBS_SCALE: f32 = 1.0 / 9.0;
+/// Scale of the raw global-state values (cell codes 0..=4, loads and directions 0..=3).
+pub const STATE_SCALE: f32 = 1.0 / 4.0;
+/// Logit added to unavailable actions (finite, so `0 * log p` stays 0 in the entropy).
+pub const MASKED_LOGIT: f32 = -1e8;
+/// Name of the per-update team-metrics file in a MARL run folder.
+pub const TEAM_FILE: &str = "team.csv";
+/// Algorithm names written to `meta.json`.
+pub const ALGORITHMS: [&str; 4] = ["mappo", "ippo", "coma", "qmix"];
+
+/// Writes `[raw_obs * OBS_SCALE | one_hot(agent)]` into `row` (`obs_dim + n_agents` long).
+pub fn write_actor_row(row: &mut [f32], raw_obs: &[f32], agent: usize, n_agents: usize) {
+    let d = raw_obs.len();
+    for (o, &x) in row[..d].iter_mut().zip(raw_obs) {
+        *o = x * OBS_SCALE;
+    }
+    row[d..d + n_agents].iter_mut().for_each(|x| *x = 0.0);
+    row[d + agent] = 1.0;
+}
+
+/// Writes `raw_state * STATE_SCALE` into `row`.
+pub fn write_state_row(row: &mut [f32], raw_state: &[f32]) {
+    for (o, &x) in row.iter_mut().zip(raw_state) {
+        *o = x * STATE_SCALE;
+    }
+}
+
+/// Adds [`MASKED_LOGIT`] to the logits of unavailable actions (in place).
+pub fn mask_logits(logits: &mut [f32], avail: &[bool]) {
+    for (l, &ok) in logits.iter_mut().zip(avail) {
+        if !ok {
+            *l += MASKED_LOGIT;
+        }
+    }
+}
+
+/// The shared decentralised actor of MAPPO, IPPO and COMA: an MLP on `[obs / 9 | agent one-hot]`
+/// under `actor.*` (orthogonal init, gain sqrt 2 hidden and 0.01 output, as the MAPPO code).
+#[derive(Debug, Clone)]
+pub struct Actor {
+    pub net: Mlp,
+    pub dims: Dims,
+}
+
+impl Actor {
+    pub fn new(
+        dims: Dims,
+        hidden: &[usize],
+        varmap: &VarMap,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Self> {
+        let vb = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu);
+        let mut sizes = vec![dims.actor_in()];
+        sizes.extend(hidden);
+        sizes.push(dims.n_actions);
+        let net = Mlp::new(vb.pp("actor"), &sizes)?;
+        net.init_orthogonal(varmap, 2f64.sqrt(), 0.01, rng)?;
+        Ok(Actor { net, dims })
+    }
+
+    /// Actor input rows `[n_envs * n_agents, actor_in]` for raw observations `[env][agent][obs]`.
+    pub fn rows(&self, raw_obs: &[f32], out: &mut Vec<f32>) {
+        let d = self.dims;
+        let w = d.actor_in();
+        let n = raw_obs.len() / d.obs_dim;
+        out.resize(n * w, 0.0);
+        for r in 0..n {
+            write_actor_row(
+                &mut out[r * w..(r + 1) * w],
+                &raw_obs[r * d.obs_dim..(r + 1) * d.obs_dim],
+                r % d.n_agents,
+                d.n_agents,
+            );
+        }
+    }
+
+    /// Samples (or, `greedy`, takes the argmax of) each row's masked policy. Writes actions and
+    /// their log-probs; `avail` is `[row][n_actions]` (ignored unless `use_mask`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn act(
+        &self,
+        rows: &[f32],
+        avail: &[bool],
+        use_mask: bool,
+        greedy: bool,
+        rng: &mut ChaCha8Rng,
+        actions: &mut [Action],
+        logps: &mut [f32],
+    ) -> Result<()> {
+        let (w, na) = (self.dims.actor_in(), self.dims.n_actions);
+        let n = rows.len() / w;
+        let x = Tensor::from_slice(rows, (n, w), &Device::Cpu)?;
+        let mut logits = self.net.forward(&x)?.flatten_all()?.to_vec1::<f32>()?;
+        let mut scratch = vec![0.0; na];
+        for r in 0..n {
+            let l = &mut logits[r * na..(r + 1) * na];
+            if use_mask {
+                mask_logits(l, &avail[r * na..(r + 1) * na]);
+            }
+            let (a, lp) = if greedy {
+                let a = argmax_row(l);
+                crate::core::dist::log_softmax_row(l, &mut scratch);
+                (a, scratch[a])
+            } else {
+                sample_row(l, &mut scratch, rng)
+            };
+            actions[r] = a as Action;
+            logps[r] = lp;
+        }
+        Ok(())
+    }
+}
+
+/// Additive mask tensor `[rows, n_actions]`: 0 where available, [`MASKED_LOGIT`] elsewhere.
+pub fn mask_tensor(
+    avail: &[bool],
+    rows: usize,
+    n_actions: usize,
+    use_mask: bool,
+) -> Result<Tensor> {
+    let v: Vec<f32> = avail
+        .iter()
+        .map(|&ok| if ok || !use_mask { 0.0 } else { MASKED_LOGIT })
+        .collect();
+    Ok(Tensor::from_vec(v, (rows, n_actions), &Device::Cpu)?)
+}
+
+/// The last `cap` finished episodes and their Trash-Grid means.
+#[derive(Debug, Clone)]
+pub struct TeamWindow {
+    cap: usize,
+    eps: VecDeque<TeamEpisode>,
+}
+
+impl TeamWindow {
+    pub fn new(cap: usize) -> Self {
+        TeamWindow {
+            cap: cap.max(1),
+            eps: VecDeque::new(),
+        }
+    }
+
+    pub fn extend(&mut self, eps: &[TeamEpisode]) {
+        for &e in eps {
+            if self.eps.len() == self.cap {
+                self.eps.pop_front();
+            }
+            self.eps.push_back(e);
+        }
+    }
+
+    /// Means over the window (NaN fields while it is empty).
+    pub fn report(&self, policy: &str) -> TrashReport {
+        let eps: Vec<TeamEpisode> = self.eps.iter().copied().collect();
+        let mut r = report(policy, 0, &eps);
+        if eps.is_empty() {
+            r.team_return = f64::NAN;
+            r.trash_delivered = f64::NAN;
+            r.full_clear_rate = f64::NAN;
+            r.episode_length = f64::NAN;
+            r.collisions = f64::NAN;
+        }
+        r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn actor_row_scales_and_tags_the_agent() {
+        let mut row = vec![9.0; 5];
+        write_actor_row(&mut row, &[9.0, -4.5], 1, 3);
+        assert_eq!(row, vec![1.0, -0.5, 0.0, 1.0, 0.0]);
+    }
+
+    #[test]
+    fn team_envs_count_episodes_like_the_evaluator() {
+        // Constant "Left" turns: no reward but the step penalty, episodes end at T = 128.
+        let cfg = TrashGridConfig::default();
+        let mut t = TeamEnvs::new(&cfg, 2, 3, false).unwrap();
+        let acts = vec![1u8; 6];
+        let mut done = Vec::new();
+        while !t.all_done() {
+            t.step(&acts).unwrap();
+            done.extend(t.finished.iter().copied());
+        }
+        assert_eq!(done.len(), 2);
+        for e in done {
+            assert_eq!(e.length, 128);
+            assert!((e.team_return + 3.84).abs() < 1e-4, "{e:?}");
+            assert_eq!(e.collisions, 0);
+        }
+        t.step(&acts).unwrap();
+        assert!(t.stepped.iter().all(|s| !s));
+        t.reset_all();
+        assert!(!t.all_done());
+    }
+}

@@ -1,0 +1,486 @@
+//! GMAH's high level `pi_h(g | o)` on DoorKey (SPEC §3.2-3.3), read top to bottom: config,
+//! the adaptive trigger's pre-training, the SMDP rollout with the frozen low level, the PPO
+//! update, the training loop, and the controller used for evaluation.
+//!
+//! - PPO over the subgoal set (the same networks and hyper-parameters as the PPO baseline, the
+//!   paper: "they use the same hyperparameters").
+//! - A subgoal stays until [`SubgoalScheduler::after_step`] says otherwise: achieved, `C` steps
+//!   passed, or (GMAH-adapt) the adaptive trigger fired; the env episode ending also closes it.
+//! - Each closed segment is one SMDP transition `<o_t, g_t, sum of env rewards, o_{t+c}>` with
+//!   discount `gamma^c`; a truncated episode bootstraps from the final observation's value.
+//! - Every update consumes `n_envs * n_steps` env frames (the same budget unit as PPO/A2C). A
+//!   segment still open at the end of a rollout carries over into the next one.
+//! - GMAH-adapt pre-trains the trigger's autoencoder on `trigger.pretrain_frames` frames of the
+//!   frozen low level under uniformly random subgoals; those frames are reported in
+//!   `meta.json` (`extra.trigger_pretrain_frames`), not counted as high-level frames.
+//!
+//! Run folder: the usual files, plus `low/` (a copy of the low-level run's `meta.json`,
+//! `config.json` and `model.safetensors`) and, for GMAH-adapt, `trigger.safetensors`.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use gmah_env::{Action, ParallelEnv, StepInfo};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::algos::ppo::{build_policy, update_loop, FlatPolicy, PpoConfig, PpoState};
+use crate::checkpoint::{
+    load_into_varmap, load_tensors, save_tensors, varmap_tensors, RunDir, CONFIG_FILE, META_FILE,
+    MODEL_FILE,
+};
+use crate::core::dist::{kl_rows, sample_row};
+use crate::core::nn::ActorCritic;
+use crate::core::normalize::RunningMeanStd;
+use crate::core::optim::Adam;
+use crate::core::rng::{derive, rng_for};
+use crate::envs::doorkey::eval::Controller;
+use crate::error::{Result, TrainerError};
+use crate::gmah::doorkey::low::GoalPolicy;
+use crate::gmah::scheduler::{adaptive_fires, SchedulerConfig, SubgoalScheduler, SwitchReason};
+use crate::gmah::trigger::{Autoencoder, TriggerConfig};
+use crate::harness::{Extra, Opened, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
+use crate::logger::EpisodeWindow;
+use crate::pool::EnvPool;
+use crate::rollout::forward_host;
+
+mod rollout;
+use rollout::*;
+
+pub const TRIGGER_FILE: &str = "trigger.safetensors";
+pub const LOW_DIR: &str = "low";
+
+/// High-level hyper-parameters.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HighConfig {
+    /// PPO settings (defaults: the PPO baseline's, CleanRL's).
+    pub ppo: PpoConfig,
+    /// Switching rule: C = 16 and adaptive on (GMAH-adapt); `adaptive: false` is GMAH-no.
+    pub scheduler: SchedulerConfig,
+    /// The adaptive trigger (autoencoder and thresholds).
+    pub trigger: TriggerConfig,
+}
+
+/// A subgoal segment not yet closed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OpenSegment {
+    /// The high-level input row at the decision.
+    pub row: Vec<f32>,
+    pub goal: usize,
+    pub log_prob: f32,
+    pub value: f32,
+    pub reward: f32,
+    pub steps: u32,
+}
+
+/// Per-env high-level state that survives rollouts (and checkpoints).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HighEnvState {
+    pub scheds: Vec<SubgoalScheduler>,
+    pub open: Vec<Option<OpenSegment>>,
+}
+
+/// Counters of what the scheduler did (for the summary).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct SwitchCounts {
+    pub initial: u64,
+    pub achieved: u64,
+    pub interval: u64,
+    pub adaptive: u64,
+    pub episode_end: u64,
+    /// Stage-1 (cosine) firings, and stage-2 checks that passed.
+    pub cosine_fired: u64,
+    pub kl_fired: u64,
+}
+
+/// The frozen pieces the high level runs on.
+pub struct Frozen {
+    pub low: GoalPolicy,
+    pub trigger: Option<Autoencoder>,
+}
+
+fn low_rows(
+    low: &GoalPolicy,
+    obs: &[f32],
+    goals: &[usize],
+    d: usize,
+    rows: &mut [f32],
+    scratch: &mut [f32],
+) {
+    let w = low.net.input_dim();
+    for (e, &g) in goals.iter().enumerate() {
+        low.write_row(
+            &obs[e * d..(e + 1) * d],
+            g,
+            &mut rows[e * w..(e + 1) * w],
+            scratch,
+        );
+    }
+}
+
+fn low_normalised(low: &GoalPolicy, obs: &[f32], d: usize) -> Vec<f32> {
+    let mut out = obs.to_vec();
+    if let Some(n) = &low.norm {
+        for (src, dst) in obs.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+            n.normalize(src, dst);
+        }
+    }
+    out
+}
+
+// Indexes several parallel per-env buffers at once: explicit indices read clearer here.
+#[allow(clippy::needless_range_loop)]
+/// Collects trigger pre-training data with the frozen low level under uniformly random subgoals
+/// (scheduler without adaptation) and trains the autoencoder on it.
+pub fn pretrain_trigger<E: ParallelEnv>(
+    low: &GoalPolicy,
+    make_env: &dyn Fn() -> Result<E>,
+    cfg: &HighConfig,
+    seed: u64,
+) -> Result<(Autoencoder, u64, (f64, f64))> {
+    let p = &cfg.ppo;
+    let envs = (0..p.n_envs)
+        .map(|_| make_env())
+        .collect::<Result<Vec<E>>>()?;
+    let spec = envs[0].spec();
+    let mut pool = EnvPool::new(envs, derive(seed, &[77]))?;
+    let mut rng = rng_for(seed, 78);
+    let (n, d, ng, na) = (
+        p.n_envs,
+        spec.observation_dim,
+        spec.n_subgoals,
+        spec.n_actions,
+    );
+    let sc = SchedulerConfig {
+        adaptive: false,
+        ..cfg.scheduler
+    };
+    let mut scheds = vec![SubgoalScheduler::new(); n];
+    let mut goals = vec![0usize; n];
+    let w = low.net.input_dim();
+    let mut rows = vec![0.0; n * w];
+    let mut scratch = vec![0.0; d.max(na)];
+    let mut actions: Vec<Action> = vec![0; n];
+    let mut data = Vec::new();
+    let mut rewards = Vec::new();
+    let steps = (cfg.trigger.pretrain_frames / n as u64).max(1);
+    for _ in 0..steps {
+        for e in 0..n {
+            if scheds[e].pending().is_some() {
+                let g = rng.gen_range(0..ng);
+                scheds[e].assign(g);
+                goals[e] = g;
+            }
+        }
+        low_rows(low, &pool.obs, &goals, d, &mut rows, &mut scratch);
+        let (logits, _) = forward_host(&low.net, &rows, n)?;
+        for e in 0..n {
+            actions[e] =
+                sample_row(&logits[e * na..(e + 1) * na], &mut scratch[..na], &mut rng).0 as Action;
+        }
+        pool.step(&actions)?;
+        data.extend(low_normalised(low, &pool.next_obs, d));
+        for e in 0..n {
+            rewards.push(pool.rewards[e]);
+            let st = pool.status[e];
+            let r = scheds[e].after_step(&sc, pool.infos[e].achieved(), false);
+            if r.is_some() || st.done() {
+                scheds[e].reset();
+            }
+        }
+    }
+    let ae = Autoencoder::new(d, &cfg.trigger, &mut rng_for(seed, 79))?;
+    let losses = ae.train(&data, &rewards, &cfg.trigger, &mut rng)?;
+    Ok((ae, steps * n as u64, losses))
+}
+
+/// Copies the low level's run files into `<high run>/low/`.
+fn copy_low(low_run: &Path, dest: &Path) -> Result<()> {
+    std::fs::create_dir_all(dest).map_err(|e| TrainerError::io(dest, e))?;
+    for f in [META_FILE, CONFIG_FILE, MODEL_FILE] {
+        let (s, t) = (low_run.join(f), dest.join(f));
+        let bytes = std::fs::read(&s).map_err(|e| TrainerError::io(&s, e))?;
+        crate::checkpoint::write_atomic(&t, &bytes)?;
+    }
+    Ok(())
+}
+
+/// The high level's training state (the frozen low level and trigger live beside it).
+struct HighState<E: ParallelEnv> {
+    high: FlatPolicy,
+    opt: Adam,
+    rng: ChaCha8Rng,
+    pool: EnvPool<E>,
+    window: EpisodeWindow,
+    envs: HighEnvState,
+    counts: SwitchCounts,
+    hidden: Vec<usize>,
+    adaptive: bool,
+    pretrain_frames: u64,
+    pretrain_losses: serde_json::Value,
+}
+
+impl<E: ParallelEnv> PpoState for HighState<E> {
+    fn learner(&mut self) -> (&ActorCritic, &mut Adam, &mut ChaCha8Rng) {
+        (&self.high.net, &mut self.opt, &mut self.rng)
+    }
+    fn window(&self) -> &EpisodeWindow {
+        &self.window
+    }
+}
+
+impl<E: ParallelEnv> TrainState for HighState<E> {
+    fn parts(&mut self) -> Parts<'_> {
+        Parts::single(
+            &self.high.varmap,
+            &mut self.opt,
+            &mut self.rng,
+            &mut self.high.norm,
+            &mut self.pool,
+            &mut self.window,
+        )
+    }
+
+    fn extra(&self) -> serde_json::Value {
+        serde_json::json!({
+            "obs_dim": self.high.net.spec.obs_dim,
+            "n_actions": self.high.net.spec.n_actions,
+            "hidden": self.hidden,
+            "env_state": self.envs,
+            "switches": self.counts,
+            "adaptive": self.adaptive,
+            "trigger_pretrain_frames": self.pretrain_frames,
+            "trigger_pretrain_losses": self.pretrain_losses,
+        })
+    }
+
+    fn restore_extra(&mut self, extra: &Extra) -> Result<()> {
+        self.envs = extra.get("env_state")?;
+        self.counts = extra.get("switches")?;
+        self.pretrain_frames = extra.get("trigger_pretrain_frames")?;
+        self.pretrain_losses = extra.raw("trigger_pretrain_losses");
+        Ok(())
+    }
+}
+
+/// Trains the high level into `out` on top of the low-level run `low_run` (resuming `out`'s
+/// checkpoint if present; then the copy in `out/low/` is used).
+pub fn train<E: ParallelEnv>(
+    cfg: &HighConfig,
+    env_name: &str,
+    make_env: &dyn Fn() -> Result<E>,
+    low_run: &Path,
+    out: &Path,
+    opts: &RunOpts,
+) -> Result<RunSummary> {
+    let p = &cfg.ppo;
+    p.validate()?;
+    let n_updates = p.n_updates();
+    let spec = RunSpec::new(
+        "gmah-high",
+        env_name,
+        p.seed,
+        n_updates * p.batch() as u64,
+        opts.env_config.clone(),
+    );
+    let mut run = match Run::open(out, cfg, spec, opts)? {
+        Opened::Done(meta) => return Ok(RunSummary::of_finished(&meta, p.log_window)),
+        Opened::Train(run) => *run,
+    };
+    let low_dir = run.dir.file(LOW_DIR);
+    if !run.is_resume() {
+        copy_low(low_run, &low_dir)?;
+    }
+    let (low, _) = GoalPolicy::load(&RunDir::open(&low_dir)?)?;
+    let envs = (0..p.n_envs)
+        .map(|_| make_env())
+        .collect::<Result<Vec<E>>>()?;
+    let spec = envs[0].spec();
+    if low.net.spec.obs_dim != spec.observation_dim || low.net.spec.n_goals != spec.n_subgoals {
+        return Err(TrainerError::BadRun {
+            path: low_dir,
+            msg: "the low level was trained for a different observation or subgoal size".into(),
+        });
+    }
+    let pool = EnvPool::new(envs, derive(p.seed, &[1]))?;
+    let mut high = build_policy(spec.observation_dim, spec.n_subgoals, &p.hidden, p.seed)?;
+    high.norm = p
+        .norm_obs
+        .then(|| RunningMeanStd::new(spec.observation_dim));
+    let opt = Adam::clipped(&high.varmap, p.max_grad_norm)?;
+    let mut st = HighState {
+        high,
+        opt,
+        rng: rng_for(p.seed, 2),
+        pool,
+        window: EpisodeWindow::new(p.log_window),
+        envs: HighEnvState {
+            scheds: vec![SubgoalScheduler::new(); p.n_envs],
+            open: vec![None; p.n_envs],
+        },
+        counts: SwitchCounts::default(),
+        hidden: p.hidden.clone(),
+        adaptive: cfg.scheduler.adaptive,
+        pretrain_frames: 0,
+        pretrain_losses: serde_json::json!([null, null]),
+    };
+    // The trigger is frozen: pre-trained once into its own file, then loaded from it.
+    let trigger_path = run.dir.file(TRIGGER_FILE);
+    let trigger = if !cfg.scheduler.adaptive {
+        None
+    } else if run.is_resume() {
+        let ae = Autoencoder::new(spec.observation_dim, &cfg.trigger, &mut rng_for(p.seed, 79))?;
+        let (t, _) = load_tensors(&trigger_path)?;
+        load_into_varmap(&ae.varmap, &t, &trigger_path, false)?;
+        Some(ae)
+    } else {
+        let (ae, frames, losses) = pretrain_trigger(&low, make_env, cfg, p.seed)?;
+        save_tensors(
+            &trigger_path,
+            &varmap_tensors(&[&ae.varmap]),
+            HashMap::new(),
+        )?;
+        st.pretrain_frames = frames;
+        st.pretrain_losses = serde_json::json!([losses.0, losses.1]);
+        Some(ae)
+    };
+    let frozen = Frozen { low, trigger };
+    update_loop(&mut run, &mut st, p, |st, timing| {
+        let ro = collect_high(
+            &mut st.pool,
+            &mut st.high,
+            &frozen,
+            &mut st.envs,
+            cfg,
+            &mut st.rng,
+            &mut st.window,
+            &mut st.counts,
+            timing,
+        )?;
+        Ok((ro, p.batch() as u64))
+    })
+}
+
+/// GMAH (high + low level, optional trigger) as an evaluation controller.
+pub struct GmahController {
+    pub high: FlatPolicy,
+    pub frozen: Frozen,
+    pub cfg: HighConfig,
+    pub rng: ChaCha8Rng,
+    pub greedy: bool,
+    sched: SubgoalScheduler,
+    prev_obs: Vec<f32>,
+    /// Subgoal switches by reason over the controller's life.
+    pub counts: SwitchCounts,
+}
+
+impl GmahController {
+    /// Loads a GMAH high-level run folder (with its `low/` copy and trigger).
+    pub fn load(run: &RunDir, seed: u64, greedy: bool) -> Result<Self> {
+        let meta = run.meta()?;
+        let cfg: HighConfig = crate::checkpoint::read_json(&run.file(CONFIG_FILE))?;
+        let (high, _) = crate::algos::ppo::load_flat_policy(run)?;
+        let (low, _) = GoalPolicy::load(&RunDir::open(&run.file(LOW_DIR))?)?;
+        let trigger = if cfg.scheduler.adaptive {
+            let ae = Autoencoder::new(low.net.spec.obs_dim, &cfg.trigger, &mut rng_for(0, 0))?;
+            let path = run.file(TRIGGER_FILE);
+            let (t, _) = load_tensors(&path)?;
+            load_into_varmap(&ae.varmap, &t, &path, false)?;
+            Some(ae)
+        } else {
+            None
+        };
+        let _ = meta;
+        Ok(GmahController {
+            high,
+            frozen: Frozen { low, trigger },
+            cfg,
+            rng: rng_for(seed, 98),
+            greedy,
+            sched: SubgoalScheduler::new(),
+            prev_obs: Vec::new(),
+            counts: SwitchCounts::default(),
+        })
+    }
+
+    fn high_logits(&self, obs: &[f32]) -> Result<Vec<f32>> {
+        let mut row = vec![0.0; obs.len()];
+        match &self.high.norm {
+            Some(n) => n.normalize(obs, &mut row),
+            None => row.copy_from_slice(obs),
+        }
+        Ok(forward_host(&self.high.net, &row, 1)?.0)
+    }
+
+    /// The active subgoal (after [`Controller::act`]).
+    pub fn goal(&self) -> Option<usize> {
+        self.sched.goal
+    }
+}
+
+impl<E: ParallelEnv> Controller<E> for GmahController {
+    fn reset(&mut self, _env: &E) -> Result<()> {
+        self.sched.reset();
+        Ok(())
+    }
+
+    fn act(&mut self, _env: &E, obs: &[f32]) -> Result<Action> {
+        if self.sched.pending().is_some() {
+            let logits = self.high_logits(obs)?;
+            let g = if self.greedy {
+                crate::core::dist::argmax_row(&logits)
+            } else {
+                let mut s = vec![0.0; logits.len()];
+                sample_row(&logits, &mut s, &mut self.rng).0
+            };
+            self.sched.assign(g);
+        }
+        let g = self.sched.goal.unwrap_or(0);
+        let low = &self.frozen.low;
+        let mut row = vec![0.0; low.net.input_dim()];
+        let mut scratch = vec![0.0; obs.len()];
+        low.write_row(obs, g, &mut row, &mut scratch);
+        let logits = forward_host(&low.net, &row, 1)?.0;
+        let a = if self.greedy {
+            crate::core::dist::argmax_row(&logits)
+        } else {
+            let mut s = vec![0.0; logits.len()];
+            sample_row(&logits, &mut s, &mut self.rng).0
+        };
+        self.prev_obs = obs.to_vec();
+        Ok(a as Action)
+    }
+
+    fn observe(&mut self, _env: &E, info: &E::Info, next_obs: &[f32]) -> Result<()> {
+        let mut fired = false;
+        if let (true, Some(ae)) = (self.cfg.scheduler.adaptive, &self.frozen.trigger) {
+            let d = next_obs.len();
+            let mut both = low_normalised(&self.frozen.low, &self.prev_obs, d);
+            both.extend(low_normalised(&self.frozen.low, next_obs, d));
+            let phi = ae.encode_host(&both, 2)?;
+            let f = ae.features;
+            let (pt, pn) = (
+                self.high_logits(&self.prev_obs)?,
+                self.high_logits(next_obs)?,
+            );
+            fired = adaptive_fires(&self.cfg.trigger.thresholds, &phi[..f], &phi[f..], || {
+                kl_rows(&pt, &pn)
+            });
+        }
+        let reason = self
+            .sched
+            .after_step(&self.cfg.scheduler, info.achieved(), fired);
+        if let Some(r) = reason {
+            match r {
+                SwitchReason::Achieved => self.counts.achieved += 1,
+                SwitchReason::Interval => self.counts.interval += 1,
+                SwitchReason::Adaptive => self.counts.adaptive += 1,
+                SwitchReason::Initial => self.counts.initial += 1,
+            }
+            self.sched.reset();
+        }
+        Ok(())
+    }
+}

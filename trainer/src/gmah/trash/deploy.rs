@@ -1,0 +1,644 @@
+//! Inference API for a trained Trash-Grid GMAH pipeline folder, for the ROS nodes and for
+//! evaluation: [`LowLevelPolicy`] (robot node), [`HighLevelPolicy`], [`Trigger`] and
+//! [`GoalMixer`] (coordinator node), and [`TeamEvaluator`], the in-process team that composes
+//! exactly these pieces with the shared [`SubgoalScheduler`].
+//!
+//! Every call is batch-1 on the host, so a node that feeds the same observations in the same
+//! order gets bit-identical outputs.
+//!
+//! ## Determinism contract
+//! An episode is fully determined by the layout seed, the pipeline folder, and the [`ActMode`]:
+//! - `Greedy`: every choice is an argmax (high level over its goal values, low level over its
+//!   logits; ties go to the lowest index). No random numbers are drawn.
+//! - `Sampled { seed }`: agent i of episode k draws from two ChaCha8 streams,
+//!   high `rng_for(seed, derive(k, [i, 0]))` and low `rng_for(seed, derive(k, [i, 1]))`
+//!   ([`agent_rngs`]); the high stream is drawn once per subgoal decision (only when a decision
+//!   is due), the low stream once per step, in step order. Nothing else consumes them.
+//! - The low level may be greedy while the high level samples, or the reverse
+//!   ([`ActMode::high_sampled`] / [`ActMode::low_sampled`]); the pipeline's default
+//!   ([`Pipeline::default_mode`]) is the one its figures are measured with.
+//!
+//! Per step t the order is: (1) each agent whose scheduler has no subgoal gets one from the
+//! high level on `o_t` (reason `initial` at the episode start, else the reason recorded at the
+//! end of the previous step); (2) each agent acts `LowLevelPolicy::act(agent, o_t, g)`; (3) the
+//! env steps (agents in id order); (4) per agent, `SubgoalScheduler::after_step` with the
+//! step's achieved bitmask and the trigger's verdict on `(o_t, o_{t+1})`; a reported switch
+//! clears the subgoal so (1) decides again at t + 1.
+//!
+//! ## Slot kinds
+//! Every network input depends on the episode's [`SlotKinds`] (which trash slots started big,
+//! so a type-1 reading is told apart as small trash or a split piece). [`TeamEvaluator`] reads
+//! them from its environment; a node builds them from the episode's first (step-0) observation
+//! with [`Pipeline::kinds_from_first_observation`], or, when it never saw that observation,
+//! falls back to [`Pipeline::seeded_kinds`] (exact for seeded layouts only).
+
+use std::path::{Path, PathBuf};
+
+use candle_core::{Device, Tensor};
+use gmah_env::trash_grid::{TrashGrid, TrashGridConfig, N_SUBGOALS};
+use gmah_env::{Action, ParallelEnv, StepInfo};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::checkpoint::{RunDir, META_FILE};
+use crate::core::dist::{argmax_row, kl_rows, sample_row, sample_tempered};
+use crate::core::rng::{derive, rng_for};
+use crate::envs::trash::eval::TeamEpisode;
+use crate::error::{Result, TrainerError};
+use crate::gmah::scheduler::{
+    adaptive_fires, AdaptiveThresholds, SchedulerConfig, SubgoalScheduler, SwitchReason,
+};
+pub use crate::gmah::trash::mix::GoalMixer;
+use crate::gmah::trash::nets::AgentNets;
+pub use crate::gmah::trash::nets::SlotKinds;
+use crate::gmah::trash::{HIGH_DIR, LOW_DIR, MIX_DIR};
+use crate::gmah::trigger::Autoencoder;
+
+/// The pipeline folder `path` belongs to (the folder itself or its parent, for a stage folder).
+pub fn find_pipeline(path: &Path) -> Option<PathBuf> {
+    let cands = [path.to_path_buf(), path.parent()?.to_path_buf()];
+    cands
+        .into_iter()
+        .find(|p| p.join(LOW_DIR).join(META_FILE).is_file())
+}
+
+fn check_agent(agent: usize, n: usize) -> Result<()> {
+    if agent >= n {
+        return Err(TrainerError::Config(format!(
+            "agent id {agent} out of range (the policy has {n} agents)"
+        )));
+    }
+    Ok(())
+}
+
+fn check_obs(obs: &[f32], n: usize) -> Result<()> {
+    if obs.len() != n {
+        return Err(TrainerError::Config(format!(
+            "observation has {} values, the policy expects {n}",
+            obs.len()
+        )));
+    }
+    Ok(())
+}
+
+fn logits_of(
+    nets: &AgentNets,
+    agent: usize,
+    obs: &[f32],
+    kinds: &SlotKinds,
+    goal: Option<usize>,
+) -> Result<Vec<f32>> {
+    check_agent(agent, nets.spec.n_agents)?;
+    check_obs(obs, nets.spec.raw_obs_dim)?;
+    let mut row = vec![0.0; nets.input_dim()];
+    nets.write_row(obs, kinds, goal, agent, &mut row, &mut []);
+    let x = Tensor::from_slice(&row, (1, row.len()), &Device::Cpu)?;
+    Ok(nets.nets[nets.net_of(agent)]
+        .logits(&x)?
+        .flatten_all()?
+        .to_vec1::<f32>()?)
+}
+
+/// The frozen low level `pi_l(a | o, g, agent)`.
+pub struct LowLevelPolicy {
+    pub nets: AgentNets,
+    /// Temperature of [`LowLevelPolicy::sample`] (the high level's training config's
+    /// `low_temperature`; 1 = as trained).
+    pub temperature: f32,
+    /// Carrying capacity of the environment (for the action mask, when the low level was
+    /// trained with one: `nets.spec.action_mask`).
+    pub capacity: u8,
+}
+
+impl LowLevelPolicy {
+    /// Action logits for agent `agent`'s raw observation (of an episode with slot kinds
+    /// `kinds`) and subgoal, with the action mask applied when the low level was trained with
+    /// one (masked actions get [`crate::envs::trash::MASKED_LOGIT`] added).
+    pub fn logits(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        kinds: &SlotKinds,
+        subgoal: usize,
+    ) -> Result<Vec<f32>> {
+        if subgoal >= N_SUBGOALS {
+            return Err(TrainerError::Config(format!(
+                "subgoal {subgoal} out of range 0..{N_SUBGOALS}"
+            )));
+        }
+        let mut l = logits_of(&self.nets, agent, obs, kinds, Some(subgoal))?;
+        if self.nets.spec.action_mask {
+            let s = &self.nets.spec;
+            let allowed = crate::envs::trash::action_mask_from_observation(
+                obs,
+                s.env_agents,
+                s.env_trash,
+                self.capacity,
+            );
+            crate::envs::trash::mask_in_place(&mut l, allowed);
+        }
+        Ok(l)
+    }
+
+    /// The greedy (deterministic) action.
+    pub fn act(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        kinds: &SlotKinds,
+        subgoal: usize,
+    ) -> Result<Action> {
+        Ok(argmax_row(&self.logits(agent, obs, kinds, subgoal)?) as Action)
+    }
+
+    /// A sampled action from the agent's low stream.
+    pub fn sample(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        kinds: &SlotKinds,
+        subgoal: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Action> {
+        let l = self.logits(agent, obs, kinds, subgoal)?;
+        let mut s = vec![0.0; l.len()];
+        Ok(sample_tempered(&l, self.temperature, &mut s, rng).0 as Action)
+    }
+}
+
+/// The high level, whose outputs are the per-agent goal values `Q_i(o_i, g)`.
+pub struct HighLevelPolicy {
+    pub nets: AgentNets,
+}
+
+impl HighLevelPolicy {
+    /// `Q_i(o_i, g) = log pi_h(g | o_i)` for the 4 subgoals: the log-softmax of the actor's
+    /// outputs, the values the goal mixer mixes (see [`crate::gmah::trash::mix`]).
+    pub fn goal_values(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        kinds: &SlotKinds,
+    ) -> Result<[f32; N_SUBGOALS]> {
+        let l = logits_of(&self.nets, agent, obs, kinds, None)?;
+        let mut out = [0.0; N_SUBGOALS];
+        crate::core::dist::log_softmax_row(&l[..N_SUBGOALS], &mut out);
+        Ok(out)
+    }
+}
+
+/// The adaptive trigger: the autoencoder on the low level's normalised features and the two
+/// thresholds of Algorithm 1.
+pub struct Trigger {
+    pub ae: Autoencoder,
+    pub thresholds: AdaptiveThresholds,
+}
+
+impl Trigger {
+    /// `phi(o)` for a raw observation of an episode with slot kinds `kinds` (normalised by the
+    /// low level's frozen normaliser).
+    pub fn features(
+        &self,
+        low: &LowLevelPolicy,
+        obs: &[f32],
+        kinds: &SlotKinds,
+    ) -> Result<Vec<f32>> {
+        check_obs(obs, low.nets.spec.raw_obs_dim)?;
+        let mut f = vec![0.0; low.nets.spec.obs_dim];
+        low.nets.normalized_features(obs, kinds, &mut f);
+        self.ae.encode_host(&f, 1)
+    }
+
+    /// Algorithm 1's verdict from the features and goal values of `o_t` and `o_{t+1}`.
+    pub fn fires(&self, phi_t: &[f32], phi_next: &[f32], q_t: &[f32], q_next: &[f32]) -> bool {
+        adaptive_fires(&self.thresholds, phi_t, phi_next, || kl_rows(q_t, q_next))
+    }
+}
+
+/// How a deployed team chooses (see the determinism contract).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ActMode {
+    pub high_sampled: bool,
+    pub low_sampled: bool,
+    /// Seed of the per-agent streams (unused when nothing is sampled).
+    pub seed: u64,
+}
+
+impl ActMode {
+    pub fn greedy() -> Self {
+        ActMode {
+            high_sampled: false,
+            low_sampled: false,
+            seed: 0,
+        }
+    }
+}
+
+/// The (high, low) streams of agent `agent` in episode `episode`.
+pub fn agent_rngs(seed: u64, episode: u64, agent: usize) -> (ChaCha8Rng, ChaCha8Rng) {
+    (
+        rng_for(seed, derive(episode, &[agent as u64, 0])),
+        rng_for(seed, derive(episode, &[agent as u64, 1])),
+    )
+}
+
+/// A loaded pipeline: everything a team needs.
+pub struct Pipeline {
+    pub path: PathBuf,
+    pub env: TrashGridConfig,
+    pub low: LowLevelPolicy,
+    pub high: HighLevelPolicy,
+    pub trigger: Option<Trigger>,
+    /// Present when the pipeline was fine-tuned (the high level is then the fine-tuned one).
+    pub mixer: Option<GoalMixer>,
+    pub sched: SchedulerConfig,
+    /// Whether the low level was trained to be run greedily by the high level.
+    pub low_greedy: bool,
+    /// Whether the high level chooses among the feasible subgoals only (its training config's
+    /// `mask`; see [`Pipeline::feasible`]).
+    pub mask: bool,
+    /// Which stage's high level is loaded: `high` or `mix`.
+    pub stage: &'static str,
+}
+
+impl Pipeline {
+    /// Loads `path` (a pipeline folder, or one of its stage folders). The `mix/` stage is used
+    /// when it has finished, unless `path` names the `high/` folder itself.
+    pub fn load(path: &Path) -> Result<Self> {
+        let root = find_pipeline(path).ok_or_else(|| TrainerError::BadRun {
+            path: path.to_path_buf(),
+            msg: format!("not a Trash-Grid GMAH pipeline folder (no {LOW_DIR}/{META_FILE})"),
+        })?;
+        let (low, low_meta) = crate::gmah::trash::low::load(&RunDir::open(&root.join(LOW_DIR))?)?;
+        let env: TrashGridConfig = serde_json::from_value(low_meta.extra["env_config"].clone())
+            .map_err(|e| TrainerError::BadRun {
+                path: root.join(LOW_DIR).join(META_FILE),
+                msg: format!("extra.env_config: {e}"),
+            })?;
+        let capacity = env.capacity;
+        let hl = crate::gmah::trash::high::load(&RunDir::open(&root.join(HIGH_DIR))?)?;
+        let want_high = path.file_name().is_some_and(|n| n == HIGH_DIR);
+        let mix_dir = root.join(MIX_DIR);
+        let (high, mixer, stage) = if !want_high && mix_dir.join(META_FILE).is_file() {
+            let (h, m, meta) = crate::gmah::trash::mix::load(&RunDir::open(&mix_dir)?)?;
+            if !meta.finished {
+                return Err(TrainerError::BadRun {
+                    path: mix_dir,
+                    msg: "the mix stage has not finished (evaluate `<dir>/high` for the high \
+                          level alone)"
+                        .into(),
+                });
+            }
+            (h, Some(m), "mix")
+        } else {
+            (hl.nets, None, "high")
+        };
+        let trigger = if hl.cfg.scheduler.adaptive {
+            hl.trigger.map(|ae| Trigger {
+                ae,
+                thresholds: hl.cfg.trigger.thresholds,
+            })
+        } else {
+            None
+        };
+        Ok(Pipeline {
+            path: root,
+            env,
+            low: LowLevelPolicy {
+                nets: low,
+                temperature: hl.cfg.low_temperature,
+                capacity,
+            },
+            high: HighLevelPolicy { nets: high },
+            trigger,
+            mixer,
+            sched: hl.cfg.scheduler,
+            low_greedy: hl.cfg.low_greedy,
+            mask: hl.cfg.mask,
+            stage,
+        })
+    }
+
+    /// The slot kinds of the episode whose first (step-0) observation is `first_obs` (any
+    /// agent's; they all agree). Errors when it is not a reset observation of this pipeline's
+    /// environment.
+    pub fn kinds_from_first_observation(&self, first_obs: &[f32]) -> Result<SlotKinds> {
+        check_obs(first_obs, self.low.nets.spec.raw_obs_dim)?;
+        self.low.nets.kinds_from_first_observation(first_obs)
+    }
+
+    /// The fallback slot kinds for an episode whose first observation is unknown: those of a
+    /// seeded layout (the first K1 slots small). Wrong for explicit layouts that list big trash
+    /// before small (see [`SlotKinds`]).
+    pub fn seeded_kinds(&self) -> SlotKinds {
+        self.low.nets.seeded_kinds()
+    }
+
+    /// The subgoals agent `agent` may be given on its raw observation `obs` (bit g: subgoal g):
+    /// all four when the pipeline does not mask, else [`crate::envs::trash::feasible_from_observation`].
+    pub fn feasible(&self, obs: &[f32], kinds: &SlotKinds) -> u8 {
+        if !self.mask {
+            return 0b1111;
+        }
+        let s = &self.low.nets.spec;
+        crate::envs::trash::feasible_from_observation(
+            obs,
+            s.env_agents,
+            s.env_trash,
+            kinds,
+            self.env.capacity,
+        )
+    }
+
+    /// The subgoal for agent `agent` from its goal values `q` on `obs`: the argmax, or a draw
+    /// from `softmax(q)` with `rng`, over the feasible subgoals ([`Pipeline::feasible`]). The
+    /// one rule the in-process team and the coordinator node both choose by.
+    pub fn choose_subgoal(
+        &self,
+        obs: &[f32],
+        kinds: &SlotKinds,
+        q: &[f32],
+        rng: Option<&mut ChaCha8Rng>,
+    ) -> usize {
+        let l = crate::envs::trash::masked(q, self.feasible(obs, kinds));
+        match rng {
+            Some(rng) => {
+                let mut s = [0.0; N_SUBGOALS];
+                sample_row(&l, &mut s, rng).0
+            }
+            None => argmax_row(&l),
+        }
+    }
+
+    /// Changes one deployment setting, `key=value`, without retraining (`gmah-train eval
+    /// --set`, for the evaluation sweeps of RECIPE.md): `low_temperature=F` (> 0),
+    /// `mask=true|false`, `adaptive=true|false` (true needs a trained trigger), `eps1=F`,
+    /// `eps2=F`, `max_interval=N` (>= 1).
+    pub fn set(&mut self, key_value: &str) -> Result<()> {
+        let bad = |msg: String| TrainerError::Config(format!("--set {key_value}: {msg}"));
+        let (key, value) = key_value
+            .split_once('=')
+            .ok_or_else(|| bad("expected KEY=VALUE".into()))?;
+        let float = || -> Result<f32> {
+            value
+                .parse::<f32>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| bad(format!("`{value}` is not a number")))
+        };
+        let flag = || -> Result<bool> {
+            value
+                .parse::<bool>()
+                .map_err(|_| bad(format!("`{value}` is not true or false")))
+        };
+        match key {
+            "low_temperature" => {
+                let t = float()?;
+                if t <= 0.0 {
+                    return Err(bad("the temperature must be positive".into()));
+                }
+                self.low.temperature = t;
+            }
+            "mask" => self.mask = flag()?,
+            "adaptive" => {
+                let on = flag()?;
+                if on && self.trigger.is_none() {
+                    return Err(bad("this pipeline has no trained trigger".into()));
+                }
+                self.sched.adaptive = on;
+            }
+            "eps1" | "eps2" => {
+                let v = float()?;
+                let tr = self
+                    .trigger
+                    .as_mut()
+                    .ok_or_else(|| bad("this pipeline has no trained trigger".into()))?;
+                if key == "eps1" {
+                    tr.thresholds.eps1 = v;
+                } else {
+                    tr.thresholds.eps2 = v;
+                }
+            }
+            "max_interval" => {
+                self.sched.max_interval = value
+                    .parse::<u32>()
+                    .ok()
+                    .filter(|&c| c >= 1)
+                    .ok_or_else(|| bad(format!("`{value}` is not a whole number >= 1")))?;
+            }
+            other => {
+                return Err(bad(format!(
+                    "unknown setting `{other}` (low_temperature, mask, adaptive, eps1, eps2,                      max_interval)"
+                )))
+            }
+        }
+        Ok(())
+    }
+
+    /// The mode the pipeline's figures are measured with: greedy high level (it acts on its
+    /// goal values), the low level as it was during high-level training.
+    pub fn default_mode(&self, seed: u64) -> ActMode {
+        ActMode {
+            high_sampled: false,
+            low_sampled: !self.low_greedy,
+            seed,
+        }
+    }
+}
+
+/// One step of a traced episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepTrace {
+    /// 1-based step index.
+    pub t: u32,
+    /// Subgoal per agent during the step.
+    pub goals: Vec<usize>,
+    /// Why each agent got a new subgoal at the start of this step (`None`: kept).
+    pub reasons: Vec<Option<SwitchReason>>,
+    pub actions: Vec<Action>,
+    /// `Q_tot` of the active subgoals on the state before the step (fine-tuned pipelines).
+    pub q_tot: Option<f32>,
+    pub rewards: Vec<f32>,
+}
+
+/// The in-process team: the same pieces the ROS graph runs, composed with the scheduler.
+pub struct TeamEvaluator<'a> {
+    pub pipeline: &'a Pipeline,
+    pub mode: ActMode,
+}
+
+/// An observation of an env with `k_env` trash slots as one with `k_pipe >= k_env` slots: the
+/// extra slots read (0, 0, 0), exactly what a slot whose trash is gone reads (SPEC §2.1 rule
+/// 2), so a pipeline trained with K1 + K2 = 10 can be evaluated on layouts with fewer trash.
+pub fn pad_trash_slots(raw: &[f32], n_agents: usize, k_env: usize, k_pipe: usize) -> Vec<f32> {
+    let head = 4 * n_agents + 3 * k_env;
+    let mut out = Vec::with_capacity(raw.len() + 3 * (k_pipe - k_env));
+    out.extend_from_slice(&raw[..head]);
+    out.resize(head + 3 * (k_pipe - k_env), 0.0);
+    out.extend_from_slice(&raw[head..]);
+    out
+}
+
+impl<'a> TeamEvaluator<'a> {
+    pub fn new(pipeline: &'a Pipeline, mode: ActMode) -> Self {
+        TeamEvaluator { pipeline, mode }
+    }
+
+    /// Plays episode `episode` from `env`'s current (freshly reset) state, with the slot kinds
+    /// of `env`'s episode. With `trace`, every step is recorded.
+    pub fn run_episode(
+        &self,
+        env: &mut TrashGrid,
+        episode: u64,
+        mut trace: Option<&mut Vec<StepTrace>>,
+    ) -> Result<TeamEpisode> {
+        let p = self.pipeline;
+        let n = env.n_agents();
+        if n != p.low.nets.spec.n_agents {
+            return Err(TrainerError::Config(format!(
+                "the env has {n} agents, the pipeline {}",
+                p.low.nets.spec.n_agents
+            )));
+        }
+        let mut rngs: Vec<(ChaCha8Rng, ChaCha8Rng)> = (0..n)
+            .map(|i| agent_rngs(self.mode.seed, episode, i))
+            .collect();
+        let mut scheds = vec![SubgoalScheduler::new(); n];
+        let mut pending: Vec<Option<SwitchReason>> = vec![Some(SwitchReason::Initial); n];
+        let k_env = env.trash().len();
+        let k_pipe = p.low.nets.spec.env_trash;
+        if k_env > k_pipe {
+            return Err(TrainerError::Config(format!(
+                "the env has {k_env} trash slots, the pipeline's networks read {k_pipe}: \
+                 layouts with fewer trash are padded, more cannot be read"
+            )));
+        }
+        let kinds = SlotKinds::from_env(env);
+        let observe = |env: &TrashGrid| -> Vec<Vec<f32>> {
+            let raw = env.observations();
+            if k_env == k_pipe {
+                raw
+            } else {
+                raw.iter()
+                    .map(|o| pad_trash_slots(o, n, k_env, k_pipe))
+                    .collect()
+            }
+        };
+        let mut obs: Vec<Vec<f32>> = observe(env);
+        let mut q: Vec<[f32; N_SUBGOALS]> = (0..n)
+            .map(|i| p.high.goal_values(i, &obs[i], &kinds))
+            .collect::<Result<_>>()?;
+        let mut phi: Vec<Vec<f32>> = match (&p.trigger, p.sched.adaptive) {
+            (Some(tr), true) => (0..n)
+                .map(|i| tr.features(&p.low, &obs[i], &kinds))
+                .collect::<Result<_>>()?,
+            _ => Vec::new(),
+        };
+        let mut ep = TeamEpisode::default();
+        let mut rewards = vec![0.0f32; n];
+        let mut infos = vec![Default::default(); n];
+        let mut actions: Vec<Action> = vec![0; n];
+        while env.is_running() {
+            let mut reasons = vec![None; n];
+            for i in 0..n {
+                if scheds[i].goal.is_none() {
+                    let rng = self.mode.high_sampled.then_some(&mut rngs[i].0);
+                    let g = p.choose_subgoal(&obs[i], &kinds, &q[i], rng);
+                    scheds[i].assign(g);
+                    reasons[i] = pending[i].take().or(Some(SwitchReason::Initial));
+                }
+            }
+            let goals: Vec<usize> = scheds
+                .iter()
+                .map(|s| s.goal.expect("assigned above"))
+                .collect();
+            for i in 0..n {
+                actions[i] = if self.mode.low_sampled {
+                    p.low.sample(i, &obs[i], &kinds, goals[i], &mut rngs[i].1)?
+                } else {
+                    p.low.act(i, &obs[i], &kinds, goals[i])?
+                };
+            }
+            let q_tot = match (&p.mixer, trace.is_some()) {
+                (Some(m), true) => {
+                    let qs: Vec<f32> = (0..n).map(|i| q[i][goals[i]]).collect();
+                    Some(m.q_tot(&env.state(), &qs)?)
+                }
+                _ => None,
+            };
+            let st = env.step_in_place(&actions, &mut rewards, &mut infos)?;
+            ep.length += 1;
+            ep.team_return += rewards.iter().sum::<f32>() as f64;
+            for inf in &infos[..n] {
+                let inf: &gmah_env::trash_grid::TrashInfo = inf;
+                ep.delivered += u32::from(inf.delivered);
+                ep.collisions += u32::from(inf.collided);
+            }
+            ep.cleared = st.terminated;
+            if let Some(tr) = trace.as_deref_mut() {
+                tr.push(StepTrace {
+                    t: env.step_count(),
+                    goals: goals.clone(),
+                    reasons,
+                    actions: actions.clone(),
+                    q_tot,
+                    rewards: rewards.clone(),
+                });
+            }
+            if st.done() {
+                break;
+            }
+            let next_obs = observe(env);
+            let next_q: Vec<[f32; N_SUBGOALS]> = (0..n)
+                .map(|i| p.high.goal_values(i, &next_obs[i], &kinds))
+                .collect::<Result<_>>()?;
+            let next_phi: Vec<Vec<f32>> = match (&p.trigger, p.sched.adaptive) {
+                (Some(tr), true) => (0..n)
+                    .map(|i| tr.features(&p.low, &next_obs[i], &kinds))
+                    .collect::<Result<_>>()?,
+                _ => Vec::new(),
+            };
+            for i in 0..n {
+                let fired = match (&p.trigger, p.sched.adaptive) {
+                    (Some(tr), true) => tr.fires(&phi[i], &next_phi[i], &q[i], &next_q[i]),
+                    _ => false,
+                };
+                if let Some(r) = scheds[i].after_step(&p.sched, infos[i].achieved(), fired) {
+                    scheds[i].reset();
+                    pending[i] = Some(r);
+                }
+            }
+            obs = next_obs;
+            q = next_q;
+            phi = next_phi;
+        }
+        Ok(ep)
+    }
+
+    /// Evaluates `episodes` episodes; episode k is seeded `derive(seed, [k])`.
+    pub fn evaluate(&self, episodes: usize, seed: u64) -> Result<Vec<TeamEpisode>> {
+        self.evaluate_on(&self.pipeline.env, None, episodes, seed)
+    }
+
+    /// [`TeamEvaluator::evaluate`] on another environment configuration (e.g. other trash
+    /// counts, at most the pipeline's slots) and, with `layout`, every episode starting from
+    /// that explicit layout (episode k then differs only by its sampling streams).
+    pub fn evaluate_on(
+        &self,
+        env_cfg: &TrashGridConfig,
+        layout: Option<&gmah_env::trash_grid::TrashLayout>,
+        episodes: usize,
+        seed: u64,
+    ) -> Result<Vec<TeamEpisode>> {
+        let mut env = TrashGrid::new(env_cfg.clone())?;
+        (0..episodes)
+            .map(|k| {
+                match layout {
+                    Some(l) => env.reset_with_layout(l)?,
+                    None => env.reset_in_place(derive(seed, &[k as u64])),
+                }
+                self.run_episode(&mut env, k as u64, None)
+            })
+            .collect()
+    }
+}
