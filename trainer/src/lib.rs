@@ -5,9 +5,10 @@
 //! - [`core`]: the learning core every algorithm uses (networks, init, distributions, GAE,
 //!   normalisation, optimiser, schedules, target updates, RNG state); [`error`], [`stats`],
 //!   [`plot`].
-//! - [`checkpoint`], [`logger`], [`harness`]: run folders, atomic checkpoints, CSV logs, the one
-//!   run harness and `--config` loader; [`pool`], [`rollout`]: batched env stepping and
-//!   on-policy rollouts.
+//! - [`pool`]: batched env stepping with exact, replayable positions.
+//! - [`harness`]: run folders and atomic checkpoints ([`harness::checkpoint`]), CSV logs and
+//!   progress ([`harness::logger`]), the one run harness and the one `--config` loader.
+//! - [`rollout`]: on-policy rollouts.
 //! - [`envs`]: per-environment adapters (DoorKey, Trash-Grid): factories, feasible subgoals and
 //!   actions, features, evaluation metrics.
 //! - [`algos`]: the baselines, one algorithm per file (PPO, A2C, MAPPO, IPPO, COMA, QMIX).
@@ -20,7 +21,6 @@
 
 pub mod algos;
 pub mod bench_update;
-pub mod checkpoint;
 pub mod cli;
 pub mod core;
 pub mod envs;
@@ -28,7 +28,6 @@ pub mod error;
 pub mod experiment;
 pub mod gmah;
 pub mod harness;
-pub mod logger;
 pub mod malloc_tuning;
 pub mod plot;
 pub mod pool;

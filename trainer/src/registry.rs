@@ -8,11 +8,12 @@ use anyhow::{bail, Context};
 
 use gmah_env::doorkey::{DoorKey, DoorKeyConfig};
 
+use crate::algos::flat::FlatController;
 use crate::algos::ppo;
-use crate::checkpoint::{RunDir, META_FILE};
 use crate::core::rng::rng_for;
-use crate::envs::doorkey::eval::{evaluate as run_episodes, report, EvalReport, FlatController};
+use crate::envs::doorkey::eval::{evaluate as run_episodes, report, EvalReport};
 use crate::gmah::trash::evaluate::DeployOpts;
+use crate::harness::checkpoint::{RunDir, META_FILE};
 
 /// How runs of an algorithm are evaluated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -206,8 +207,8 @@ pub fn evaluate(
 /// A run folder's `config.json` must read, and the environment it names (if it names one) must
 /// be the one the checkpoint was trained on (`meta.json` `extra.env_config`).
 fn check_config(path: &Path) -> anyhow::Result<()> {
-    let file = path.join(crate::checkpoint::CONFIG_FILE);
-    let cfg: serde_json::Value = crate::checkpoint::read_json(&file)?;
+    let file = path.join(crate::harness::checkpoint::CONFIG_FILE);
+    let cfg: serde_json::Value = crate::harness::checkpoint::read_json(&file)?;
     anyhow::ensure!(cfg.is_object(), "{}: not a JSON object", file.display());
     crate::harness::config::check_sizes(&cfg).with_context(|| file.display().to_string())?;
     let meta = RunDir::open(path)?.meta()?;
@@ -272,7 +273,7 @@ pub fn eval_doorkey(
         .with_context(|| {
             format!(
                 "{}: extra.env_config",
-                dir.file(crate::checkpoint::META_FILE).display()
+                dir.file(crate::harness::checkpoint::META_FILE).display()
             )
         })?;
     if meta.env != "doorkey" {

@@ -16,21 +16,10 @@ use crate::core::gae::{gae, GaeInput};
 use crate::core::nn::{write_input_row, ActorCritic};
 use crate::core::normalize::RunningMeanStd;
 use crate::error::Result;
-use crate::logger::EpisodeWindow;
+use crate::harness::logger::EpisodeWindow;
 use crate::pool::EnvPool;
 
-/// Where training time goes (seconds, summed over a run).
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Timing {
-    /// Environment stepping (incl. auto-reset and observation writing).
-    pub env: f64,
-    /// Policy forward passes during rollouts.
-    pub forward: f64,
-    /// Gradient updates (loss, backward, optimiser).
-    pub update: f64,
-    /// Everything else (normalisation, GAE, logging, checkpoints).
-    pub other: f64,
-}
+pub use crate::harness::logger::Timing;
 
 /// `[batch, in]` host rows through both heads: `(logits [batch * n_actions], values [batch])`.
 pub fn forward_host(net: &ActorCritic, rows: &[f32], batch: usize) -> Result<(Vec<f32>, Vec<f32>)> {

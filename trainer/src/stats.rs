@@ -7,7 +7,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
-use crate::logger::read_csv;
+use crate::harness::logger::read_csv;
 
 /// Mean and 95% confidence half-width (Student t over seeds; 0 for one seed).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

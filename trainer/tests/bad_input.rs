@@ -48,7 +48,7 @@ fn damaged_run_folders_are_refused_by_eval() {
     // A NaN weight.
     let d = copy_of("ppo");
     let model = d.join("model.safetensors");
-    let (mut t, md) = gmah_trainer::checkpoint::load_tensors(&model).unwrap();
+    let (mut t, md) = gmah_trainer::harness::checkpoint::load_tensors(&model).unwrap();
     let w = t["actor.0.weight"].clone();
     let mut v = w.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     v[3] = f32::NAN;
@@ -57,7 +57,7 @@ fn damaged_run_folders_are_refused_by_eval() {
         candle_core::Tensor::from_vec(v, w.shape(), &candle_core::Device::Cpu).unwrap(),
     );
     // Written without the loader's check, as a damaged file would be.
-    gmah_trainer::checkpoint::save_tensors(&model, &t, md).unwrap();
+    gmah_trainer::harness::checkpoint::save_tensors(&model, &t, md).unwrap();
     let (code, e) = eval(&d);
     assert!(
         code != 0 && e.contains("actor.0.weight") && e.contains("non-finite"),

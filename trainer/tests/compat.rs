@@ -86,7 +86,7 @@ fn an_old_mixer_folder_resumes_finishes_and_evaluates() {
     )
     .unwrap();
     assert!(s.finished && s.updates == 4, "{s:?}");
-    let meta = gmah_trainer::checkpoint::RunDir::open(&pipe.join("mix"))
+    let meta = gmah_trainer::harness::checkpoint::RunDir::open(&pipe.join("mix"))
         .unwrap()
         .meta()
         .unwrap();

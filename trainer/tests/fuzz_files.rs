@@ -9,7 +9,7 @@ use common::copy_dir;
 
 use std::path::Path;
 
-use gmah_trainer::checkpoint::{load_tensors, RunDir, META_FILE, MODEL_FILE};
+use gmah_trainer::harness::checkpoint::{load_tensors, RunDir, META_FILE, MODEL_FILE};
 use gmah_trainer::harness::config;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -3,12 +3,12 @@
 
 mod common;
 
+use gmah_trainer::algos::flat::FlatController;
 use gmah_trainer::algos::{a2c, ppo};
-use gmah_trainer::checkpoint::RunDir;
 use gmah_trainer::core::rng::rng_for;
-use gmah_trainer::envs::doorkey::eval::FlatController;
 use gmah_trainer::envs::doorkey::factory;
 use gmah_trainer::gmah::doorkey::{high, low};
+use gmah_trainer::harness::checkpoint::RunDir;
 
 const T: u32 = 256;
 const EPISODES: usize = 200;

@@ -14,7 +14,9 @@ use gmah_trainer::algos::marl::policy::eval_run;
 use gmah_trainer::algos::marl::REPLAY_FILE;
 use gmah_trainer::algos::qmix::QmixConfig;
 use gmah_trainer::algos::{mappo, qmix};
-use gmah_trainer::checkpoint::{load_tensors, save_tensors, METRICS_FILE, MODEL_FILE, OPTIM_FILE};
+use gmah_trainer::harness::checkpoint::{
+    load_tensors, save_tensors, METRICS_FILE, MODEL_FILE, OPTIM_FILE,
+};
 use gmah_trainer::harness::RunOpts;
 
 fn tmp(name: &str) -> PathBuf {

@@ -15,10 +15,12 @@ use gmah_trainer::algos::mappo::{CriticInput, MappoConfig, RewardMode};
 use gmah_trainer::algos::marl::{REPLAY_FILE, TEAM_FILE};
 use gmah_trainer::algos::{a2c, ppo};
 use gmah_trainer::algos::{coma, ippo, mappo, qmix};
-use gmah_trainer::checkpoint::{load_tensors, save_tensors, RunDir, MODEL_FILE, OPTIM_FILE};
 use gmah_trainer::envs::doorkey::factory;
 use gmah_trainer::gmah::doorkey::{high, low};
 use gmah_trainer::gmah::trash::pipeline::TrashConfig;
+use gmah_trainer::harness::checkpoint::{
+    load_tensors, save_tensors, RunDir, MODEL_FILE, OPTIM_FILE,
+};
 use gmah_trainer::harness::RunOpts;
 
 const T: u32 = 64;

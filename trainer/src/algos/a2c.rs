@@ -16,8 +16,8 @@ use crate::algos::ppo::{normalize_advantages, FlatPolicy, FlatState};
 use crate::core::dist::log_prob_and_entropy;
 use crate::core::optim::{linear_lr, Adam};
 use crate::error::{Result, TrainerError};
+use crate::harness::logger::Row;
 use crate::harness::{Opened, Run, RunOpts, RunSpec, RunSummary};
-use crate::logger::Row;
 use crate::rollout::{collect, Rollout};
 
 /// A2C hyper-parameters. Defaults follow SB3's A2C (`n_steps` 5, `gae_lambda` 1, `ent_coef`

@@ -273,7 +273,7 @@ pub fn run_with(
         rng = r;
         ret_norm = serde_json::from_value(extra["ret_norm"].clone()).map_err(|e| {
             TrainerError::BadRun {
-                path: run.dir.file(crate::checkpoint::META_FILE),
+                path: run.dir.file(crate::harness::checkpoint::META_FILE),
                 msg: format!("extra.ret_norm: {e}"),
             }
         })?;

@@ -12,22 +12,18 @@ use std::path::Path;
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use candle_nn::VarMap;
 use gmah_env::ParallelEnv;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{load_into_varmap, Meta, MODEL_FILE};
+pub use crate::algos::flat::{build_policy, load_flat_policy, FlatPolicy, FlatState};
 use crate::core::dist::log_prob_and_entropy;
-use crate::core::nn::{ActorCritic, PolicySpec};
-use crate::core::normalize::RunningMeanStd;
+use crate::core::nn::ActorCritic;
 use crate::core::optim::{linear_lr, Adam};
-use crate::core::rng::{derive, rng_for};
 use crate::error::{Result, TrainerError};
-use crate::harness::{Opened, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
-use crate::logger::EpisodeWindow;
-use crate::pool::EnvPool;
+use crate::harness::logger::EpisodeWindow;
+use crate::harness::{Opened, Run, RunOpts, RunSpec, RunSummary, TrainState};
 use crate::rollout::{collect, Rollout, Timing};
 
 // ------------------------------------------------------------------------------------------
@@ -152,7 +148,7 @@ impl PpoConfig {
 // Loss
 // ------------------------------------------------------------------------------------------
 
-pub use crate::logger::LossStats;
+pub use crate::harness::logger::LossStats;
 
 /// One minibatch, as tensors: `actions [mb] u32`, the rest `[mb] f32`.
 pub struct MiniBatch {
@@ -315,129 +311,6 @@ pub fn ppo_update(
 // ------------------------------------------------------------------------------------------
 // Training loop
 // ------------------------------------------------------------------------------------------
-
-/// A trained (or loaded) flat policy: the network and the observation normaliser.
-pub struct FlatPolicy {
-    pub varmap: VarMap,
-    pub net: ActorCritic,
-    pub norm: Option<RunningMeanStd>,
-}
-
-/// Builds the network for `obs_dim`/`n_actions` and `hidden`, initialised from `seed`.
-pub fn build_policy(
-    obs_dim: usize,
-    n_actions: usize,
-    hidden: &[usize],
-    seed: u64,
-) -> Result<FlatPolicy> {
-    let varmap = VarMap::new();
-    let spec = PolicySpec {
-        obs_dim,
-        n_goals: 0,
-        n_agent_ids: 0,
-        n_actions,
-        hidden: hidden.to_vec(),
-    };
-    let net = ActorCritic::new(&spec, &varmap, &mut rng_for(seed, 0))?;
-    Ok(FlatPolicy {
-        varmap,
-        net,
-        norm: None,
-    })
-}
-
-/// Loads the flat policy (PPO or A2C) of a run folder's last checkpoint.
-pub fn load_flat_policy(run: &crate::checkpoint::RunDir) -> Result<(FlatPolicy, Meta)> {
-    let meta = run.meta()?;
-    let bad = |msg: &str| TrainerError::BadRun {
-        path: run.file(crate::checkpoint::META_FILE),
-        msg: msg.to_string(),
-    };
-    let obs_dim = meta.extra["obs_dim"]
-        .as_u64()
-        .ok_or_else(|| bad("extra.obs_dim missing"))?;
-    let n_actions = meta.extra["n_actions"]
-        .as_u64()
-        .ok_or_else(|| bad("extra.n_actions missing"))?;
-    let hidden: Vec<usize> = serde_json::from_value(meta.extra["hidden"].clone())
-        .map_err(|_| bad("extra.hidden missing"))?;
-    let mut policy = build_policy(obs_dim as usize, n_actions as usize, &hidden, 0)?;
-    let model = run.load_checked(MODEL_FILE, &meta)?;
-    load_into_varmap(&policy.varmap, &model, &run.file(MODEL_FILE), false)?;
-    policy.norm = meta.obs_norm_for(obs_dim as usize, run)?;
-    Ok((policy, meta))
-}
-
-/// The training state of a flat policy (PPO and A2C): network, optimiser, normaliser, RNG,
-/// env pool and episode window.
-pub struct FlatState<E: ParallelEnv> {
-    pub policy: FlatPolicy,
-    pub opt: Adam,
-    pub rng: ChaCha8Rng,
-    pub pool: EnvPool<E>,
-    pub window: EpisodeWindow,
-    hidden: Vec<usize>,
-}
-
-impl<E: ParallelEnv> FlatState<E> {
-    /// `n_envs` single-agent envs from `make_env` and a fresh policy seeded from `seed`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn new(
-        make_env: &dyn Fn() -> Result<E>,
-        n_envs: usize,
-        hidden: &[usize],
-        norm_obs: bool,
-        max_grad_norm: f64,
-        log_window: usize,
-        seed: u64,
-        algorithm: &str,
-    ) -> Result<Self> {
-        let envs = (0..n_envs)
-            .map(|_| make_env())
-            .collect::<Result<Vec<E>>>()?;
-        let spec = envs[0].spec();
-        if spec.n_agents != 1 {
-            return Err(TrainerError::Config(format!(
-                "{algorithm} here is single-agent; the env has {} agents",
-                spec.n_agents
-            )));
-        }
-        let pool = EnvPool::new(envs, derive(seed, &[1]))?;
-        let mut policy = build_policy(spec.observation_dim, spec.n_actions, hidden, seed)?;
-        policy.norm = norm_obs.then(|| RunningMeanStd::new(spec.observation_dim));
-        let opt = Adam::clipped(&policy.varmap, max_grad_norm)?;
-        Ok(FlatState {
-            policy,
-            opt,
-            rng: rng_for(seed, 2),
-            pool,
-            window: EpisodeWindow::new(log_window),
-            hidden: hidden.to_vec(),
-        })
-    }
-}
-
-impl<E: ParallelEnv> TrainState for FlatState<E> {
-    fn parts(&mut self) -> Parts<'_> {
-        Parts::single(
-            &self.policy.varmap,
-            &mut self.opt,
-            &mut self.rng,
-            &mut self.policy.norm,
-            &mut self.pool,
-            &mut self.window,
-        )
-    }
-
-    /// What [`load_flat_policy`] rebuilds the network from.
-    fn extra(&self) -> serde_json::Value {
-        serde_json::json!({
-            "obs_dim": self.policy.net.spec.obs_dim,
-            "n_actions": self.policy.net.spec.n_actions,
-            "hidden": self.hidden,
-        })
-    }
-}
 
 /// A state [`update_loop`] trains: one actor-critic with its optimiser and RNG, and the window
 /// logged averages come from.

@@ -20,9 +20,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::algos::{a2c, ppo};
-use crate::checkpoint::{write_atomic, write_json, RunDir, METRICS_FILE};
 use crate::error::Result;
 use crate::gmah::doorkey::{high, low};
+use crate::harness::checkpoint::{write_atomic, write_json, RunDir, METRICS_FILE};
 use crate::harness::{RunOpts, RunSummary};
 use crate::plot::{line_chart, Series, PALETTE};
 use crate::stats::{column, sample_curve};

@@ -17,11 +17,11 @@ use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::load_into_varmap;
 use crate::core::nn::Mlp;
 use crate::core::optim::{hard_update, named_vars};
 use crate::core::rng::rng_for;
 use crate::error::Result;
+use crate::harness::checkpoint::load_into_varmap;
 
 /// Scale applied to the global state before the trunk: Trash-Grid's state holds cell codes
 /// 0..=4 and loads/directions 0..=3, so `/ 4` keeps every input in [0, 1].

@@ -17,8 +17,8 @@ use std::collections::HashMap;
 
 use candle_core::Tensor;
 
-use crate::checkpoint::Meta;
-use crate::rollout::Timing;
+use crate::harness::checkpoint::Meta;
+use crate::harness::logger::Timing;
 
 /// The format this code writes.
 pub const FORMAT: u32 = 1;

@@ -21,8 +21,10 @@
 //! - [`config`]: the one `--config` loader (deep merge over the defaults) and the resume check.
 //! - [`legacy`]: folders written before this harness, upgraded on load.
 
+pub mod checkpoint;
 pub mod config;
 pub mod legacy;
+pub mod logger;
 pub mod state;
 
 use std::collections::{HashMap, HashSet};
@@ -34,14 +36,14 @@ use serde::{de::DeserializeOwned, Serialize};
 
 pub use state::{Blob, Extra, Net, Optim, Parts, Pool, TrainState, Window};
 
-use crate::checkpoint::{
+use crate::core::rng::RngState;
+use crate::error::{Result, TrainerError};
+use crate::harness::checkpoint::{
     read_json, varmap_tensors, write_atomic, write_json, Meta, RunDir, CONFIG_FILE, META_FILE,
     METRICS_FILE, MODEL_FILE, OPTIM_FILE,
 };
-use crate::core::rng::RngState;
-use crate::error::{Result, TrainerError};
-use crate::logger::{CsvLog, EpisodeWindow, LossStats, Progress, Row};
-use crate::rollout::Timing;
+use crate::harness::logger::Timing;
+use crate::harness::logger::{CsvLog, EpisodeWindow, LossStats, Progress, Row};
 
 /// Options of one training invocation that are not hyper-parameters.
 #[derive(Debug, Clone, Default)]

@@ -25,7 +25,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::core::normalize::RunningMeanStd;
 use crate::core::optim::Adam;
 use crate::error::{Result, TrainerError};
-use crate::logger::EpisodeWindow;
+use crate::harness::logger::EpisodeWindow;
 use crate::pool::{Episode, PoolState};
 
 /// A parameter store saved under `prefix` + each parameter's name.

@@ -19,7 +19,7 @@ use gmah_trainer::harness::RunOpts;
 /// The learning columns of a run's metrics CSV: every column but `perf/steps_per_s` (the 10th;
 /// wall-clock timing differs between otherwise identical runs).
 pub fn learning_columns(dir: &std::path::Path) -> Vec<String> {
-    std::fs::read_to_string(dir.join(gmah_trainer::checkpoint::METRICS_FILE))
+    std::fs::read_to_string(dir.join(gmah_trainer::harness::checkpoint::METRICS_FILE))
         .unwrap()
         .lines()
         .map(|l| {

@@ -52,16 +52,16 @@ use gmah_env::Action;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{RunDir, META_FILE, MODEL_FILE};
 use crate::core::dist::{argmax_row, sample_row};
 use crate::core::nn::Mlp;
 use crate::core::optim::Adam;
 use crate::envs::trash::eval::{report, TeamEpisode, TrashReport};
 use crate::error::{Result, TrainerError};
+use crate::harness::checkpoint::{RunDir, META_FILE, MODEL_FILE};
+use crate::harness::logger::Row;
 use crate::harness::{
     Blob, Extra, Net, Opened as Opened2, Optim, Run, RunOpts, RunSpec, TrainState, Window,
 };
-use crate::logger::Row;
 
 /// Scale of the raw observation values (|x| <= 9 on the default grid).
 pub const OBS_SCALE: f32 = 1.0 / 9.0;

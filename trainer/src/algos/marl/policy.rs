@@ -15,9 +15,9 @@ use crate::algos::coma::ComaConfig;
 use crate::algos::mappo::MappoConfig;
 use crate::algos::marl::{Actor, Dims};
 use crate::algos::qmix::{self, QmixConfig, RnnAgent};
-use crate::checkpoint::{read_json, RunDir, CONFIG_FILE};
 use crate::core::rng::{derive, rng_for};
 use crate::envs::trash::eval::{play, report, TrashReport};
+use crate::harness::checkpoint::{read_json, RunDir, CONFIG_FILE};
 
 /// The four baselines.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -315,7 +315,7 @@ fn open_team_csv(path: &Path, resume_step: Option<u64>) -> Result<std::fs::File>
             }
         }
     }
-    crate::checkpoint::write_atomic(path, keep.as_bytes())?;
+    crate::harness::checkpoint::write_atomic(path, keep.as_bytes())?;
     std::fs::OpenOptions::new()
         .append(true)
         .open(path)
@@ -326,5 +326,5 @@ fn open_team_csv(path: &Path, resume_step: Option<u64>) -> Result<std::fs::File>
 pub fn load_model(dir: &RunDir, varmap: &VarMap) -> Result<()> {
     let meta = dir.meta()?;
     let tensors = dir.load_checked(MODEL_FILE, &meta)?;
-    crate::checkpoint::load_into_varmap(varmap, &tensors, &dir.file(MODEL_FILE), true)
+    crate::harness::checkpoint::load_into_varmap(varmap, &tensors, &dir.file(MODEL_FILE), true)
 }

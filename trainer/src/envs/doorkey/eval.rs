@@ -6,14 +6,10 @@
 //! episodes that terminated, i.e. for DoorKey toggled the box), `mean_length` (steps),
 //! `greedy` (argmax actions instead of sampling).
 
-use candle_core::{Device, Tensor};
 use gmah_env::{Action, ParallelEnv};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::algos::ppo::FlatPolicy;
-use crate::core::dist::{argmax_row, sample_row};
-use crate::core::nn::write_input_row;
 use crate::core::rng::derive;
 use crate::error::Result;
 
@@ -26,58 +22,6 @@ pub trait Controller<E: ParallelEnv> {
     /// What the last step did (its info and the new observation), for hierarchical controllers.
     fn observe(&mut self, _env: &E, _info: &E::Info, _next_obs: &[f32]) -> Result<()> {
         Ok(())
-    }
-}
-
-/// A flat policy as a controller (sampling, or argmax when `greedy`).
-pub struct FlatController<'a> {
-    pub policy: &'a FlatPolicy,
-    pub rng: ChaCha8Rng,
-    pub greedy: bool,
-    row: Vec<f32>,
-    norm_buf: Vec<f32>,
-}
-
-impl<'a> FlatController<'a> {
-    pub fn new(policy: &'a FlatPolicy, rng: ChaCha8Rng, greedy: bool) -> Self {
-        FlatController {
-            row: vec![0.0; policy.net.input_dim()],
-            norm_buf: vec![0.0; policy.net.spec.obs_dim],
-            policy,
-            rng,
-            greedy,
-        }
-    }
-}
-
-impl<E: ParallelEnv> Controller<E> for FlatController<'_> {
-    fn reset(&mut self, _env: &E) -> Result<()> {
-        Ok(())
-    }
-
-    fn act(&mut self, _env: &E, obs: &[f32]) -> Result<Action> {
-        let src: &[f32] = match &self.policy.norm {
-            Some(n) => {
-                n.normalize(obs, &mut self.norm_buf);
-                &self.norm_buf
-            }
-            None => obs,
-        };
-        write_input_row(&mut self.row, src, None, 0, None, 0);
-        let x = Tensor::from_slice(&self.row, (1, self.row.len()), &Device::Cpu)?;
-        let logits = self
-            .policy
-            .net
-            .logits(&x)?
-            .flatten_all()?
-            .to_vec1::<f32>()?;
-        let a = if self.greedy {
-            argmax_row(&logits)
-        } else {
-            let mut s = vec![0.0; logits.len()];
-            sample_row(&logits, &mut s, &mut self.rng).0
-        };
-        Ok(a as Action)
     }
 }
 

@@ -47,7 +47,6 @@ use gmah_env::{Action, ParallelEnv};
 use serde::{Deserialize, Serialize};
 
 use crate::algos::marl::policy::{eval_run, TeamPolicy};
-use crate::checkpoint::{write_atomic, write_json, Meta, RunDir, METRICS_FILE};
 use crate::core::rng::derive;
 use crate::envs::trash::eval::{
     eval_random, eval_scripted, play, report, TeamEpisode, TrashReport,
@@ -59,6 +58,7 @@ use crate::gmah::trash::low::LowConfig;
 use crate::gmah::trash::mix::MixConfig;
 use crate::gmah::trash::pipeline::TrashConfig;
 use crate::gmah::trash::{HIGH_DIR, LOW_DIR, MIX_DIR};
+use crate::harness::checkpoint::{write_atomic, write_json, Meta, RunDir, METRICS_FILE};
 use crate::plot::{
     heatmap, image_sheet, line_chart_legend_right, nice_range, Series, Tile, PALETTE,
 };

@@ -26,10 +26,6 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::ppo::{build_policy, update_loop, FlatPolicy, PpoConfig, PpoState};
-use crate::checkpoint::{
-    load_into_varmap, load_tensors, save_tensors, varmap_tensors, RunDir, CONFIG_FILE, META_FILE,
-    MODEL_FILE,
-};
 use crate::core::dist::{kl_rows, sample_row};
 use crate::core::nn::ActorCritic;
 use crate::core::normalize::RunningMeanStd;
@@ -40,8 +36,12 @@ use crate::error::{Result, TrainerError};
 use crate::gmah::doorkey::low::GoalPolicy;
 use crate::gmah::scheduler::{adaptive_fires, SchedulerConfig, SubgoalScheduler, SwitchReason};
 use crate::gmah::trigger::{Autoencoder, TriggerConfig};
+use crate::harness::checkpoint::{
+    load_into_varmap, load_tensors, save_tensors, varmap_tensors, RunDir, CONFIG_FILE, META_FILE,
+    MODEL_FILE,
+};
+use crate::harness::logger::EpisodeWindow;
 use crate::harness::{Extra, Opened, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
-use crate::logger::EpisodeWindow;
 use crate::pool::EnvPool;
 use crate::rollout::forward_host;
 
@@ -202,7 +202,7 @@ fn copy_low(low_run: &Path, dest: &Path) -> Result<()> {
     for f in [META_FILE, CONFIG_FILE, MODEL_FILE] {
         let (s, t) = (low_run.join(f), dest.join(f));
         let bytes = std::fs::read(&s).map_err(|e| TrainerError::io(&s, e))?;
-        crate::checkpoint::write_atomic(&t, &bytes)?;
+        crate::harness::checkpoint::write_atomic(&t, &bytes)?;
     }
     Ok(())
 }
@@ -380,7 +380,7 @@ impl GmahController {
     /// Loads a GMAH high-level run folder (with its `low/` copy and trigger).
     pub fn load(run: &RunDir, seed: u64, greedy: bool) -> Result<Self> {
         let meta = run.meta()?;
-        let cfg: HighConfig = crate::checkpoint::read_json(&run.file(CONFIG_FILE))?;
+        let cfg: HighConfig = crate::harness::checkpoint::read_json(&run.file(CONFIG_FILE))?;
         let (high, _) = crate::algos::ppo::load_flat_policy(run)?;
         let (low, _) = GoalPolicy::load(&RunDir::open(&run.file(LOW_DIR))?)?;
         let trigger = if cfg.scheduler.adaptive {

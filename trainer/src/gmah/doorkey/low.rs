@@ -25,7 +25,6 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::ppo::{update_loop, PpoConfig, PpoState};
-use crate::checkpoint::{load_into_varmap, Meta, RunDir, MODEL_FILE};
 use crate::core::dist::sample_row;
 use crate::core::gae::{gae, GaeInput};
 use crate::core::nn::{write_input_row, ActorCritic, PolicySpec};
@@ -34,8 +33,9 @@ use crate::core::optim::Adam;
 use crate::core::rng::{derive, rng_for};
 use crate::error::{Result, TrainerError};
 use crate::gmah::her::intrinsic_reward;
+use crate::harness::checkpoint::{load_into_varmap, Meta, RunDir, MODEL_FILE};
+use crate::harness::logger::EpisodeWindow;
 use crate::harness::{Extra, Opened, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
-use crate::logger::EpisodeWindow;
 use crate::pool::{EnvPool, Episode};
 use crate::rollout::{forward_host, values_host, Rollout, Timing};
 

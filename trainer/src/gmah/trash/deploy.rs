@@ -40,7 +40,6 @@ use gmah_env::{Action, ParallelEnv, StepInfo};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{RunDir, META_FILE};
 use crate::core::dist::{argmax_row, kl_rows, sample_row, sample_tempered};
 use crate::core::rng::{derive, rng_for};
 use crate::envs::trash::eval::TeamEpisode;
@@ -53,6 +52,7 @@ use crate::gmah::trash::nets::AgentNets;
 pub use crate::gmah::trash::nets::SlotKinds;
 use crate::gmah::trash::{HIGH_DIR, LOW_DIR, MIX_DIR};
 use crate::gmah::trigger::Autoencoder;
+use crate::harness::checkpoint::{RunDir, META_FILE};
 
 /// The pipeline folder `path` belongs to (the folder itself or its parent, for a stage folder).
 pub fn find_pipeline(path: &Path) -> Option<PathBuf> {

@@ -26,7 +26,6 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::ppo::PpoConfig;
-use crate::checkpoint::{load_into_varmap, Meta, RunDir, MODEL_FILE};
 use crate::core::gae::{gae, GaeInput};
 use crate::core::optim::{linear_lr, Adam};
 use crate::core::rng::{derive, rng_for};
@@ -38,8 +37,9 @@ use crate::gmah::trash::low::update_nets;
 use crate::gmah::trash::nets::{AgentNets, NetsSpec};
 use crate::gmah::trash::team::{DecisionMode, StepRecord, SwitchCounts, Team};
 use crate::gmah::trigger::{Autoencoder, TriggerConfig};
+use crate::harness::checkpoint::{load_into_varmap, Meta, RunDir, MODEL_FILE};
+use crate::harness::logger::EpisodeWindow;
 use crate::harness::{Extra, Net, Opened, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
-use crate::logger::EpisodeWindow;
 use crate::pool::Episode;
 use crate::rollout::{Rollout, Timing};
 

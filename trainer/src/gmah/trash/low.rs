@@ -31,7 +31,6 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::ppo::{ppo_update, LossStats, PpoConfig};
-use crate::checkpoint::{Meta, RunDir, MODEL_FILE};
 use crate::core::normalize::RunningMeanStd;
 use crate::core::optim::{linear_lr, Adam};
 use crate::core::rng::rng_for;
@@ -39,8 +38,9 @@ use crate::envs::trash::{feasible_goals, make_env, ENV_NAME};
 use crate::error::{Result, TrainerError};
 use crate::gmah::her::intrinsic_reward;
 use crate::gmah::trash::nets::{AgentNets, NetsSpec};
+use crate::harness::checkpoint::{Meta, RunDir, MODEL_FILE};
+use crate::harness::logger::EpisodeWindow;
 use crate::harness::{Extra, Opened, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
-use crate::logger::EpisodeWindow;
 use crate::rollout::Rollout;
 
 mod rollout;

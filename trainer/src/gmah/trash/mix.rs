@@ -34,7 +34,6 @@ use gmah_env::ParallelEnv;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{Meta, RunDir, MODEL_FILE};
 use crate::core::optim::{hard_update, named_vars, Adam, AdamParams};
 use crate::core::rng::{derive, rng_for};
 use crate::envs::trash::eval::TrashReport;
@@ -44,10 +43,11 @@ pub use crate::gmah::mixer::{GoalMixer, MixerSpec, STATE_SCALE};
 use crate::gmah::trash::nets::AgentNets;
 use crate::gmah::trash::team::{DecisionMode, Team};
 use crate::gmah::trash::{HIGH_DIR, LOW_DIR};
+use crate::harness::checkpoint::{Meta, RunDir, MODEL_FILE};
+use crate::harness::logger::{EpisodeWindow, Row};
 use crate::harness::{
     Extra, Net, Opened, Optim, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState,
 };
-use crate::logger::{EpisodeWindow, Row};
 use crate::pool::Episode;
 use crate::rollout::Timing;
 

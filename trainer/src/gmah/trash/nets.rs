@@ -16,13 +16,13 @@ use std::path::Path;
 use candle_core::Tensor;
 use candle_nn::VarMap;
 
-use crate::checkpoint::load_into_varmap;
 use crate::core::nn::{write_input_row, ActorCritic, PolicySpec};
 use crate::core::normalize::RunningMeanStd;
 use crate::core::optim::Adam;
 use crate::core::rng::rng_for;
 pub use crate::envs::trash::features::{egocentric, egocentric_dim, rotate, SlotKinds, MAX_SLOTS};
 use crate::error::{Result, TrainerError};
+use crate::harness::checkpoint::load_into_varmap;
 use crate::harness::{Net, Optim};
 
 /// Shapes of a bundle (stored in `meta.json` as `extra.nets`).

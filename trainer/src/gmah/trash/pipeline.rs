@@ -11,10 +11,10 @@ use std::path::Path;
 use gmah_env::trash_grid::TrashGridConfig;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::write_json;
 use crate::error::{Result, TrainerError};
 use crate::gmah::trash::low::LowConfig;
 use crate::gmah::trash::{HIGH_DIR, LOW_DIR, MIX_DIR};
+use crate::harness::checkpoint::write_json;
 use crate::harness::{RunOpts, RunSummary};
 
 /// Every setting of a Trash-Grid GMAH run (a `--config` file may give any subset).

@@ -9,7 +9,7 @@ use crate::core::dist::{kl_rows, sample_row};
 use crate::core::gae::{gae, GaeInput};
 use crate::error::Result;
 use crate::gmah::scheduler::{adaptive_fires, SwitchReason};
-use crate::logger::EpisodeWindow;
+use crate::harness::logger::EpisodeWindow;
 use crate::pool::EnvPool;
 use crate::rollout::{forward_host, values_host, Rollout, Timing};
 use gmah_env::{Action, ParallelEnv, StepInfo};

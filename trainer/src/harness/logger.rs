@@ -10,6 +10,19 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use crate::error::{Result, TrainerError};
 use crate::pool::Episode;
 
+/// Where training time goes (seconds, summed over a run).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Timing {
+    /// Environment stepping (incl. auto-reset and observation writing).
+    pub env: f64,
+    /// Policy forward passes during rollouts.
+    pub forward: f64,
+    /// Gradient updates (loss, backward, optimiser).
+    pub update: f64,
+    /// Everything else (normalisation, GAE, logging, checkpoints).
+    pub other: f64,
+}
+
 /// CSV columns, in order.
 pub const COLUMNS: [&str; 11] = [
     "global_step",
@@ -180,7 +193,7 @@ impl CsvLog {
             keep = COLUMNS.join(",") + "\n";
         }
         // Atomically: a full disk must not truncate the rows already logged.
-        crate::checkpoint::write_atomic(path, keep.as_bytes())?;
+        crate::harness::checkpoint::write_atomic(path, keep.as_bytes())?;
         let file = std::fs::OpenOptions::new()
             .append(true)
             .open(path)
