@@ -66,26 +66,28 @@ def check_bag(fails, graph, label, bag, episodes):
     want_topics = {"/sim/state", "/sim/episode_stats", "/coordinator/q_tot"}
     for i in range(ROBOTS):
         want_topics |= {f"/robot_{i}/{leaf}" for leaf in ("observation", "action", "subgoal_status", "subgoal")}
-    # The sim's standard visualization topics are in the tap recording (gmah-record record
-    # records gmah_msgs types only), with rosbag2 schemas of their standard types.
+    # The sim's standard visualization topics are in both recordings, with rosbag2 schemas of
+    # their standard types.
     viz = {"/sim/map": "nav_msgs/msg/OccupancyGrid", "/sim/markers": "visualization_msgs/msg/MarkerArray",
            "/sim/robot_poses": "geometry_msgs/msg/PoseArray"}
-    if label == "tap":
-        want_topics |= set(viz)
-        for c in channels:
-            if c.topic in viz:
-                s = schemas[c.schema_id]
-                check(s.name == viz[c.topic] and s.encoding == "ros2msg" and "\nMSG: " in s.data.decode(),
-                      f"{c.topic}: schema {s.name} (ros2msg with its dependencies)")
-        n_viz = {t: len(decoded.get(t, [])) for t in viz}
-        check(n_viz["/sim/markers"] > 0 and n_viz["/sim/robot_poses"] == n_viz["/sim/markers"] and n_viz["/sim/map"] == episodes,
-              f"tap: visualization samples decoded by mcap-ros2-support {n_viz}")
-        for t in viz:
-            decoded.pop(t, None)
-            raw.pop(t, None)
-    channels = [c for c in channels if c.topic not in viz]
-    check({c.topic for c in channels} | (set(viz) if label == "tap" else set()) == want_topics,
+    want_topics |= set(viz)
+    for c in channels:
+        if c.topic in viz:
+            s = schemas[c.schema_id]
+            check(s.name == viz[c.topic] and s.encoding == "ros2msg" and "\nMSG: " in s.data.decode(),
+                  f"{label}: {c.topic}: schema {s.name} (ros2msg with its dependencies)")
+    n_viz = {t: len(decoded.get(t, [])) for t in viz}
+    # The tap has every sample; the wire recorder reads markers and poses best effort (as every
+    # topic but the map), so only the tap's counts must agree exactly.
+    same = n_viz["/sim/robot_poses"] == n_viz["/sim/markers"] if label == "tap" else n_viz["/sim/robot_poses"] > 0
+    check(n_viz["/sim/markers"] > 0 and same and n_viz["/sim/map"] == episodes,
+          f"{label}: visualization samples decoded by mcap-ros2-support {n_viz}")
+    for t in viz:
+        decoded.pop(t, None)
+        raw.pop(t, None)
+    check({c.topic for c in channels} == want_topics,
           f"one channel per graph topic ({sorted(c.topic for c in channels)})")
+    channels = [c for c in channels if c.topic not in viz]
     for c in channels:
         s = schemas[c.schema_id]
         ty = s.name.split("/")[-1]
@@ -149,7 +151,7 @@ def check_bag(fails, graph, label, bag, episodes):
     except (ValueError, KeyError):
         ours = {}
     ours_graph = {t: n for t, n in ours.items() if t not in viz}
-    check(ours_graph == counts and (label != "tap" or all(ours.get(t) for t in viz)),
+    check(ours_graph == counts and all(ours.get(t) for t in viz),
           "`gmah-record info` counts equal the mcap reader's")
 
     return stats, raw

@@ -1,6 +1,7 @@
-//! The recorder: subscribes to every topic of the graph (the SPEC 4.2 table for `robots` robots,
-//! subscribed before the graph starts so nothing is missed, plus any other `gmah_msgs` topic
-//! discovery reveals later, like `ros2 bag record -a`) with raw readers, and writes each sample
+//! The recorder: subscribes to every topic of the graph (the SPEC 4.2 table for `robots` robots
+//! and the sim's standard visualization topics, subscribed before the graph starts so nothing is
+//! missed, plus any other `gmah_msgs` topic discovery reveals later, like `ros2 bag record -a`)
+//! with raw readers, and writes each sample
 //! as it came off the wire into an MCAP file. Stops on SIGINT/SIGTERM, after `duration`, or
 //! once `episodes` `/sim/episode_stats` samples are in (then lingers a little for the last
 //! samples of other topics), and always finishes the file so readers see a complete summary.
@@ -16,10 +17,12 @@ use gmah_nodes::node::Shutdown;
 use gmah_nodes::transport::{lockstep_qos, stats_qos, tools_qos, topics};
 use ros2_client::dds::rustdds::QosPolicies;
 
-use super::bag::BagWriter;
+use super::bag::{schema_text, BagWriter};
 use crate::topic::discovery::snapshot;
-use crate::topic::raw::{reader_qos_with_depth, timestamp_ns, RawChange, RawReader};
-use crate::topic::registry::{lookup, MessageKind};
+use crate::topic::raw::{
+    raw_reader, reader_qos, reader_qos_with_depth, timestamp_ns, RawChange, RawReader,
+};
+use crate::topic::registry::{dds_topic_name, lookup, MessageKind};
 use crate::topic::Tool;
 
 /// What to record and when to stop.
@@ -51,7 +54,9 @@ pub struct RecordSummary {
 /// One subscribed topic.
 struct Recorded {
     topic: String,
-    kind: &'static MessageKind,
+    /// `pkg/msg/Type` and its `ros2msg` schema, for the topic's channel.
+    ros_type: String,
+    schema: String,
     reader: RawReader,
     /// Last sequence number seen from each writer, to count samples that never arrived.
     last_seq: std::cell::RefCell<BTreeMap<ros2_client::dds::rustdds::GUID, i64>>,
@@ -80,6 +85,25 @@ impl Recorded {
 /// recorder counts such losses from the writers' sequence numbers and reports them.
 fn recorder_qos() -> QosPolicies {
     reader_qos_with_depth(false, false, RECORD_DEPTH)
+}
+
+/// The sim's standard visualization topics and their types.
+const VIZ_TOPICS: [(&str, &str); 3] = [
+    (topics::MAP, gmah_nodes::viz::OCCUPANCY_GRID),
+    (topics::MARKERS, gmah_nodes::viz::MARKER_ARRAY),
+    (topics::ROBOT_POSES, gmah_nodes::viz::POSE_ARRAY),
+];
+
+/// The recorder's reader QoS on a visualization topic: best effort as on every topic, except
+/// the map, which the sim publishes once per episode (transient-local): reliable and
+/// transient-local there, so a recorder started mid-episode still gets the current map, at no
+/// cost to the lockstep.
+fn viz_recorder_qos(topic: &str) -> QosPolicies {
+    if topic == topics::MAP {
+        reader_qos(true, true)
+    } else {
+        recorder_qos()
+    }
 }
 
 /// Reader history of the recorder: a recorder that falls behind for a while (it runs at a
@@ -111,21 +135,44 @@ pub async fn record(cfg: RecordConfig) -> anyhow::Result<RecordSummary> {
         File::create(&cfg.output).with_context(|| format!("creating {}", cfg.output.display()))?;
     let mut bag = BagWriter::new(BufWriter::with_capacity(1 << 20, file))?;
     let mut recorded: Vec<Recorded> = Vec::new();
-    let subscribe = |topic: &str, kind: &'static MessageKind, qos: QosPolicies| {
-        let reader = tool.reader(topic, kind, &qos)?;
-        log::debug!("recording {topic} ({})", kind.ros_type_name());
+    let subscribe_as = |topic: &str, ros_type: &str, schema: String, qos: QosPolicies| {
+        let dds_type = gmah_nodes::ros_types::dds_type_name(ros_type);
+        let reader = raw_reader(
+            &tool.participant,
+            &tool.subscriber,
+            &dds_topic_name(topic),
+            &dds_type,
+            &qos,
+        )?;
+        log::debug!("recording {topic} ({ros_type})");
         anyhow::Ok(Recorded {
             topic: topic.to_string(),
-            kind,
+            ros_type: ros_type.to_string(),
+            schema,
             reader,
             last_seq: Default::default(),
             lost: Default::default(),
         })
     };
+    let subscribe = |topic: &str, kind: &'static MessageKind, qos: QosPolicies| {
+        subscribe_as(topic, &kind.ros_type_name(), schema_text(kind), qos)
+    };
     for (topic, ty) in topics::all(&cfg.robot_prefix, cfg.robots) {
         let kind = lookup(&format!("gmah_msgs/msg/{ty}"))
             .with_context(|| format!("the topic table names an unknown type {ty}"))?;
         recorded.push(subscribe(&topic, kind, recorder_qos())?);
+    }
+    // The standard visualization topics (as `gmah-launch --record` has them), with the schemas
+    // of gmah_nodes::ros_types.
+    for (topic, ros_type) in VIZ_TOPICS {
+        let schema = gmah_nodes::ros_types::ros2msg_schema(ros_type)
+            .with_context(|| format!("no definition of {ros_type}"))?;
+        recorded.push(subscribe_as(
+            topic,
+            ros_type,
+            schema,
+            viz_recorder_qos(topic),
+        )?);
     }
     log::info!(
         "recording {} topics on ROS_DOMAIN_ID {} into {}",
@@ -250,7 +297,7 @@ fn store<W: std::io::Write + std::io::Seek>(
         if offered.is_empty() {
             offered.push((&graph_profile(&r.topic)).into());
         }
-        bag.add_channel(&r.topic, r.kind, &offered)?;
+        bag.add_channel_with_schema(&r.topic, &r.ros_type, &r.schema, &offered)?;
     }
     bag.write(
         &r.topic,
