@@ -18,6 +18,14 @@ fn rclpy_inspects_the_graph_its_parameters_and_rosout() {
     assert!(out.contains("checks passed"), "{out}");
 }
 
+/// rclpy runs before our graph starts: its node list, topic list and endpoint attribution are
+/// as complete as when it joins a running graph, and the graph leaves it on a clean shutdown.
+#[test]
+fn rclpy_started_first_sees_the_whole_graph_and_its_leave() {
+    let out = run_ros2_check("ros2_rclpy_first.py", 180, &[], Duration::from_secs(150));
+    assert!(out.contains("checks passed"), "{out}");
+}
+
 /// rclpy decodes every topic (gmah_msgs and the standard visualization types), and what it
 /// decoded equals what the nodes sent (their publication taps, merged to MCAP).
 #[test]

@@ -94,3 +94,20 @@ def our_nodes(peer):
 def hash_text(info):
     """`RIHS01_<hex>` of an endpoint (what `ros2 topic info -v` prints), or `INVALID`."""
     return str(info.topic_type_hash)
+
+
+def endpoints(peer):
+    """Every endpoint rclpy's graph holds on a topic: (topic, info)."""
+    out = []
+    for topic, _ in peer.node.get_topic_names_and_types():
+        for info in peer.node.get_publishers_info_by_topic(topic) + peer.node.get_subscriptions_info_by_topic(topic):
+            out.append((topic, info))
+    return out
+
+
+def our_endpoints(peer):
+    """How many endpoints of participants other than rclpy's own the graph holds: ours, whatever
+    rclpy names their node (`_NODE_NAME_UNKNOWN_` once our nodes said they left)."""
+    found = endpoints(peer)
+    own = {bytes(i.endpoint_gid)[:12] for _, i in found if i.node_name == peer.node.get_name()}
+    return sum(1 for _, i in found if bytes(i.endpoint_gid)[:12] not in own)

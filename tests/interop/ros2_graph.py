@@ -9,7 +9,8 @@ counts, the publishing node names and the QoS of SPEC 4.2; every endpoint of our
 RIHS01 type hash rosidl wrote for its type (never INVALID). Parameters: list, get, describe
 (descriptions, ranges, read-only flags), a set of a run-time parameter that takes effect, and sets
 that are refused with a reason (read-only, out of range, wrong type, unknown). /rosout carries
-our nodes' log lines. After a clean shutdown every endpoint of ours leaves rclpy's graph well
+our nodes' log lines; a successful set is published on /parameter_events. `gmah-topic info -v`
+names rclpy's node. After a clean shutdown every endpoint of ours leaves rclpy's graph well
 before the 50 s lease would expire it (the time it took is printed).
 
 Run inside a network namespace (scripts/netns-run), with ROS_DOMAIN_ID set.
@@ -27,7 +28,7 @@ import common
 import ros2_common as rc
 from common import log
 
-from rcl_interfaces.msg import Log, Parameter, ParameterType, ParameterValue  # noqa: E402
+from rcl_interfaces.msg import Log, Parameter, ParameterEvent, ParameterType, ParameterValue  # noqa: E402
 from rcl_interfaces.srv import (  # noqa: E402
     DescribeParameters,
     GetParameters,
@@ -209,6 +210,9 @@ def check_rosout(peer, fails, seen):
 def check_parameters(peer, fails):
     node = peer.node
     sim = "/sim"
+    # What `ros2 param set` watchers see: rclcpp nodes publish each change on /parameter_events.
+    events = []
+    node.create_subscription(ParameterEvent, "/parameter_events", events.append, rc.qos(depth=1000))
     ls = call(peer, node.create_client(ListParameters, f"{sim}/list_parameters"), ListParameters.Request())
     names = list(ls.result.names) if ls else []
     fails.check(
@@ -250,6 +254,18 @@ def check_parameters(peer, fails):
         fails.check(not results[2][0] and "range" in results[2][1], f"set action_timeout_ms -1 refused: {results[2][1]!r}")
         fails.check(not results[3][0] and "type" in results[3][1], f"set action_timeout_ms 'fast' refused: {results[3][1]!r}")
         fails.check(not results[4][0] and "no parameter" in results[4][1], f"set no_such refused: {results[4][1]!r}")
+    def set_event():
+        return [e for e in events if e.node == sim
+                and any(p.name == "action_timeout_ms" for p in e.changed_parameters)]
+
+    peer.spin_until(lambda: set_event(), 10, "the ParameterEvent of the set")
+    changed = [(p.name, plain(p.value)) for e in set_event() for p in e.changed_parameters]
+    fails.check(changed == [("action_timeout_ms", 400.0)],
+                f"/parameter_events: {sim} reports action_timeout_ms changed to 400 (got {changed})")
+    # (new_parameters events announce declarations, as rclcpp's do; only changes count here.)
+    refused = [p.name for e in events if e.node == sim for p in e.changed_parameters
+               if p.name in ("episodes", "no_such") or (p.name == "action_timeout_ms" and plain(p.value) != 400.0)]
+    fails.check(not refused, f"/parameter_events: no event for the refused sets (got {refused})")
     get = call(peer, node.create_client(GetParameters, f"{sim}/get_parameters"),
                GetParameters.Request(names=["action_timeout_ms", "episodes"]))
     got = [plain(v) for v in get.values] if get else None
@@ -275,20 +291,10 @@ def check_gmah_topic(peer, fails):
                 f"`gmah-topic list -t` (default spin) lists rclpy's publisher ({p.stdout.count(chr(10))} lines, {p.stderr.strip()[-200:]})")
     p = subprocess.run([str(common.BIN / "gmah-topic"), "info", "-v", "/rclpy_inspector/status"], capture_output=True,
                        text=True, env=env, timeout=60)
-    # (Its node name stays _NODE_NAME_UNKNOWN_: gmah-topic does not receive Fast DDS's
-    # ros_discovery_info yet.)
-    fails.check(p.returncode == 0 and "Publisher count: 1" in p.stdout and "Topic type: gmah_msgs/msg/SubgoalStatus" in p.stdout,
-                f"`gmah-topic info -v` (default spin) shows rclpy's publisher ({p.stdout.strip()[:300]!r} {p.stderr.strip()[-200:]})")
-
-
-def our_endpoints(peer):
-    ours = {name for _, name in rc.NODES}
-    n = 0
-    for topic, _ in peer.node.get_topic_names_and_types():
-        for info in peer.node.get_publishers_info_by_topic(topic) + peer.node.get_subscriptions_info_by_topic(topic):
-            if info.node_name in ours or info.node_name == "_CREATED_BY_BARE_DDS_APP_":
-                n += 1
-    return n
+    # Named from rclpy's ros_discovery_info (rmw_dds_common ParticipantEntitiesInfo).
+    fails.check(p.returncode == 0 and "Publisher count: 1" in p.stdout and "Topic type: gmah_msgs/msg/SubgoalStatus" in p.stdout
+                and "Node name: rclpy_inspector" in p.stdout and "Node namespace: /" in p.stdout,
+                f"`gmah-topic info -v` (default spin) shows rclpy's publisher and its node ({p.stdout.strip()[:300]!r} {p.stderr.strip()[-200:]})")
 
 
 def main():
@@ -302,9 +308,8 @@ def main():
     try:
         # Episodes until stopped: the check stops the graph itself, to watch it leave.
         graph.default(0, seed=3)
-        # rclpy joins the running graph, as a user's `ros2 ...` would. (Started at the same
-        # moment as our participants, Fast DDS misses some of their first SEDP announcements:
-        # see the README's "Use with ROS 2".)
+        # rclpy joins the running graph, as a user's `ros2 ...` would (ros2_rclpy_first.py
+        # starts rclpy first).
         time.sleep(2.0)
         peer = rc.Peer("rclpy_inspector")
         seen = []
@@ -313,11 +318,11 @@ def main():
         check_rosout(peer, fails, seen)
         check_parameters(peer, fails)
         check_gmah_topic(peer, fails)
-        before = our_endpoints(peer)
+        before = rc.our_endpoints(peer)
         stopped = time.time()
         graph.stop()
         log(f"graph stopped (SIGINT); {before} endpoints of ours in rclpy's graph")
-        gone = peer.spin_until(lambda: our_endpoints(peer) == 0, LEASE_S / 2, "our endpoints to leave")
+        gone = peer.spin_until(lambda: rc.our_endpoints(peer) == 0, LEASE_S / 2, "our endpoints to leave")
         took = time.time() - stopped
         log(f"our endpoints left rclpy's graph {took:.2f} s after SIGINT (the lease is {LEASE_S:.0f} s)")
         fails.check(gone and before > 0, f"after a clean shutdown every endpoint of ours left rclpy's graph ({took:.2f} s)")

@@ -5,9 +5,10 @@
 //! leave instead of waiting out its lease), and the liveness watchdog that ends a node whose DDS
 //! threads died (so the launcher respawns it).
 
-use std::io::Write as _;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::Duration;
+mod setup;
+mod watchdog;
+
+use std::sync::{Arc, Mutex};
 
 use anyhow::Context as _;
 use gmah_msgs::RosMessage;
@@ -20,94 +21,12 @@ use tokio::signal::unix::{signal, Signal, SignalKind};
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
-use crate::param_server::{ParamTable, Value};
-use crate::params::Params;
-use crate::ros_args::{resolve_topic, RosArgs};
-use crate::transport::{domain_id_from_env, make_context, NetworkScope};
+pub use setup::NodeSetup;
+pub use watchdog::{check_dds_threads, dds_thread_counts, EXIT_DDS_DEAD};
 
-/// The parsed command line and parameters of a node, before anything touches the network.
-#[derive(Debug, Clone)]
-pub struct NodeSetup {
-    pub args: RosArgs,
-    pub namespace: String,
-    pub name: String,
-    pub params: Params,
-    pub domain: u16,
-}
-
-impl NodeSetup {
-    /// Parses `args` (program name excluded) with the node's default namespace and name.
-    pub fn from_args(
-        default_namespace: &str,
-        default_name: &str,
-        args: Vec<String>,
-    ) -> anyhow::Result<NodeSetup> {
-        let args = RosArgs::parse(args).context("parsing the command line")?;
-        let namespace = args
-            .namespace
-            .clone()
-            .unwrap_or_else(|| default_namespace.to_string());
-        let name = args
-            .node_name
-            .clone()
-            .unwrap_or_else(|| default_name.to_string());
-        let fqn = fully_qualified(&namespace, &name);
-        let params = Params::resolve(&args.param_sources, &fqn)
-            .with_context(|| format!("resolving the parameters of {fqn}"))?;
-        Ok(NodeSetup {
-            domain: domain_id_from_env()?,
-            args,
-            namespace,
-            name,
-            params,
-        })
-    }
-
-    /// `/robot_0/robot`, `/sim`.
-    pub fn fqn(&self) -> String {
-        fully_qualified(&self.namespace, &self.name)
-    }
-
-    /// A topic name resolved under the node's namespace, then remapped (`-r from:=to`).
-    pub fn topic(&self, name: &str) -> String {
-        let resolved = resolve_topic(&self.namespace, name);
-        self.args.remap_topic(name, &resolved)
-    }
-
-    /// Warns about parameters the node does not know (typos), without failing.
-    pub fn warn_unknown_params(&self, known: &[&str]) {
-        for unknown in self.params.unknown(known) {
-            log::warn!("ignoring unknown parameter {unknown}");
-        }
-    }
-
-    /// Sets up the process logger: RUST_LOG wins; else `--log-level` for our code and warnings
-    /// for dependencies, with RustDDS silenced (it warns noisily, SPEC 4.4).
-    pub fn init_logger(&self) {
-        let level = self
-            .args
-            .log_level
-            .as_deref()
-            .unwrap_or("info")
-            .to_lowercase();
-        let default = format!("warn,rustdds=off,ros2_client=error,gmah_nodes={level}");
-        let fqn = self.fqn();
-        let _ =
-            env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(default))
-                .format(move |buf, record| {
-                    writeln!(buf, "[{}] [{}]: {}", record.level(), fqn, record.args())
-                })
-                .try_init();
-    }
-}
-
-fn fully_qualified(namespace: &str, name: &str) -> String {
-    if namespace == "/" {
-        format!("/{name}")
-    } else {
-        format!("{namespace}/{name}")
-    }
-}
+use crate::param_server::{ParamChange, ParamTable, Value};
+use crate::transport::{make_context, NetworkScope};
+use watchdog::Watchdog;
 
 /// SIGINT / SIGTERM, registered at start-up so a signal during set-up is not fatal either.
 pub struct Shutdown {
@@ -171,98 +90,6 @@ impl NodeLog {
     }
 }
 
-/// Exit code of a node whose DDS threads died (see [`dds_watchdog`]).
-pub const EXIT_DDS_DEAD: i32 = 3;
-
-/// Participants this process runs through [`RosNode`] (each has its own DDS threads).
-static LIVE_PARTICIPANTS: AtomicUsize = AtomicUsize::new(0);
-
-/// The names RustDDS gives its two threads per participant ("RustDDS discovery thread",
-/// "RustDDS Participant N event loop"), as the kernel keeps them: the first 15 bytes.
-const DDS_THREADS: [(&str, &str); 2] = [
-    ("RustDDS discove", "discovery"),
-    ("RustDDS Partici", "event loop"),
-];
-
-/// How many threads of this process run each of the DDS loops, from `/proc/self/task/*/comm`.
-pub fn dds_thread_counts() -> std::io::Result<[usize; 2]> {
-    let mut counts = [0; 2];
-    for task in std::fs::read_dir("/proc/self/task")? {
-        let Ok(comm) = std::fs::read_to_string(task?.path().join("comm")) else {
-            continue; // the thread ended while we listed them
-        };
-        for (count, (prefix, _)) in counts.iter_mut().zip(DDS_THREADS) {
-            if comm.trim_end().starts_with(prefix) {
-                *count += 1;
-            }
-        }
-    }
-    Ok(counts)
-}
-
-/// `Err` naming the missing loop when fewer DDS threads run than `participants` need.
-pub fn check_dds_threads(counts: [usize; 2], participants: usize) -> Result<(), String> {
-    for (count, (_, what)) in counts.into_iter().zip(DDS_THREADS) {
-        if count < participants {
-            return Err(format!(
-                "the RustDDS {what} thread is gone ({count} running for {participants} participant(s))"
-            ));
-        }
-    }
-    Ok(())
-}
-
-/// How often the watchdog looks.
-const WATCHDOG_EVERY: Duration = Duration::from_secs(1);
-
-/// The liveness watchdog every node runs: RustDDS ends its event-loop and discovery threads on
-/// a poll error while the process lives on, deaf and mute, and a launcher cannot see that. So
-/// when the threads are gone, the node logs why, closes its recording and exits with
-/// [`EXIT_DDS_DEAD`]: a node marked `respawn` comes back, a required node fails the launch.
-/// (vendor/rustdds retries the known cause, EINTR; this catches any other.)
-async fn dds_watchdog(fqn: String) {
-    let mut tick = tokio::time::interval(WATCHDOG_EVERY);
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    loop {
-        tick.tick().await;
-        let participants = LIVE_PARTICIPANTS.load(Ordering::SeqCst);
-        let verdict = match dds_thread_counts() {
-            Ok(counts) => check_dds_threads(counts, participants),
-            // No /proc (not Linux): nothing to watch with.
-            Err(_) => return,
-        };
-        if let Err(why) = verdict {
-            log::error!(
-                "{fqn}: {why}: this node can no longer send or receive; exiting with code {EXIT_DDS_DEAD} so the launcher can respawn it"
-            );
-            crate::tap::finish();
-            std::process::exit(EXIT_DDS_DEAD);
-        }
-    }
-}
-
-/// One participant counted by the watchdog, for as long as it lives; dropping it (shutdown, or
-/// a node dropped on an error path) stops counting it first.
-struct Watchdog {
-    task: JoinHandle<()>,
-}
-
-impl Watchdog {
-    fn start(fqn: String) -> Watchdog {
-        LIVE_PARTICIPANTS.fetch_add(1, Ordering::SeqCst);
-        Watchdog {
-            task: tokio::spawn(dds_watchdog(fqn)),
-        }
-    }
-}
-
-impl Drop for Watchdog {
-    fn drop(&mut self) {
-        LIVE_PARTICIPANTS.fetch_sub(1, Ordering::SeqCst);
-        self.task.abort();
-    }
-}
-
 /// A received sample, or the reason it could not be decoded.
 pub type Received<M> = Result<(M, MessageInfo), String>;
 
@@ -274,7 +101,7 @@ pub struct RosNode {
     /// read-only with a generic description until the node declares it properly).
     pub params: ParamTable,
     /// Behind a lock so `&self` methods can reach it (matched counts, publisher counts).
-    node: std::sync::Mutex<Option<Node>>,
+    node: Arc<Mutex<Option<Node>>>,
     context: Option<Context>,
     spinner: Option<JoinHandle<()>>,
     watchdog: Option<Watchdog>,
@@ -297,7 +124,10 @@ impl RosNode {
                     .enable_rosout(rosout)
                     // ros2-client's own parameter services describe nothing; ours
                     // (crate::param_server) serve descriptions, ranges and read-only flags.
-                    .start_parameter_services(false),
+                    .start_parameter_services(false)
+                    // Its parameter store only mirrors our table, to publish
+                    // `/parameter_events` (see below); our table does the checking.
+                    .allow_undeclared_parameters(true),
             )
             .map_err(|e| anyhow::anyhow!("creating node {}: {e:?}", setup.fqn()))?;
         let spinner = node
@@ -312,7 +142,24 @@ impl RosNode {
         let log = NodeLog {
             rosout: rosout.then(|| std::sync::Arc::new(node.logging_handle())),
         };
+        let node = Arc::new(Mutex::new(Some(node)));
         let params = ParamTable::default();
+        // Declarations and successful sets go to ros2-client's store, whose writer publishes
+        // them as rcl_interfaces/msg/ParameterEvent on /parameter_events (new_parameters on
+        // declaration, changed_parameters on a set), as rclcpp nodes do.
+        let weak = Arc::downgrade(&node);
+        params.on_change(move |name, value, change| {
+            let Some(node) = weak.upgrade() else { return };
+            let guard = node.lock().unwrap_or_else(|e| e.into_inner());
+            let Some(n) = guard.as_ref() else { return };
+            // A node re-declares a parameter with its description: not a new event.
+            if change == ParamChange::Declared && n.has_parameter(name) {
+                return;
+            }
+            if let Err(e) = n.set_parameter(name, value.to_ros()) {
+                log::warn!("parameter event of {name} not published: {e}");
+            }
+        });
         params.declare(
             "use_sim_time",
             Value::Bool(false),
@@ -325,8 +172,11 @@ impl RosNode {
                 params.declare(name, value, "set at start-up", None, false);
             }
         }
-        let readers = vec![crate::param_server::serve(&mut node, &params)?];
-        let node = std::sync::Mutex::new(Some(node));
+        let readers = {
+            let mut guard = node.lock().unwrap_or_else(|e| e.into_inner());
+            let n = guard.as_mut().context("the node was just created")?;
+            vec![crate::param_server::serve(n, &params)?]
+        };
         log::debug!(
             "{} on domain {} ({scope:?}); parameters: {}",
             setup.fqn(),
@@ -578,32 +428,4 @@ pub fn median_p99(values: &mut [f32]) -> (f32, f32) {
         values[r.clamp(1, values.len()) - 1]
     };
     (rank(0.5), rank(0.99))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_watchdog_names_the_missing_dds_thread() {
-        assert_eq!(check_dds_threads([1, 1], 1), Ok(()));
-        assert_eq!(check_dds_threads([2, 3], 2), Ok(()));
-        // No participant yet (or all shut down): nothing to watch.
-        assert_eq!(check_dds_threads([0, 0], 0), Ok(()));
-        let e = check_dds_threads([0, 1], 1).expect_err("discovery gone");
-        assert!(e.contains("discovery thread is gone"), "{e}");
-        let e = check_dds_threads([2, 1], 2).expect_err("one event loop gone");
-        assert!(
-            e.contains("event loop thread is gone (1 running for 2"),
-            "{e}"
-        );
-    }
-
-    #[test]
-    fn this_process_is_seen_without_dds_threads() {
-        // The unit-test process runs no participant: both counts are 0, and reading
-        // /proc/self/task works (the watchdog's input in every node).
-        let counts = dds_thread_counts().expect("/proc/self/task");
-        assert_eq!(counts, [0, 0]);
-    }
 }

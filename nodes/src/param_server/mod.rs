@@ -25,106 +25,10 @@ use ros2_client::rcl_interfaces::{
 use ros2_client::{Name, Node, QosProfile, ServiceMapping, ServiceTypeName};
 use tokio::task::JoinHandle;
 
-/// A parameter's value, in the types ROS 2 parameters have.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Value {
-    Bool(bool),
-    Integer(i64),
-    Double(f64),
-    String(String),
-    StringArray(Vec<String>),
-}
+mod value;
 
-impl Value {
-    fn type_code(&self) -> u8 {
-        match self {
-            Value::Bool(_) => raw::ParameterType::BOOL,
-            Value::Integer(_) => raw::ParameterType::INTEGER,
-            Value::Double(_) => raw::ParameterType::DOUBLE,
-            Value::String(_) => raw::ParameterType::STRING,
-            Value::StringArray(_) => raw::ParameterType::STRING_ARRAY,
-        }
-    }
-
-    fn type_name(code: u8) -> &'static str {
-        match code {
-            raw::ParameterType::NOT_SET => "not set",
-            raw::ParameterType::BOOL => "bool",
-            raw::ParameterType::INTEGER => "integer",
-            raw::ParameterType::DOUBLE => "double",
-            raw::ParameterType::STRING => "string",
-            raw::ParameterType::BYTE_ARRAY => "byte array",
-            raw::ParameterType::BOOL_ARRAY => "bool array",
-            raw::ParameterType::INTEGER_ARRAY => "integer array",
-            raw::ParameterType::DOUBLE_ARRAY => "double array",
-            raw::ParameterType::STRING_ARRAY => "string array",
-            _ => "unknown",
-        }
-    }
-
-    fn to_raw(&self) -> raw::ParameterValue {
-        let mut v = not_set();
-        v.ptype = self.type_code();
-        match self {
-            Value::Bool(b) => v.boolean_value = *b,
-            Value::Integer(i) => v.int_value = *i,
-            Value::Double(d) => v.double_value = *d,
-            Value::String(s) => v.string_value = s.clone(),
-            Value::StringArray(a) => v.string_array = a.clone(),
-        }
-        v
-    }
-
-    fn from_raw(v: &raw::ParameterValue) -> Option<Value> {
-        Some(match v.ptype {
-            raw::ParameterType::BOOL => Value::Bool(v.boolean_value),
-            raw::ParameterType::INTEGER => Value::Integer(v.int_value),
-            raw::ParameterType::DOUBLE => Value::Double(v.double_value),
-            raw::ParameterType::STRING => Value::String(v.string_value.clone()),
-            raw::ParameterType::STRING_ARRAY => Value::StringArray(v.string_array.clone()),
-            _ => return None,
-        })
-    }
-
-    /// From a params-file / `-p` value (YAML), as rcl types it.
-    pub fn from_yaml(v: &serde_yaml::Value) -> Option<Value> {
-        match v {
-            serde_yaml::Value::Bool(b) => Some(Value::Bool(*b)),
-            serde_yaml::Value::Number(n) if n.is_i64() => n.as_i64().map(Value::Integer),
-            serde_yaml::Value::Number(n) => n.as_f64().map(Value::Double),
-            serde_yaml::Value::String(s) => Some(Value::String(s.clone())),
-            serde_yaml::Value::Sequence(items) => items
-                .iter()
-                .map(|i| i.as_str().map(String::from))
-                .collect::<Option<Vec<_>>>()
-                .map(Value::StringArray),
-            _ => None,
-        }
-    }
-
-    pub fn as_f64(&self) -> Option<f64> {
-        match self {
-            Value::Double(d) => Some(*d),
-            Value::Integer(i) => Some(*i as f64),
-            _ => None,
-        }
-    }
-}
-
-fn not_set() -> raw::ParameterValue {
-    raw::ParameterValue {
-        ptype: raw::ParameterType::NOT_SET,
-        boolean_value: false,
-        int_value: 0,
-        double_value: 0.0,
-        string_value: String::new(),
-        byte_array: Vec::new(),
-        bool_array: Vec::new(),
-        int_array: Vec::new(),
-        double_array: Vec::new(),
-        string_array: Vec::new(),
-    }
-}
+use value::not_set;
+pub use value::Value;
 
 /// One declared parameter.
 #[derive(Debug, Clone)]
@@ -137,10 +41,29 @@ pub struct Declared {
     pub read_only: bool,
 }
 
+/// What happened to a parameter, for [`ParamTable::on_change`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ParamChange {
+    Declared,
+    Set,
+}
+
+/// The callback of [`ParamTable::on_change`].
+type OnChange = Arc<dyn Fn(&str, &Value, ParamChange) + Send + Sync>;
+
 /// A node's declared parameters, shared by its services and its own code.
-#[derive(Debug, Clone, Default)]
+#[derive(Clone, Default)]
 pub struct ParamTable {
     inner: Arc<Mutex<BTreeMap<String, Declared>>>,
+    on_change: Arc<Mutex<Option<OnChange>>>,
+}
+
+impl std::fmt::Debug for ParamTable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ParamTable")
+            .field("inner", &self.inner)
+            .finish_non_exhaustive()
+    }
 }
 
 impl ParamTable {
@@ -156,12 +79,30 @@ impl ParamTable {
         self.lock().insert(
             name.to_string(),
             Declared {
-                value,
+                value: value.clone(),
                 description: description.to_string(),
                 range,
                 read_only: !settable,
             },
         );
+        self.notify(name, &value, ParamChange::Declared);
+    }
+
+    /// Calls `f` (outside the table's lock) whenever a parameter is declared and after each
+    /// successful set: the node publishes them on `/parameter_events`, as rclcpp nodes do.
+    pub fn on_change(&self, f: impl Fn(&str, &Value, ParamChange) + Send + Sync + 'static) {
+        *self.on_change.lock().unwrap_or_else(|e| e.into_inner()) = Some(Arc::new(f));
+    }
+
+    fn notify(&self, name: &str, value: &Value, change: ParamChange) {
+        let f = self
+            .on_change
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone();
+        if let Some(f) = f {
+            f(name, value, change);
+        }
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, BTreeMap<String, Declared>> {
@@ -233,7 +174,8 @@ impl ParamTable {
             .map(|p| match self.check(&p.name, &p.value) {
                 Ok(v) => {
                     log::info!("parameter {} set to {v:?}", p.name);
-                    self.apply(&p.name, v);
+                    self.apply(&p.name, v.clone());
+                    self.notify(&p.name, &v, ParamChange::Set);
                     result(Ok(()))
                 }
                 Err(reason) => {
@@ -254,8 +196,11 @@ impl ParamTable {
             .collect();
         match checked {
             Ok(all) => {
-                for (name, v) in all {
-                    self.apply(&name, v);
+                for (name, v) in &all {
+                    self.apply(name, v.clone());
+                }
+                for (name, v) in &all {
+                    self.notify(name, v, ParamChange::Set);
                 }
                 result(Ok(()))
             }
