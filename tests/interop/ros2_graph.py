@@ -84,7 +84,8 @@ def plain(v):
     }.get(v.type, f"<type {v.type}>")
 
 
-def check_graph(peer, fails):
+def check_graph(peer, fails, extra_readers=None):
+    """`extra_readers`: rclpy's own subscriptions per topic, on top of the graph's."""
     want_types = {t: f"gmah_msgs/msg/{ty}" for t, ty in rc.TOPICS.items()}
     want_types.update(rc.VIZ_TOPICS)
     want_types["/rosout"] = "rcl_interfaces/msg/Log"
@@ -116,6 +117,8 @@ def check_graph(peer, fails):
     for topic in rc.VIZ_TOPICS:
         readers[topic] = 0
         pubs[topic] = "sim"
+    for topic, n in (extra_readers or {}).items():
+        readers[topic] += n
 
     def counts_settled():
         return all(

@@ -6,8 +6,8 @@ Checks: the same `ros2 node list` / `topic list -t` / `topic info -v` view as ro
 (five nodes, every topic with its type, publisher and subscription counts, QoS, RIHS01 hashes);
 every endpoint of ours (subscriptions too) is attributed to one of our nodes, none is
 `_CREATED_BY_BARE_DDS_APP_` or `_NODE_NAME_UNKNOWN_` (except the `/clock` readers ros2-client's
-spinner creates without telling its node, see the README); rclpy receives /sim/state; after a
-clean shutdown every endpoint of ours leaves rclpy's graph (the time it took is printed).
+spinner creates without telling its node, see the README); rclpy, subscribed before the graph
+started, receives /sim/state from the first step on, every step in order; after a clean shutdown every endpoint of ours leaves rclpy's graph (the time it took is printed).
 
 Run inside a network namespace (scripts/netns-run), with ROS_DOMAIN_ID set.
 """
@@ -53,19 +53,23 @@ def main():
     try:
         # rclpy first, settled (its initial announcements are over), then our graph.
         peer = rc.Peer("rclpy_first")
+        states = []
+        peer.node.create_subscription(gm.GridState, "/sim/state", states.append, rc.qos(depth=5000))
         peer.spin_for(1.0)
         started = time.time()
         graph.default(0, seed=5)
-        ros2_graph.check_graph(peer, fails)
+        ros2_graph.check_graph(peer, fails, extra_readers={"/sim/state": 1})
         peer.spin_until(lambda: not unattributed(peer), 20, "every endpoint of ours named")
         log(f"rclpy's graph complete {time.time() - started:.2f} s after our nodes started")
         bad = unattributed(peer)
         fails.check(not bad, f"every endpoint of ours is attributed to one of our nodes ({len(bad)} not: {bad[:6]})")
 
-        states = []
-        peer.node.create_subscription(gm.GridState, "/sim/state", states.append, rc.qos(depth=1000))
         peer.spin_until(lambda: len(states) >= 10, 20, "/sim/state samples")
-        fails.check(len(states) >= 10, f"rclpy receives /sim/state ({len(states)} samples)")
+        seen = [(m.episode, m.step) for m in states]
+        # Episodes until stopped; within each episode the steps go 0, 1, 2, ...
+        in_order = all(b == (a[0], a[1] + 1) or b == (a[0] + 1, 0) for a, b in zip(seen, seen[1:]))
+        fails.check(len(seen) >= 10 and seen[0] == (0, 0) and in_order,
+                    f"rclpy receives /sim/state from episode 0 step 0, every step in order ({len(seen)} samples, first {seen[:3]})")
 
         before = rc.our_endpoints(peer)
         stopped = time.time()

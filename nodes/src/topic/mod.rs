@@ -152,11 +152,16 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             spin_time,
         } => {
             let topic = absolute(&topic)?;
-            let (kind, qos) = tool.resolve(
-                &topic,
-                message_type.as_deref(),
-                seconds(spin_time, "--spin-time")?,
-            )?;
+            let (kind, qos) = match (message_type.as_deref(), graph_topic(&topic)) {
+                // A topic of the graph: subscribe at once, without waiting to discover its
+                // publisher, so a tool started with the graph misses none of its first samples.
+                (None, Some(known)) => known,
+                _ => tool.resolve(
+                    &topic,
+                    message_type.as_deref(),
+                    seconds(spin_time, "--spin-time")?,
+                )?,
+            };
             let reader = tool.reader(&topic, kind, &qos)?;
             runtime()?.block_on(echo(reader, kind, once, json))
         }
@@ -170,11 +175,45 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let topic = absolute(&topic)?;
             anyhow::ensure!(window >= 1, "--window must be at least 1");
             let duration = duration.map(|d| seconds(d, "--duration")).transpose()?;
-            let (kind, qos) = tool.resolve(&topic, None, seconds(spin_time, "--spin-time")?)?;
+            let (kind, qos) = match graph_topic(&topic) {
+                Some(known) => known,
+                None => tool.resolve(&topic, None, seconds(spin_time, "--spin-time")?)?,
+            };
             let reader = tool.reader(&topic, kind, &qos)?;
             runtime()?.block_on(hz(reader, &topic, window, duration, json))
         }
     }
+}
+
+/// A topic of the graph's table (SPEC 4.2; robots under the default `robot_` prefix): its type
+/// and the reader QoS that matches the graph's publisher, known without discovery.
+pub fn graph_topic(topic: &str) -> Option<(&'static MessageKind, QosPolicies)> {
+    use gmah_nodes::transport::{lockstep_qos, stats_qos, tools_qos, topics};
+    let ty = match topic {
+        topics::STATE => "GridState",
+        topics::EPISODE_STATS => "EpisodeStats",
+        topics::Q_TOT => "JointGoalValue",
+        _ => {
+            let (index, leaf) = topic.strip_prefix("/robot_")?.split_once('/')?;
+            if index.is_empty() || !index.bytes().all(|b| b.is_ascii_digit()) {
+                return None;
+            }
+            match leaf {
+                topics::OBSERVATION => "Observation",
+                topics::ACTION => "Action",
+                topics::SUBGOAL_STATUS => "SubgoalStatus",
+                topics::SUBGOAL => "SubgoalCommand",
+                _ => return None,
+            }
+        }
+    };
+    let profile = match topic {
+        topics::EPISODE_STATS => stats_qos(),
+        topics::Q_TOT => tools_qos(),
+        _ => lockstep_qos(),
+    };
+    let kind = lookup(&format!("gmah_msgs/msg/{ty}"))?;
+    Some((kind, adapted_qos(&[(&profile).into()])))
 }
 
 fn seconds(value: f64, flag: &str) -> anyhow::Result<Duration> {
@@ -453,6 +492,43 @@ async fn hz(
                 Some(Err(e)) => eprintln!("[WARN] reading a sample on {topic}: {e:?}"),
                 Some(Ok(_)) => stats.record(Instant::now()),
             },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::graph_topic;
+    use ros2_client::dds::rustdds::policy::{Durability, Reliability};
+
+    #[test]
+    fn graph_topics_are_known_without_discovery() {
+        let (kind, qos) = graph_topic("/sim/state").expect("the state topic");
+        assert_eq!(kind.name, "GridState");
+        assert!(matches!(
+            qos.reliability(),
+            Some(Reliability::Reliable { .. })
+        ));
+        let (kind, qos) = graph_topic("/sim/episode_stats").expect("the stats topic");
+        assert_eq!(kind.name, "EpisodeStats");
+        assert_eq!(qos.durability(), Some(Durability::TransientLocal));
+        let (_, qos) = graph_topic("/coordinator/q_tot").expect("q_tot");
+        assert_eq!(qos.reliability(), Some(Reliability::BestEffort));
+        assert_eq!(
+            graph_topic("/robot_12/subgoal")
+                .expect("a robot topic")
+                .0
+                .name,
+            "SubgoalCommand"
+        );
+        for other in [
+            "/robot_x/action",
+            "/robot_/action",
+            "/robot_1/nope",
+            "/other",
+            "/robot_1",
+        ] {
+            assert!(graph_topic(other).is_none(), "{other}");
         }
     }
 }
