@@ -471,6 +471,34 @@ mod tests {
     }
 
     #[test]
+    fn declarations_and_successful_sets_are_reported() {
+        let t = table();
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let s = seen.clone();
+        t.on_change(move |name, value, change| {
+            s.lock()
+                .expect("test lock")
+                .push((name.to_string(), value.clone(), change))
+        });
+        t.declare("seed", Value::Integer(7), "seed", None, false);
+        t.set(&set_req("action_timeout_ms", Value::Double(300.0)));
+        t.set(&set_req("episodes", Value::Integer(5))); // refused: read-only
+        t.set(&set_req("action_timeout_ms", Value::Double(-1.0))); // refused: range
+        let got = seen.lock().expect("test lock").clone();
+        assert_eq!(
+            got,
+            vec![
+                ("seed".to_string(), Value::Integer(7), ParamChange::Declared),
+                (
+                    "action_timeout_ms".to_string(),
+                    Value::Double(300.0),
+                    ParamChange::Set
+                ),
+            ]
+        );
+    }
+
+    #[test]
     fn atomic_sets_are_all_or_nothing() {
         let t = table();
         let mut req = set_req("action_timeout_ms", Value::Double(10.0));
