@@ -23,8 +23,10 @@ impl Drop for Tool {
 }
 
 /// `gmah-topic echo /sim/state` started at the same moment as the graph prints every state of
-/// the episode, from step 0 on (it subscribes before discovery finds the sim; it used to wait to
-/// discover the publisher first, and lost the first ~0.8 s of samples).
+/// the episode, from step 0 on: it subscribes at once (type and QoS from the topic table) rather
+/// than after discovering the sim. (The earlier discover-first path also passes at this timing,
+/// since the sim waits for its robots; this guards the behaviour, the gain is measured in the
+/// README: ~0.25 s to ~0.21 s from start to first sample on a running graph.)
 #[test]
 fn echo_started_with_the_graph_misses_no_sample() {
     if !in_netns(
