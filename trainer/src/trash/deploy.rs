@@ -4,7 +4,10 @@
 //! exactly these pieces with the shared [`SubgoalScheduler`].
 //!
 //! Every call is batch-1 on the host, so a node that feeds the same observations in the same
-//! order gets bit-identical outputs.
+//! order gets bit-identical outputs. The per-step calls (low-level logits, goal values, the
+//! trigger's features, `Q_tot`) run on host copies of the weights made at load
+//! ([`fast_mlp`]: no candle op per step); the candle forwards stay as the reference
+//! (`*_candle`), and the two agree to float rounding (tested below).
 //!
 //! ## Determinism contract
 //! An episode is fully determined by the layout seed, the pipeline folder, and the [`ActMode`]:
@@ -54,6 +57,12 @@ use crate::trash::nets::AgentNets;
 pub use crate::trash::nets::SlotKinds;
 use crate::trash::{HIGH_DIR, LOW_DIR, MIX_DIR};
 
+// Declared here rather than in `trash/mod.rs`, which another change owns; the file sits next to
+// this one.
+#[path = "fast_mlp.rs"]
+pub mod fast_mlp;
+use fast_mlp::{HostMixer, HostMlp, MAX_WIDTH};
+
 /// The pipeline folder `path` belongs to (the folder itself or its parent, for a stage folder).
 pub fn find_pipeline(path: &Path) -> Option<PathBuf> {
     let cands = [path.to_path_buf(), path.parent()?.to_path_buf()];
@@ -99,9 +108,50 @@ fn logits_of(
         .to_vec1::<f32>()?)
 }
 
+/// Host copies of a bundle's actors, one per network (index [`AgentNets::net_of`]).
+fn host_actors(nets: &AgentNets) -> Result<Vec<HostMlp>> {
+    let host = nets
+        .varmaps
+        .iter()
+        .map(|vm| HostMlp::from_varmap(vm, "actor"))
+        .collect::<Result<Vec<_>>>()?;
+    let w = nets.input_dim();
+    if host.iter().any(|h| h.in_dim() != w) || w > MAX_WIDTH {
+        return Err(TrainerError::Config(format!(
+            "the actor's weights do not read the bundle's {w}-value input rows"
+        )));
+    }
+    Ok(host)
+}
+
+/// [`logits_of`] on the host copies `host` of `nets`' actors, into `out` (`n_actions` long).
+fn host_logits_into(
+    nets: &AgentNets,
+    host: &[HostMlp],
+    agent: usize,
+    obs: &[f32],
+    kinds: &SlotKinds,
+    goal: Option<usize>,
+    out: &mut [f32],
+) -> Result<()> {
+    check_agent(agent, nets.spec.n_agents)?;
+    check_obs(obs, nets.spec.raw_obs_dim)?;
+    let w = nets.input_dim();
+    let mut row = [0.0f32; MAX_WIDTH];
+    nets.write_row(obs, kinds, goal, agent, &mut row[..w], &mut []);
+    host[nets.net_of(agent)].forward(&row[..w], out);
+    Ok(())
+}
+
+/// Most actions (or subgoals) a deployed policy may have: scratch rows live on the stack, and
+/// [`sample_tempered`] reads at most 64 logits.
+const MAX_ACTIONS: usize = 64;
+
 /// The frozen low level `pi_l(a | o, g, agent)`.
 pub struct LowLevelPolicy {
     pub nets: AgentNets,
+    /// Host copies of `nets`' actors (made at load; see [`fast_mlp`]).
+    host: Vec<HostMlp>,
     /// Temperature of [`LowLevelPolicy::sample`] (the high level's training config's
     /// `low_temperature`; 1 = as trained).
     pub temperature: f32,
@@ -121,12 +171,53 @@ impl LowLevelPolicy {
         kinds: &SlotKinds,
         subgoal: usize,
     ) -> Result<Vec<f32>> {
+        let mut l = [0.0f32; MAX_ACTIONS];
+        let n = self.logits_into(agent, obs, kinds, subgoal, &mut l)?;
+        Ok(l[..n].to_vec())
+    }
+
+    /// [`LowLevelPolicy::logits`] into `out` (at least `n_actions` long) on the host copies of
+    /// the weights; returns `n_actions`.
+    fn logits_into(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        kinds: &SlotKinds,
+        subgoal: usize,
+        out: &mut [f32],
+    ) -> Result<usize> {
+        if subgoal >= N_SUBGOALS {
+            return Err(TrainerError::Config(format!(
+                "subgoal {subgoal} out of range 0..{N_SUBGOALS}"
+            )));
+        }
+        let n = self.nets.spec.n_actions;
+        let l = &mut out[..n];
+        host_logits_into(&self.nets, &self.host, agent, obs, kinds, Some(subgoal), l)?;
+        self.apply_mask(obs, l);
+        Ok(n)
+    }
+
+    /// [`LowLevelPolicy::logits`] through candle (the reference the host path is tested
+    /// against; slower per call).
+    pub fn logits_candle(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        kinds: &SlotKinds,
+        subgoal: usize,
+    ) -> Result<Vec<f32>> {
         if subgoal >= N_SUBGOALS {
             return Err(TrainerError::Config(format!(
                 "subgoal {subgoal} out of range 0..{N_SUBGOALS}"
             )));
         }
         let mut l = logits_of(&self.nets, agent, obs, kinds, Some(subgoal))?;
+        self.apply_mask(obs, &mut l);
+        Ok(l)
+    }
+
+    fn apply_mask(&self, obs: &[f32], l: &mut [f32]) {
         if self.nets.spec.action_mask {
             let s = &self.nets.spec;
             let allowed = crate::trash::action_mask_from_observation(
@@ -135,9 +226,8 @@ impl LowLevelPolicy {
                 s.env_trash,
                 self.capacity,
             );
-            crate::trash::mask_in_place(&mut l, allowed);
+            crate::trash::mask_in_place(l, allowed);
         }
-        Ok(l)
     }
 
     /// The greedy (deterministic) action.
@@ -148,7 +238,9 @@ impl LowLevelPolicy {
         kinds: &SlotKinds,
         subgoal: usize,
     ) -> Result<Action> {
-        Ok(argmax_row(&self.logits(agent, obs, kinds, subgoal)?) as Action)
+        let mut l = [0.0f32; MAX_ACTIONS];
+        let n = self.logits_into(agent, obs, kinds, subgoal, &mut l)?;
+        Ok(argmax_row(&l[..n]) as Action)
     }
 
     /// A sampled action from the agent's low stream.
@@ -160,21 +252,39 @@ impl LowLevelPolicy {
         subgoal: usize,
         rng: &mut ChaCha8Rng,
     ) -> Result<Action> {
-        let l = self.logits(agent, obs, kinds, subgoal)?;
-        let mut s = vec![0.0; l.len()];
-        Ok(sample_tempered(&l, self.temperature, &mut s, rng).0 as Action)
+        let mut l = [0.0f32; MAX_ACTIONS];
+        let n = self.logits_into(agent, obs, kinds, subgoal, &mut l)?;
+        let mut s = [0.0f32; MAX_ACTIONS];
+        Ok(sample_tempered(&l[..n], self.temperature, &mut s[..n], rng).0 as Action)
     }
 }
 
 /// The high level, whose outputs are the per-agent goal values `Q_i(o_i, g)`.
 pub struct HighLevelPolicy {
     pub nets: AgentNets,
+    /// Host copies of `nets`' actors (made at load; see [`fast_mlp`]).
+    host: Vec<HostMlp>,
 }
 
 impl HighLevelPolicy {
     /// `Q_i(o_i, g) = log pi_h(g | o_i)` for the 4 subgoals: the log-softmax of the actor's
     /// outputs, the values the goal mixer mixes (see [`crate::trash::mixer`]).
     pub fn goal_values(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        kinds: &SlotKinds,
+    ) -> Result<[f32; N_SUBGOALS]> {
+        let mut l = [0.0f32; MAX_ACTIONS];
+        let n = self.nets.spec.n_actions;
+        host_logits_into(&self.nets, &self.host, agent, obs, kinds, None, &mut l[..n])?;
+        let mut out = [0.0; N_SUBGOALS];
+        crate::core::dist::log_softmax_row(&l[..N_SUBGOALS], &mut out);
+        Ok(out)
+    }
+
+    /// [`HighLevelPolicy::goal_values`] through candle (the reference).
+    pub fn goal_values_candle(
         &self,
         agent: usize,
         obs: &[f32],
@@ -196,7 +306,8 @@ pub struct Trigger {
 
 impl Trigger {
     /// `phi(o)` for a raw observation of an episode with slot kinds `kinds` (normalised by the
-    /// low level's frozen normaliser).
+    /// low level's frozen normaliser), through candle; the team and the nodes use the host copy,
+    /// [`Pipeline::trigger_features`].
     pub fn features(
         &self,
         low: &LowLevelPolicy,
@@ -259,6 +370,9 @@ pub struct Pipeline {
     pub mask: bool,
     /// Which stage's high level is loaded: `high` or `mix`.
     pub stage: &'static str,
+    /// Host copies of the trigger's encoder and of the mixer (see [`fast_mlp`]).
+    trigger_host: Option<HostMlp>,
+    mixer_host: Option<HostMixer>,
 }
 
 impl Pipeline {
@@ -301,22 +415,92 @@ impl Pipeline {
         } else {
             None
         };
+        let check_actions = |nets: &AgentNets, what: &str| {
+            if nets.spec.n_actions > MAX_ACTIONS || nets.spec.n_actions == 0 {
+                return Err(TrainerError::BadRun {
+                    path: root.clone(),
+                    msg: format!(
+                        "the {what} level has {} outputs (at most {MAX_ACTIONS})",
+                        nets.spec.n_actions
+                    ),
+                });
+            }
+            Ok(())
+        };
+        check_actions(&low, "low")?;
+        check_actions(&high, "high")?;
+        if high.spec.n_actions < N_SUBGOALS {
+            return Err(TrainerError::BadRun {
+                path: root.clone(),
+                msg: format!(
+                    "the high level has {} outputs, {N_SUBGOALS} subgoals need as many",
+                    high.spec.n_actions
+                ),
+            });
+        }
+        let trigger_host = match &trigger {
+            Some(t) => Some(HostMlp::from_varmap(&t.ae.varmap, "trigger.encoder")?),
+            None => None,
+        };
+        let mixer_host = mixer.as_ref().map(HostMixer::from_mixer).transpose()?;
         Ok(Pipeline {
             path: root,
             env,
             low: LowLevelPolicy {
+                host: host_actors(&low)?,
                 nets: low,
                 temperature: hl.cfg.low_temperature,
                 capacity,
             },
-            high: HighLevelPolicy { nets: high },
+            high: HighLevelPolicy {
+                host: host_actors(&high)?,
+                nets: high,
+            },
             trigger,
+            trigger_host,
+            mixer_host,
             mixer,
             sched: hl.cfg.scheduler,
             low_greedy: hl.cfg.low_greedy,
             mask: hl.cfg.mask,
             stage,
         })
+    }
+
+    /// The trigger's `phi(o)` ([`Trigger::features`]) on the host copy of its encoder; `None`
+    /// without a trained trigger.
+    pub fn trigger_features(&self, obs: &[f32], kinds: &SlotKinds) -> Option<Result<Vec<f32>>> {
+        let enc = self.trigger_host.as_ref()?;
+        Some((|| {
+            check_obs(obs, self.low.nets.spec.raw_obs_dim)?;
+            let d = self.low.nets.spec.obs_dim;
+            if enc.in_dim() != d {
+                return Err(TrainerError::Config(format!(
+                    "the trigger reads {} features, the low level makes {d}",
+                    enc.in_dim()
+                )));
+            }
+            let mut f = [0.0f32; MAX_WIDTH];
+            self.low.nets.normalized_features(obs, kinds, &mut f[..d]);
+            let mut phi = vec![0.0; enc.out_dim()];
+            enc.forward(&f[..d], &mut phi);
+            Ok(phi)
+        })())
+    }
+
+    /// [`Pipeline::trigger_features`] where a trigger is known to be there.
+    fn phi(&self, obs: &[f32], kinds: &SlotKinds) -> Result<Vec<f32>> {
+        self.trigger_features(obs, kinds).unwrap_or_else(|| {
+            Err(TrainerError::Config(
+                "the pipeline has no trained trigger".into(),
+            ))
+        })
+    }
+
+    /// `Q_tot` of the fine-tuned mixer ([`GoalMixer::q_tot`]) on the host copy of its
+    /// weights; `None` for a pipeline without a mixer.
+    pub fn q_tot(&self, state: &[f32], qs: &[f32]) -> Option<Result<f32>> {
+        Some(self.mixer_host.as_ref()?.q_tot(state, qs))
     }
 
     /// The slot kinds of the episode whose first (step-0) observation is `first_obs` (any
@@ -529,8 +713,8 @@ impl<'a> TeamEvaluator<'a> {
             .map(|i| p.high.goal_values(i, &obs[i], &kinds))
             .collect::<Result<_>>()?;
         let mut phi: Vec<Vec<f32>> = match (&p.trigger, p.sched.adaptive) {
-            (Some(tr), true) => (0..n)
-                .map(|i| tr.features(&p.low, &obs[i], &kinds))
+            (Some(_), true) => (0..n)
+                .map(|i| p.phi(&obs[i], &kinds))
                 .collect::<Result<_>>()?,
             _ => Vec::new(),
         };
@@ -559,12 +743,12 @@ impl<'a> TeamEvaluator<'a> {
                     p.low.act(i, &obs[i], &kinds, goals[i])?
                 };
             }
-            let q_tot = match (&p.mixer, trace.is_some()) {
-                (Some(m), true) => {
+            let q_tot = match trace.is_some() {
+                true => {
                     let qs: Vec<f32> = (0..n).map(|i| q[i][goals[i]]).collect();
-                    Some(m.q_tot(&env.state(), &qs)?)
+                    p.q_tot(&env.state(), &qs).transpose()?
                 }
-                _ => None,
+                false => None,
             };
             let st = env.step_in_place(&actions, &mut rewards, &mut infos)?;
             ep.length += 1;
@@ -593,8 +777,8 @@ impl<'a> TeamEvaluator<'a> {
                 .map(|i| p.high.goal_values(i, &next_obs[i], &kinds))
                 .collect::<Result<_>>()?;
             let next_phi: Vec<Vec<f32>> = match (&p.trigger, p.sched.adaptive) {
-                (Some(tr), true) => (0..n)
-                    .map(|i| tr.features(&p.low, &next_obs[i], &kinds))
+                (Some(_), true) => (0..n)
+                    .map(|i| p.phi(&next_obs[i], &kinds))
                     .collect::<Result<_>>()?,
                 _ => Vec::new(),
             };
@@ -640,5 +824,116 @@ impl<'a> TeamEvaluator<'a> {
                 self.run_episode(&mut env, k as u64, None)
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn committed() -> Pipeline {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../checkpoints/gmah_trash");
+        Pipeline::load(&path).expect("checkpoints/gmah_trash loads")
+    }
+
+    fn close(a: f32, b: f32) -> bool {
+        (a - b).abs() <= 1e-4 * (1.0 + a.abs().max(b.abs()))
+    }
+
+    /// The host forwards ([`fast_mlp`]) against candle's on the observations of played
+    /// episodes: every low-level logit (all agents, all subgoals), goal value, trigger feature
+    /// and `Q_tot` agrees to float rounding, and so does every greedy and sampled choice.
+    #[test]
+    fn host_forwards_match_candle() {
+        let p = committed();
+        assert!(p.trigger_host.is_some() && p.mixer_host.is_some());
+        let team = TeamEvaluator::new(&p, p.default_mode(3));
+        let mut env = TrashGrid::new(p.env.clone()).unwrap();
+        let (mut checked, mut worst) = (0usize, 0.0f32);
+        for episode in 0..4u64 {
+            env.reset_in_place(derive(11, &[episode]));
+            let kinds = SlotKinds::from_env(&env);
+            let mut trace = Vec::new();
+            let mut replay = TrashGrid::new(p.env.clone()).unwrap();
+            replay.reset_in_place(derive(11, &[episode]));
+            team.run_episode(&mut env, episode, Some(&mut trace))
+                .unwrap();
+            let n = replay.n_agents();
+            let (mut rewards, mut infos) = (vec![0.0; n], vec![Default::default(); n]);
+            for step in &trace {
+                let obs = replay.observations();
+                for (i, o) in obs.iter().enumerate() {
+                    for g in 0..N_SUBGOALS {
+                        let host = p.low.logits(i, o, &kinds, g).unwrap();
+                        let reference = p.low.logits_candle(i, o, &kinds, g).unwrap();
+                        assert_eq!(host.len(), reference.len());
+                        for (a, b) in host.iter().zip(&reference) {
+                            assert!(close(*a, *b), "low logits {host:?} vs {reference:?}");
+                            worst = worst.max((a - b).abs().min(1.0));
+                        }
+                        assert_eq!(argmax_row(&host), argmax_row(&reference));
+                        let (mut r1, mut r2) =
+                            (agent_rngs(5, episode, i).1, agent_rngs(5, episode, i).1);
+                        let mut s = vec![0.0; host.len()];
+                        let mut t = s.clone();
+                        let sampled = p.low.sample(i, o, &kinds, g, &mut r1).unwrap();
+                        let tempered = |l: &[f32], s: &mut [f32], r: &mut ChaCha8Rng| {
+                            sample_tempered(l, p.low.temperature, s, r).0
+                        };
+                        assert_eq!(usize::from(sampled), tempered(&reference, &mut t, &mut r2));
+                        assert_eq!(
+                            usize::from(sampled),
+                            tempered(&host, &mut s, &mut agent_rngs(5, episode, i).1)
+                        );
+                    }
+                    let q = p.high.goal_values(i, o, &kinds).unwrap();
+                    let qc = p.high.goal_values_candle(i, o, &kinds).unwrap();
+                    assert!(
+                        q.iter().zip(&qc).all(|(a, b)| close(*a, *b)),
+                        "{q:?} vs {qc:?}"
+                    );
+                    assert_eq!(argmax_row(&q), argmax_row(&qc));
+                    let tr = p.trigger.as_ref().unwrap();
+                    let phi = p.trigger_features(o, &kinds).unwrap().unwrap();
+                    let phic = tr.features(&p.low, o, &kinds).unwrap();
+                    assert_eq!(phi.len(), phic.len());
+                    assert!(
+                        phi.iter().zip(&phic).all(|(a, b)| close(*a, *b)),
+                        "{phi:?} vs {phic:?}"
+                    );
+                    checked += 1;
+                }
+                let qs: Vec<f32> = (0..n)
+                    .map(|i| p.high.goal_values(i, &obs[i], &kinds).unwrap()[step.goals[i]])
+                    .collect();
+                let state = replay.state();
+                let host = p.q_tot(&state, &qs).unwrap().unwrap();
+                let reference = p.mixer.as_ref().unwrap().q_tot(&state, &qs).unwrap();
+                assert!(close(host, reference), "q_tot {host} vs {reference}");
+                assert_eq!(
+                    step.q_tot,
+                    Some(host),
+                    "the team's trace uses the host mixer"
+                );
+                replay
+                    .step_in_place(&step.actions, &mut rewards, &mut infos)
+                    .unwrap();
+            }
+        }
+        assert!(checked > 100, "only {checked} observations compared");
+        eprintln!("compared {checked} observations; largest logit difference {worst:e}");
+    }
+
+    #[test]
+    fn bad_inputs_are_errors_on_the_host_path() {
+        let p = committed();
+        let kinds = p.seeded_kinds();
+        let short = vec![0.0; 3];
+        assert!(p.low.logits(0, &short, &kinds, 0).is_err());
+        assert!(p.low.act(7, &vec![0.0; 58], &kinds, 0).is_err());
+        assert!(p.low.act(0, &vec![0.0; 58], &kinds, 9).is_err());
+        assert!(p.high.goal_values(0, &short, &kinds).is_err());
+        assert!(p.trigger_features(&short, &kinds).unwrap().is_err());
+        assert!(p.q_tot(&[0.0; 3], &[0.0; 3]).unwrap().is_err());
     }
 }
