@@ -15,6 +15,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::{bail, Context as _};
+use gmah_env::trash_grid::N_SUBGOALS;
 use gmah_msgs::Limits;
 use gmah_trainer::trash::deploy::{agent_rngs, ActMode, Pipeline, SlotKinds};
 use rand_chacha::ChaCha8Rng;
@@ -124,6 +125,15 @@ impl RobotPolicy for GmahRobot {
     }
 }
 
+/// What the high level computed on one observation: its goal values and, once the trigger
+/// asked, the trigger's features.
+#[derive(Debug, Clone)]
+struct Computed {
+    obs: Vec<f32>,
+    q: Option<[f32; N_SUBGOALS]>,
+    phi: Option<Vec<f32>>,
+}
+
 /// The high level for every robot, with the adaptive trigger when the pipeline has one.
 pub struct GmahSubgoals {
     pipeline: Arc<Pipeline>,
@@ -132,6 +142,11 @@ pub struct GmahSubgoals {
     /// Per robot: the slot kinds of the episode it is in (robots may be in different
     /// episodes for a moment at an episode boundary).
     kinds: Vec<SlotKinds>,
+    /// Per robot: the values of its two latest observations. Each step the coordinator asks
+    /// for the values of `o_t` and the trigger for `(o_{t-1}, o_t)`, whose goal values and
+    /// features were mostly computed already (pure functions of the observation and the
+    /// episode's slot kinds, so reusing them changes nothing).
+    memo: Vec<[Option<Computed>; 2]>,
 }
 
 impl GmahSubgoals {
@@ -141,6 +156,7 @@ impl GmahSubgoals {
         GmahSubgoals {
             rngs: (0..n).map(|i| agent_rngs(mode.seed, 0, i).0).collect(),
             kinds: vec![pipeline.seeded_kinds(); n],
+            memo: vec![[None, None]; n],
             pipeline,
             mode,
         }
@@ -150,6 +166,64 @@ impl GmahSubgoals {
     pub fn slot_kinds(&self, agent: usize) -> SlotKinds {
         self.kinds[agent]
     }
+
+    /// Robot `agent`'s memo entry for `obs` (the older entry is replaced on a miss).
+    fn entry(&mut self, agent: usize, obs: &[f32]) -> &mut Computed {
+        let slots = &mut self.memo[agent];
+        let k = match slots
+            .iter()
+            .position(|c| c.as_ref().is_some_and(|c| c.obs == obs))
+        {
+            Some(k) => k,
+            None => {
+                // Slot 1 holds the newer entry: move it down and start afresh in slot 1.
+                slots.swap(0, 1);
+                slots[1] = Some(Computed {
+                    obs: obs.to_vec(),
+                    q: None,
+                    phi: None,
+                });
+                1
+            }
+        };
+        slots[k].get_or_insert_with(|| Computed {
+            obs: obs.to_vec(),
+            q: None,
+            phi: None,
+        })
+    }
+
+    fn goal_values(
+        &mut self,
+        agent: usize,
+        obs: &[f32],
+    ) -> gmah_trainer::Result<[f32; N_SUBGOALS]> {
+        let p = self.pipeline.clone();
+        let kinds = self.kinds[agent];
+        let e = self.entry(agent, obs);
+        if let Some(q) = e.q {
+            return Ok(q);
+        }
+        let q = p.high.goal_values(agent, obs, &kinds)?;
+        e.q = Some(q);
+        Ok(q)
+    }
+
+    fn features(&mut self, agent: usize, obs: &[f32]) -> gmah_trainer::Result<Vec<f32>> {
+        let p = self.pipeline.clone();
+        let kinds = self.kinds[agent];
+        let e = self.entry(agent, obs);
+        if let Some(phi) = &e.phi {
+            return Ok(phi.clone());
+        }
+        let phi = p.trigger_features(obs, &kinds).unwrap_or_else(|| {
+            Err(gmah_trainer::TrainerError::Config(
+                "the pipeline has no trained trigger".into(),
+            ))
+        })?;
+        e.phi = Some(phi.clone());
+        Ok(phi)
+    }
 }
 
 impl SubgoalPolicy for GmahSubgoals {
@@ -157,13 +231,11 @@ impl SubgoalPolicy for GmahSubgoals {
         self.rngs[agent] = agent_rngs(self.mode.seed, u64::from(episode), agent).0;
         let who = format!("coordinator (robot {agent})");
         self.kinds[agent] = episode_kinds(&self.pipeline, first_obs, &who, episode);
+        // The values depend on the episode's slot kinds.
+        self.memo[agent] = [None, None];
     }
     fn values(&mut self, agent: usize, obs: &[f32], values: &mut [f32]) {
-        match self
-            .pipeline
-            .high
-            .goal_values(agent, obs, &self.kinds[agent])
-        {
+        match self.goal_values(agent, obs) {
             Ok(q) => values.copy_from_slice(&q[..values.len()]),
             Err(e) => {
                 report("goal values", e);
@@ -177,18 +249,18 @@ impl SubgoalPolicy for GmahSubgoals {
             .choose_subgoal(obs, &self.kinds[agent], values, rng) as u8
     }
     fn adaptive_trigger(&mut self, agent: usize, prev_obs: &[f32], obs: &[f32]) -> bool {
-        let p = &self.pipeline;
+        let p = self.pipeline.clone();
         let Some(trigger) = &p.trigger else {
             return false;
         };
-        let kinds = &self.kinds[agent];
-        let verdict = (|| -> gmah_trainer::Result<bool> {
-            let phi_t = trigger.features(&p.low, prev_obs, kinds)?;
-            let phi_next = trigger.features(&p.low, obs, kinds)?;
-            let q_t = p.high.goal_values(agent, prev_obs, kinds)?;
-            let q_next = p.high.goal_values(agent, obs, kinds)?;
+        let mut verdict = || -> gmah_trainer::Result<bool> {
+            let phi_t = self.features(agent, prev_obs)?;
+            let phi_next = self.features(agent, obs)?;
+            let q_t = self.goal_values(agent, prev_obs)?;
+            let q_next = self.goal_values(agent, obs)?;
             Ok(trigger.fires(&phi_t, &phi_next, &q_t, &q_next))
-        })();
+        };
+        let verdict = verdict();
         verdict.unwrap_or_else(|e| {
             report("adaptive trigger", e);
             false
@@ -209,8 +281,8 @@ impl GmahMixer {
 
 impl GoalMixer for GmahMixer {
     fn q_tot(&mut self, state: &[f32], agent_q: &[f32]) -> f32 {
-        match &self.pipeline.mixer {
-            Some(mixer) => mixer.q_tot(state, agent_q).unwrap_or_else(|e| {
+        match self.pipeline.q_tot(state, agent_q) {
+            Some(q) => q.unwrap_or_else(|e| {
                 report("goal mixer", e);
                 0.0
             }),
@@ -317,5 +389,49 @@ mod tests {
         not_reset[4 * n + 2] = 0.0; // slot 0 gone
         robots[1].begin_episode(5, Some(&not_reset));
         assert_eq!(robots[1].slot_kinds(), p.seeded_kinds());
+    }
+
+    #[test]
+    fn memoised_values_and_trigger_match_fresh_computation() {
+        let p = committed();
+        let trigger = p
+            .trigger
+            .as_ref()
+            .expect("the committed pipeline has a trigger");
+        let mut env = TrashGrid::new(p.env.clone()).unwrap();
+        env.reset_in_place(21);
+        let kinds = SlotKinds::from_env(&env);
+        let team = TeamEvaluator::new(&p, p.default_mode(1));
+        let mut trace = Vec::new();
+        team.run_episode(&mut env, 0, Some(&mut trace)).unwrap();
+        env.reset_in_place(21);
+        let n = env.n_agents();
+        let mut high = GmahSubgoals::new(p.clone(), 1);
+        let first = env.observations();
+        for (i, o) in first.iter().enumerate() {
+            high.begin_episode(i, 0, Some(o));
+        }
+        let (mut rewards, mut infos) = (vec![0.0; n], vec![TrashInfo::default(); n]);
+        let mut prev = first;
+        let mut fired = 0;
+        for step in &trace {
+            env.step_in_place(&step.actions, &mut rewards, &mut infos)
+                .unwrap();
+            let obs = env.observations();
+            for i in 0..n {
+                // The coordinator's order: values of o_t, then the trigger on (o_{t-1}, o_t).
+                let mut v = [0.0; 4];
+                high.values(i, &obs[i], &mut v);
+                assert_eq!(v, p.high.goal_values(i, &obs[i], &kinds).unwrap());
+                let got = high.adaptive_trigger(i, &prev[i], &obs[i]);
+                let phi = |o: &[f32]| p.trigger_features(o, &kinds).unwrap().unwrap();
+                let q = |o: &[f32]| p.high.goal_values(i, o, &kinds).unwrap();
+                let want = trigger.fires(&phi(&prev[i]), &phi(&obs[i]), &q(&prev[i]), &q(&obs[i]));
+                assert_eq!(got, want, "step {} robot {i}", step.t);
+                fired += usize::from(got);
+            }
+            prev = obs;
+        }
+        eprintln!("{fired} trigger firings over {} steps", trace.len());
     }
 }

@@ -6,7 +6,8 @@
 //! - [`node`]: what every node process shares (logger, spinner, inbox, rosout, shutdown).
 //! - [`policy`]: the policies behind traits (`random`), and the subgoal schedule; [`gmah`]:
 //!   the trained GMAH pipeline behind the same traits.
-//! - [`lockstep`]: the per-step protocol state of the sim, robot and coordinator nodes.
+//! - [`lockstep`]: the per-step protocol state of the sim, robot and coordinator nodes;
+//!   [`decision_stats`]: how long the robots' and the coordinator's decisions take.
 //! - [`launch`]: launch files and the process supervisor of `gmah-launch` (the binary only parses
 //!   its command line).
 //! - [`mcap_scan`]: a bounds-checked walk over an MCAP file before anything reads it.
@@ -16,6 +17,7 @@
 //!
 //! Binaries: `sim_node`, `robot_node`, `coordinator_node`, `gmah-launch`.
 
+pub mod decision_stats;
 pub mod duration;
 pub mod gmah;
 pub mod graph;

@@ -9,11 +9,14 @@
 //! `env_config`, `robot_prefix`, `network_interfaces`.
 
 use std::process::ExitCode;
+use std::time::Instant;
 
 use anyhow::bail;
 use gmah_msgs::{
-    GridState, JointGoalValue, Observation, Rejection, SubgoalCommand, SubgoalReason, SubgoalStatus,
+    GridState, JointGoalValue, Observation, Rejection, Stamp, SubgoalCommand, SubgoalReason,
+    SubgoalStatus,
 };
+use gmah_nodes::decision_stats::{self, Role, StepTimer};
 use gmah_nodes::gmah;
 use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
 use gmah_nodes::lockstep::CoordinatorCore;
@@ -143,29 +146,41 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
 
     let mut core = CoordinatorCore::new(graph.limits, schedule);
     let mut counters = Counters::default();
+    // The time of every core call, summed per step (decision_stats).
+    let mut timer = StepTimer::default();
     let signal = loop {
         let msg = tokio::select! {
             signal = shutdown.recv() => break signal,
             msg = inbox.recv() => msg,
         };
+        let started = Instant::now();
+        let mut stamp = None;
         let (topic, result) = match msg {
             None => bail!("the subscription readers stopped"),
             Some(Inbound::Observation(i, r)) => (
                 &obs_topics[usize::from(i)],
-                r.map_err(Rejection::Malformed)
-                    .and_then(|(m, _)| core.on_observation(i, &m, policy.as_mut())),
+                r.map_err(Rejection::Malformed).and_then(|(m, _)| {
+                    stamp = Some(Stamp::new(m.episode, m.step));
+                    core.on_observation(i, &m, policy.as_mut())
+                }),
             ),
             Some(Inbound::Status(i, r)) => (
                 &status_topics[usize::from(i)],
-                r.map_err(Rejection::Malformed)
-                    .and_then(|(m, _)| core.on_status(i, &m, policy.as_mut())),
+                r.map_err(Rejection::Malformed).and_then(|(m, _)| {
+                    stamp = Some(Stamp::new(m.episode, m.step));
+                    core.on_status(i, &m, policy.as_mut())
+                }),
             ),
             Some(Inbound::State(r)) => (
                 &topics::STATE.to_string(),
-                r.map_err(Rejection::Malformed)
-                    .and_then(|(m, _)| core.on_state(&m).map(|()| None)),
+                r.map_err(Rejection::Malformed).and_then(|(m, _)| {
+                    stamp = Some(Stamp::new(m.episode, m.step));
+                    core.on_state(&m).map(|()| None)
+                }),
             ),
         };
+        let mut decided = started.elapsed();
+        let made_command = matches!(result, Ok(Some(_)));
         match result {
             Err(r) => {
                 counters.rejected += 1;
@@ -184,10 +199,23 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
             }
             Ok(None) => {}
         }
-        if let Some(joint) = core.joint_value(mixer.as_mut()) {
+        let mixing = Instant::now();
+        let joint = core.joint_value(mixer.as_mut());
+        decided += mixing.elapsed();
+        if let Some(stamp) = stamp {
+            timer.add(stamp, decided, made_command);
+        }
+        if let Some(joint) = joint {
             publish(&q_pub, topics::Q_TOT, joint);
         }
     };
+    timer.flush();
+    if let Err(e) =
+        decision_stats::write_at_exit(Role::Coordinator, "coordinator", &timer.histogram)
+    {
+        node.log
+            .warn(&format!("the decision times are lost: {e:#}"));
+    }
     let summary: Vec<String> = SubgoalReason::ALL
         .iter()
         .map(|r| {

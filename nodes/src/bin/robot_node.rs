@@ -13,6 +13,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context as _};
 use gmah_msgs::{Action, Observation, Rejection, SubgoalCommand, SubgoalStatus};
+use gmah_nodes::decision_stats::{self, Histogram, Role};
 use gmah_nodes::duration;
 use gmah_nodes::gmah;
 use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
@@ -163,6 +164,8 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
 
     let mut core = RobotCore::new(agent, graph.limits);
     let mut counters = Counters::default();
+    // Every decision of the node's life, for `gmah-launch --json` (decision_stats).
+    let mut decisions = Histogram::default();
     let mut episode: Option<u32> = None;
     let mut deadline: Option<tokio::time::Instant> = None;
     let reject = |node: &RosNode, counters: &mut Counters, topic: &str, r: Rejection| {
@@ -173,12 +176,16 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
             counters.rejected
         ));
     };
-    let act = |core: &mut RobotCore, counters: &mut Counters, policy: &mut dyn RobotPolicy| {
+    let act = |core: &mut RobotCore,
+               counters: &mut Counters,
+               decisions: &mut Histogram,
+               policy: &mut dyn RobotPolicy| {
         let started = Instant::now();
         let action = core.act(policy);
         let elapsed = started.elapsed();
         if let Some(action) = action {
             counters.inference_us.push(elapsed.as_secs_f32() * 1e6);
+            decisions.record(elapsed);
             counters.actions += 1;
             publish(&action_pub, &action_topic, action);
         }
@@ -196,7 +203,7 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
                 deadline = None;
                 counters.subgoal_timeouts += 1;
                 log::debug!("subgoal timeout at {:?}: keeping subgoal {:?}", core.pending(), core.subgoal());
-                act(&mut core, &mut counters, policy.as_mut());
+                act(&mut core, &mut counters, &mut decisions, policy.as_mut());
             }
             msg = inbox.recv() => match msg {
                 None => bail!("the subscription readers stopped"),
@@ -234,7 +241,7 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
                     Ok(_reason) => {
                         counters.commands += 1;
                         deadline = None;
-                        act(&mut core, &mut counters, policy.as_mut());
+                        act(&mut core, &mut counters, &mut decisions, policy.as_mut());
                     }
                 },
             }
@@ -242,6 +249,12 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
     };
     node.log.info(&format!("{signal}: shutting down"));
     log_episode(&node, agent, episode, &mut counters);
+    if let Err(e) =
+        decision_stats::write_at_exit(Role::Robot, &format!("robot {agent}"), &decisions)
+    {
+        node.log
+            .warn(&format!("the decision times are lost: {e:#}"));
+    }
     drop(status_pub);
     drop(action_pub);
     node.shutdown().await;

@@ -17,12 +17,10 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 use gmah_env::trash_grid::{TrashGrid, TrashInfo, PICKUP, PUTDOWN, SPLIT};
 use gmah_env::{Action as EnvAction, ParallelEnv};
-use gmah_msgs::{
-    Action, Cells, EpisodeStats, GridState, Observation, Stamp, SubgoalCommand, N_CELLS,
-};
+use gmah_msgs::{Action, EpisodeStats, GridState, Observation, Stamp, SubgoalCommand};
 use gmah_nodes::duration;
 use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
-use gmah_nodes::lockstep::{ActionCollector, ActionDigest};
+use gmah_nodes::lockstep::{grid_state, observation_msg, ActionCollector, ActionDigest};
 use gmah_nodes::node::{median_p99, node_main, publish, NodeSetup, Received, RosNode, Shutdown};
 use gmah_nodes::param_server::Value;
 use gmah_nodes::transport::{lockstep_qos, stats_qos, tools_qos, topics, viz_qos};
@@ -286,25 +284,6 @@ fn idle_action(env: &TrashGrid, agent: usize, mask: &mut [bool]) -> EnvAction {
         .expect("Pickup and Split cannot both do something")
 }
 
-fn grid_state(env: &TrashGrid, stamp: Stamp, state: &mut [f32]) -> GridState {
-    env.write_state(state);
-    let mut cells = [0u8; N_CELLS];
-    for (cell, &code) in cells.iter_mut().zip(state.iter()) {
-        *cell = code as u8;
-    }
-    let agents = env.agents();
-    GridState {
-        episode: stamp.episode,
-        step: stamp.step,
-        cells: Cells(cells),
-        agent_rows: agents.iter().map(|a| a.row).collect(),
-        agent_cols: agents.iter().map(|a| a.col).collect(),
-        agent_dirs: agents.iter().map(|a| a.dir).collect(),
-        agent_loads: agents.iter().map(|a| a.load).collect(),
-        trash_left: env.trash_left() as u8,
-    }
-}
-
 /// Publishes a visualization sample (`ros_type` as `pkg/msg/Type`), and taps it when recording.
 fn publish_viz<M: serde::Serialize + std::fmt::Debug + Clone + Send + 'static>(
     publisher: &Publisher<M>,
@@ -318,34 +297,6 @@ fn publish_viz<M: serde::Serialize + std::fmt::Debug + Clone + Send + 'static>(
     }
     if let Some(msg) = recorded {
         gmah_nodes::tap::tap_standard(topic, ros_type, msg);
-    }
-}
-
-fn observation(
-    env: &TrashGrid,
-    stamp: Stamp,
-    agent: usize,
-    reward: f32,
-    info: &TrashInfo,
-) -> Observation {
-    let mut obs = vec![0.0; env.observation_dim()];
-    env.write_observation(agent, &mut obs);
-    let status = env.status();
-    Observation {
-        episode: stamp.episode,
-        step: stamp.step,
-        agent_id: agent as u8,
-        obs,
-        reward,
-        terminated: status.terminated,
-        truncated: status.truncated,
-        picked_small: info.picked_small,
-        picked_split_piece: info.picked_split_piece,
-        split: info.split,
-        delivered: info.delivered,
-        collided: info.collided,
-        facing_trash: info.facing_trash,
-        achieved: info.achieved,
     }
 }
 
@@ -386,7 +337,7 @@ fn publish_step(
         publish(
             publisher,
             topic,
-            observation(env, stamp, agent, rewards[agent], &infos[agent]),
+            observation_msg(env, stamp, agent, rewards[agent], &infos[agent]),
         );
     }
 }

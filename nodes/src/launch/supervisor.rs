@@ -111,7 +111,20 @@ enum Stop {
 }
 
 /// The launch file resolved into processes, checked before anything starts.
-fn prepare(cli: &LaunchOptions) -> anyhow::Result<(Vec<Proc>, Option<PathBuf>, Option<FleetPlan>)> {
+/// What [`prepare`] sets up: the processes, the tap folder (`--record`), the hosts (`--hosts`)
+/// and the decision-times folder.
+/// Removes a folder of ours on every way out of [`run`].
+struct RemoveDir(PathBuf);
+
+impl Drop for RemoveDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+type Prepared = (Vec<Proc>, Option<PathBuf>, Option<FleetPlan>, PathBuf);
+
+fn prepare(cli: &LaunchOptions) -> anyhow::Result<Prepared> {
     let file = LaunchFile::load(&cli.file)?;
     let mut overrides = BTreeMap::new();
     for arg in &cli.launch_args {
@@ -173,6 +186,15 @@ fn prepare(cli: &LaunchOptions) -> anyhow::Result<(Vec<Proc>, Option<PathBuf>, O
         }
         None => None,
     };
+    // Where the robots and the coordinator leave their decision times at exit (the summary's
+    // `*_decision_us_*`); a fresh folder per launch, removed once read.
+    let decisions_dir = std::env::temp_dir().join(format!("gmah-decisions-{}", std::process::id()));
+    for spec in &mut nodes {
+        spec.env.push((
+            crate::decision_stats::DIR_ENV.to_string(),
+            decisions_dir.display().to_string(),
+        ));
+    }
     let mut roles = vec![Role::Node; nodes.len()];
     if let Some(path) = &cli.record_wire {
         nodes.insert(
@@ -207,7 +229,14 @@ fn prepare(cli: &LaunchOptions) -> anyhow::Result<(Vec<Proc>, Option<PathBuf>, O
             netns: None,
         });
     }
-    Ok((procs, tap_dir, fleet_plan))
+    // Made last, so a launch refused above leaves nothing behind.
+    if decisions_dir.exists() {
+        std::fs::remove_dir_all(&decisions_dir)
+            .with_context(|| format!("removing the stale {}", decisions_dir.display()))?;
+    }
+    std::fs::create_dir_all(&decisions_dir)
+        .with_context(|| format!("creating {}", decisions_dir.display()))?;
+    Ok((procs, tap_dir, fleet_plan, decisions_dir))
 }
 
 /// Runs a launch to its end and returns the exit code. `Err` is for everything found wrong
@@ -225,7 +254,8 @@ pub async fn run(cli: LaunchOptions) -> anyhow::Result<u8> {
     } else {
         cli.respawn_limit
     };
-    let (mut procs, tap_dir, fleet_plan) = prepare(&cli)?;
+    let (mut procs, tap_dir, fleet_plan, decisions_dir) = prepare(&cli)?;
+    let _remove_decisions = RemoveDir(decisions_dir.clone());
     let json = cli.json;
 
     // --hosts: the network first (it is removed when `fleet` is dropped, on every way out).
@@ -463,6 +493,14 @@ pub async fn run(cli: LaunchOptions) -> anyhow::Result<u8> {
     }
     node.shutdown().await;
     let mut extra = serde_json::Map::new();
+    // Every node has ended: their decision-time files are complete.
+    match crate::decision_stats::read_dir(&decisions_dir) {
+        Ok((robots, coordinators)) => extra.extend(crate::decision_stats::summary_fields(
+            &robots,
+            &coordinators,
+        )),
+        Err(e) => eprintln!("[WARN] [launch]: decision times: {e:#}"),
+    }
     if let (Some(fleet), Some(plan)) = (&fleet, &fleet_plan) {
         extra.insert("hosts".into(), fleet.hosts_json());
         extra.insert("links".into(), links_json(&plan.links, &plan.hosts));

@@ -217,6 +217,32 @@ impl LowLevelPolicy {
         Ok(l)
     }
 
+    /// [`LowLevelPolicy::act`] through candle (the reference; the deployment path before the
+    /// host copies, kept for the benches and the equality tests).
+    pub fn act_candle(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        kinds: &SlotKinds,
+        subgoal: usize,
+    ) -> Result<Action> {
+        Ok(argmax_row(&self.logits_candle(agent, obs, kinds, subgoal)?) as Action)
+    }
+
+    /// [`LowLevelPolicy::sample`] through candle (the reference).
+    pub fn sample_candle(
+        &self,
+        agent: usize,
+        obs: &[f32],
+        kinds: &SlotKinds,
+        subgoal: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Action> {
+        let l = self.logits_candle(agent, obs, kinds, subgoal)?;
+        let mut s = vec![0.0; l.len()];
+        Ok(sample_tempered(&l, self.temperature, &mut s, rng).0 as Action)
+    }
+
     fn apply_mask(&self, obs: &[f32], l: &mut [f32]) {
         if self.nets.spec.action_mask {
             let s = &self.nets.spec;
@@ -881,6 +907,15 @@ mod tests {
                             sample_tempered(l, p.low.temperature, s, r).0
                         };
                         assert_eq!(usize::from(sampled), tempered(&reference, &mut t, &mut r2));
+                        let mut r3 = agent_rngs(5, episode, i).1;
+                        assert_eq!(
+                            sampled,
+                            p.low.sample_candle(i, o, &kinds, g, &mut r3).unwrap()
+                        );
+                        assert_eq!(
+                            p.low.act(i, o, &kinds, g).unwrap(),
+                            p.low.act_candle(i, o, &kinds, g).unwrap()
+                        );
                         assert_eq!(
                             usize::from(sampled),
                             tempered(&host, &mut s, &mut agent_rngs(5, episode, i).1)

@@ -33,9 +33,31 @@ struct Layer {
 }
 
 impl Layer {
-    /// `y = W x + b` (`x` is `inp` long, `y` is `out` long).
+    /// `y = W x + b` (`x` is `inp` long, `y` is `out` long): with AVX where the CPU has it
+    /// (the same operations on wider registers, so the same bits), else the baseline's SSE2.
     #[inline]
     fn apply(&self, x: &[f32], y: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx") {
+                // SAFETY: the CPU supports AVX (checked just above).
+                unsafe { self.apply_avx(x, y) };
+                return;
+            }
+        }
+        self.apply_plain(x, y);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn apply_avx(&self, x: &[f32], y: &mut [f32]) {
+        self.apply_plain(x, y);
+    }
+
+    /// The loop itself. `#[inline(always)]` so each caller compiles it for its own target
+    /// features. No FMA: a fused multiply-add would round differently from the plain path.
+    #[inline(always)]
+    fn apply_plain(&self, x: &[f32], y: &mut [f32]) {
         let y = &mut y[..self.out];
         y.copy_from_slice(&self.bias);
         for (xi, w) in x[..self.inp].iter().zip(self.wt.chunks_exact(self.out)) {
@@ -125,8 +147,10 @@ impl HostMlp {
     /// [`HostMlp::out_dim`] (the rest of `out` is left alone). ReLU between layers, none after
     /// the last.
     pub fn forward(&self, x: &[f32], out: &mut [f32]) {
-        let mut a = [0.0f32; MAX_WIDTH];
-        let mut b = [0.0f32; MAX_WIDTH];
+        let mut bufs = [[0.0f32; MAX_WIDTH]; 2];
+        let [a, b] = &mut bufs;
+        // Swapped by reference each layer (the arrays themselves never move).
+        let (mut a, mut b) = (a, b);
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
             if i == last {
@@ -135,9 +159,9 @@ impl HostMlp {
                 return;
             }
             if i == 0 {
-                layer.apply(x, &mut b);
+                layer.apply(x, b);
             } else {
-                layer.apply(&a[..layer.inp], &mut b);
+                layer.apply(&a[..layer.inp], b);
             }
             for v in &mut b[..layer.out] {
                 *v = v.max(0.0);
