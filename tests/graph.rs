@@ -669,6 +669,44 @@ fn gmah_graph_reproduces_the_in_process_team_evaluator() {
     assert_eq!(code, 0, "log tail:\n{}", launch.log_tail(40));
     assert_no_panics(&launch.log_lines());
 
+    // The nodes' decision times made it into the summary (issue 18): present, positive, ordered,
+    // and counted once per robot and step (no robot was respawned here). No timed bound.
+    let summary = launch
+        .summary
+        .lock()
+        .expect("summary")
+        .clone()
+        .expect("a summary line");
+    let steps: u64 = episodes
+        .iter()
+        .map(|e| e["steps"].as_u64().expect("steps"))
+        .sum();
+    let field = |k: &str| {
+        summary[k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("summary lacks a number `{k}`: {summary}"))
+    };
+    let (median, p99) = (
+        field("robot_decision_us_median"),
+        field("robot_decision_us_p99"),
+    );
+    assert!(
+        median > 0.0 && median.is_finite() && p99 >= median,
+        "{summary}"
+    );
+    let coordinator = field("coordinator_decision_us_median");
+    assert!(coordinator > 0.0 && coordinator.is_finite(), "{summary}");
+    assert_eq!(
+        summary["robot_decision_count"].as_u64(),
+        Some(3 * steps),
+        "{summary}"
+    );
+    assert_eq!(
+        summary["coordinator_decision_count"].as_u64(),
+        Some(steps),
+        "{summary}"
+    );
+
     let pipeline = Pipeline::load(&checkpoint).expect("load the pipeline");
     let team = TeamEvaluator::new(&pipeline, pipeline.default_mode(seed));
     let mut env = gmah_env::trash_grid::TrashGrid::new(pipeline.env.clone()).expect("env");

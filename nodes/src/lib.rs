@@ -13,6 +13,7 @@
 //! - [`mcap_scan`]: a bounds-checked walk over an MCAP file before anything reads it.
 //! - [`ros_types`]: the standard ROS 2 types we use and every wire type's REP 2011 hash;
 //!   [`viz`]: the world as OccupancyGrid / MarkerArray / PoseArray for RViz2 and Foxglove.
+//! - [`step_trace`]: per-step marks of every node, for `scripts/bench-lockstep`.
 //! - [`tap`]: in-graph recording (each node writes what it publishes; `gmah-launch --record`).
 //!
 //! Binaries: `sim_node`, `robot_node`, `coordinator_node`, `gmah-launch`.
@@ -31,6 +32,7 @@ pub mod policy;
 pub mod reference;
 pub mod ros_args;
 pub mod ros_types;
+pub mod step_trace;
 pub mod tap;
 pub mod transport;
 pub mod viz;

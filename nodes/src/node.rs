@@ -442,6 +442,41 @@ impl RosNode {
         E: Send + 'static,
         F: Fn(Received<M>) -> E + Send + 'static,
     {
+        let (full, reader) = self.start_reader(name, qos, inbox, wrap)?;
+        self.readers.push(reader);
+        Ok(full)
+    }
+
+    /// [`RosNode::subscribe`] for a subscription the caller ends: dropping the returned
+    /// [`Reader`] ends its task and with it the DDS reader.
+    pub fn subscribe_until_dropped<M, E, F>(
+        &mut self,
+        name: &str,
+        qos: QosProfile,
+        inbox: mpsc::UnboundedSender<E>,
+        wrap: F,
+    ) -> anyhow::Result<(String, Reader)>
+    where
+        M: RosMessage,
+        E: Send + 'static,
+        F: Fn(Received<M>) -> E + Send + 'static,
+    {
+        let (full, reader) = self.start_reader(name, qos, inbox, wrap)?;
+        Ok((full, Reader(reader)))
+    }
+
+    fn start_reader<M, E, F>(
+        &mut self,
+        name: &str,
+        qos: QosProfile,
+        inbox: mpsc::UnboundedSender<E>,
+        wrap: F,
+    ) -> anyhow::Result<(String, tokio::task::JoinHandle<()>)>
+    where
+        M: RosMessage,
+        E: Send + 'static,
+        F: Fn(Received<M>) -> E + Send + 'static,
+    {
         let (full, topic) = self.topic(name, M::NAME, &qos)?;
         let subscription = self
             .with_node(|n| n.create_subscription::<M>(&topic, Some(qos)))
@@ -457,8 +492,7 @@ impl RosNode {
                 }
             }
         });
-        self.readers.push(reader);
-        Ok(full)
+        Ok((full, reader))
     }
 
     /// Publishers on topics matched by remote readers (for start-up handshakes).
@@ -481,6 +515,16 @@ impl RosNode {
             let _ = tokio::time::timeout(std::time::Duration::from_secs(2), spinner).await;
         }
         drop(self.context.take());
+    }
+}
+
+/// A subscription's reader task ([`RosNode::subscribe_until_dropped`]); dropping it ends the
+/// task, which drops the DDS reader.
+pub struct Reader(tokio::task::JoinHandle<()>);
+
+impl Drop for Reader {
+    fn drop(&mut self) {
+        self.0.abort();
     }
 }
 

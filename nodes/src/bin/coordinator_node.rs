@@ -24,6 +24,7 @@ use gmah_nodes::node::{node_main, publish, NodeSetup, Received, RosNode, Shutdow
 use gmah_nodes::policy::{
     GoalMixer, PolicyKind, RandomSubgoals, Schedule, SubgoalPolicy, SumMixer,
 };
+use gmah_nodes::step_trace::{self, Event};
 use gmah_nodes::transport::{lockstep_qos, tools_qos, topics};
 use ros2_client::Publisher;
 use tokio::sync::mpsc;
@@ -161,6 +162,7 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
                 &obs_topics[usize::from(i)],
                 r.map_err(Rejection::Malformed).and_then(|(m, _)| {
                     stamp = Some(Stamp::new(m.episode, m.step));
+                    step_trace::mark(Event::CoordObs, i, Stamp::new(m.episode, m.step));
                     core.on_observation(i, &m, policy.as_mut())
                 }),
             ),
@@ -168,6 +170,7 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
                 &status_topics[usize::from(i)],
                 r.map_err(Rejection::Malformed).and_then(|(m, _)| {
                     stamp = Some(Stamp::new(m.episode, m.step));
+                    step_trace::mark(Event::CoordStatus, i, Stamp::new(m.episode, m.step));
                     core.on_status(i, &m, policy.as_mut())
                 }),
             ),
@@ -195,7 +198,10 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
                     counters.commands[usize::from(reason.code())] += 1;
                 }
                 let (topic, publisher) = &commands[usize::from(cmd.agent_id)];
+                let (agent, cmd_stamp) = (cmd.agent_id, Stamp::new(cmd.episode, cmd.step));
+                step_trace::mark(Event::CoordDecided, agent, cmd_stamp);
                 publish(publisher, topic, cmd);
+                step_trace::mark(Event::CoordCommand, agent, cmd_stamp);
             }
             Ok(None) => {}
         }
@@ -205,11 +211,18 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
         if let Some(stamp) = stamp {
             timer.add(stamp, decided, made_command);
         }
+        // A tools topic: written only when someone reads it (or the node records), so a run
+        // without viewers does not pay the write and the DDS thread's wake-up (issue 18).
         if let Some(joint) = joint {
-            publish(&q_pub, topics::Q_TOT, joint);
+            if gmah_nodes::tap::is_on() || node.subscription_count(&q_pub) > 0 {
+                publish(&q_pub, topics::Q_TOT, joint);
+            }
         }
     };
     timer.flush();
+    if let Err(e) = step_trace::write_at_exit("coordinator") {
+        node.log.warn(&format!("the step trace is lost: {e:#}"));
+    }
     if let Err(e) =
         decision_stats::write_at_exit(Role::Coordinator, "coordinator", &timer.histogram)
     {

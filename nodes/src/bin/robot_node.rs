@@ -12,7 +12,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{bail, Context as _};
-use gmah_msgs::{Action, Observation, Rejection, SubgoalCommand, SubgoalStatus};
+use gmah_msgs::{Action, Observation, Rejection, Stamp, SubgoalCommand, SubgoalStatus};
 use gmah_nodes::decision_stats::{self, Histogram, Role};
 use gmah_nodes::duration;
 use gmah_nodes::gmah;
@@ -20,6 +20,7 @@ use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
 use gmah_nodes::lockstep::{RobotCore, RobotStep};
 use gmah_nodes::node::{median_p99, node_main, publish, NodeSetup, Received, RosNode, Shutdown};
 use gmah_nodes::policy::{PolicyKind, RandomRobot, RobotPolicy};
+use gmah_nodes::step_trace::{self, Event};
 use gmah_nodes::transport::{lockstep_qos, topics};
 use tokio::sync::mpsc;
 
@@ -184,10 +185,14 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
         let action = core.act(policy);
         let elapsed = started.elapsed();
         if let Some(action) = action {
+            let stamp = Stamp::new(action.episode, action.step);
+            step_trace::mark(Event::RobotDecided, action.agent_id, stamp);
             counters.inference_us.push(elapsed.as_secs_f32() * 1e6);
             decisions.record(elapsed);
             counters.actions += 1;
+            let agent = action.agent_id;
             publish(&action_pub, &action_topic, action);
+            step_trace::mark(Event::RobotAction, agent, stamp);
         }
     };
     let signal = loop {
@@ -210,6 +215,7 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
                 Some(Inbound::Observation(Err(e))) => reject(&node, &mut counters, &obs_topic, Rejection::Malformed(e)),
                 Some(Inbound::Command(Err(e))) => reject(&node, &mut counters, &cmd_topic, Rejection::Malformed(e)),
                 Some(Inbound::Observation(Ok((msg, _)))) => {
+                    step_trace::mark(Event::RobotObs, agent, Stamp::new(msg.episode, msg.step));
                     match core.on_observation(&msg, policy.as_mut()) {
                         Err(r) => reject(&node, &mut counters, &obs_topic, r),
                         Ok((step, abandoned)) => {
@@ -224,7 +230,9 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
                             }
                             match step {
                                 RobotStep::Report(status) => {
+                                    let stamp = Stamp::new(status.episode, status.step);
                                     publish(&status_pub, &status_topic, status);
+                                    step_trace::mark(Event::RobotStatus, agent, stamp);
                                     deadline = Some(tokio::time::Instant::now() + subgoal_timeout);
                                 }
                                 RobotStep::EpisodeOver => {
@@ -236,19 +244,25 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
                         }
                     }
                 }
-                Some(Inbound::Command(Ok((msg, _)))) => match core.on_command(&msg) {
-                    Err(r) => reject(&node, &mut counters, &cmd_topic, r),
-                    Ok(_reason) => {
-                        counters.commands += 1;
-                        deadline = None;
-                        act(&mut core, &mut counters, &mut decisions, policy.as_mut());
+                Some(Inbound::Command(Ok((msg, _)))) => {
+                    step_trace::mark(Event::RobotCommand, agent, Stamp::new(msg.episode, msg.step));
+                    match core.on_command(&msg) {
+                        Err(r) => reject(&node, &mut counters, &cmd_topic, r),
+                        Ok(_reason) => {
+                            counters.commands += 1;
+                            deadline = None;
+                            act(&mut core, &mut counters, &mut decisions, policy.as_mut());
+                        }
                     }
-                },
+                }
             }
         }
     };
     node.log.info(&format!("{signal}: shutting down"));
     log_episode(&node, agent, episode, &mut counters);
+    if let Err(e) = step_trace::write_at_exit(&format!("robot_{agent}")) {
+        node.log.warn(&format!("the step trace is lost: {e:#}"));
+    }
     if let Err(e) =
         decision_stats::write_at_exit(Role::Robot, &format!("robot {agent}"), &decisions)
     {

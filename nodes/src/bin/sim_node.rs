@@ -21,8 +21,11 @@ use gmah_msgs::{Action, EpisodeStats, GridState, Observation, Stamp, SubgoalComm
 use gmah_nodes::duration;
 use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
 use gmah_nodes::lockstep::{grid_state, observation_msg, ActionCollector, ActionDigest};
-use gmah_nodes::node::{median_p99, node_main, publish, NodeSetup, Received, RosNode, Shutdown};
+use gmah_nodes::node::{
+    median_p99, node_main, publish, NodeSetup, Reader, Received, RosNode, Shutdown,
+};
 use gmah_nodes::param_server::Value;
+use gmah_nodes::step_trace::{self, Event};
 use gmah_nodes::transport::{lockstep_qos, stats_qos, tools_qos, topics, viz_qos};
 use gmah_nodes::viz::{self, MarkerArray, OccupancyGrid, PoseArray, WorldView};
 use ros2_client::Publisher;
@@ -87,6 +90,40 @@ enum Inbound {
     Subgoal(u8, Received<SubgoalCommand>),
 }
 
+/// The sim's readers of the robots' subgoal commands, which only the markers show: they exist
+/// while the markers have a reader (or the node records), so that otherwise the coordinator
+/// sends each command to its robot alone and the sim is not woken three more times a step
+/// (issue 18). Best-effort: the coordinator's reliable writer never waits for them.
+struct SubgoalReaders {
+    tx: mpsc::UnboundedSender<Inbound>,
+    topics: Vec<String>,
+    readers: Vec<Reader>,
+}
+
+impl SubgoalReaders {
+    fn sync(&mut self, node: &mut RosNode, wanted: bool) {
+        if !wanted {
+            self.readers.clear();
+            return;
+        }
+        if !self.readers.is_empty() {
+            return;
+        }
+        for (i, topic) in self.topics.iter().enumerate() {
+            let agent = i as u8;
+            let wrap = move |r| Inbound::Subgoal(agent, r);
+            match node.subscribe_until_dropped(topic, tools_qos(), self.tx.clone(), wrap) {
+                Ok((_, reader)) => self.readers.push(reader),
+                Err(e) => {
+                    log::warn!("the markers show no subgoals: {e:#}");
+                    self.readers.clear();
+                    return;
+                }
+            }
+        }
+    }
+}
+
 /// The sim's publishers.
 struct Outputs {
     state: Publisher<GridState>,
@@ -122,12 +159,14 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
             Inbound::Action(agent, r)
         })?;
         action_topics.push(action_topic);
-        // Best-effort: the coordinator's reliable writer never waits for this reader.
-        let subgoal_topic = topics::robot_topic(&graph.robot_prefix, i, topics::SUBGOAL);
-        node.subscribe(&subgoal_topic, tools_qos(), tx.clone(), move |r| {
-            Inbound::Subgoal(agent, r)
-        })?;
     }
+    let mut subgoal_readers = SubgoalReaders {
+        tx: tx.clone(),
+        topics: (0..n)
+            .map(|i| topics::robot_topic(&graph.robot_prefix, i, topics::SUBGOAL))
+            .collect(),
+        readers: Vec::new(),
+    };
     let env_cfg = &graph.env;
     let station: Vec<usize> = (0..env_cfg.rows)
         .flat_map(|r| (0..env_cfg.cols).map(move |c| (r, c)))
@@ -150,16 +189,23 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
     declare_params(&node, &cfg);
 
     let result = tokio::select! {
-        r = simulate(&mut node, &out, &action_topics, &graph, &cfg, &mut env, &mut inbox) => r,
+        r = simulate(&mut node, &out, &action_topics, &graph, &cfg, &mut env, &mut inbox, &mut subgoal_readers) => r,
         signal = shutdown.recv() => {
             node.log.info(&format!("{signal}: shutting down"));
             Ok(())
         }
     };
     drop(out);
+    drop(subgoal_readers);
+    if let Err(e) = step_trace::write_at_exit("sim") {
+        node.log.warn(&format!("the step trace is lost: {e:#}"));
+    }
     node.shutdown().await;
     result
 }
+
+/// The agent field of the sim's own step-trace marks.
+const SIM: u8 = 255;
 
 /// The sim's parameters for its parameter services. Only the action timeout can change while
 /// running (the lockstep reads it at every step); the rest shape the run and are read once.
@@ -300,6 +346,28 @@ fn publish_viz<M: serde::Serialize + std::fmt::Debug + Clone + Send + 'static>(
     }
 }
 
+/// Which per-step visualization samples anyone reads: a topic with no matched reader is not
+/// built nor written (issue 18: they were a tenth of a step), unless recording, which keeps
+/// everything the node publishes.
+#[derive(Debug, Clone, Copy)]
+struct VizWanted {
+    poses: bool,
+    markers: bool,
+}
+
+impl VizWanted {
+    fn now(node: &RosNode, out: &Outputs) -> Self {
+        let rec = gmah_nodes::tap::is_on();
+        VizWanted {
+            poses: rec || node.subscription_count(&out.poses) > 0,
+            markers: rec || node.subscription_count(&out.markers) > 0,
+        }
+    }
+}
+
+/// Publishes step `stamp`: the lockstep samples (state, then each robot's observation) first,
+/// the visualization after them, off the lockstep's critical path.
+#[allow(clippy::too_many_arguments)]
 fn publish_step(
     out: &Outputs,
     env: &TrashGrid,
@@ -308,8 +376,19 @@ fn publish_step(
     infos: &[TrashInfo],
     state: &mut [f32],
     subgoals: &[Option<u8>],
+    wanted: VizWanted,
 ) {
     let grid = grid_state(env, stamp, state);
+    let viz_grid = (wanted.poses || wanted.markers).then(|| grid.clone());
+    publish(&out.state, topics::STATE, grid);
+    for (agent, (topic, publisher)) in out.observations.iter().enumerate() {
+        publish(
+            publisher,
+            topic,
+            observation_msg(env, stamp, agent, rewards[agent], &infos[agent]),
+        );
+    }
+    step_trace::mark(Event::SimPublished, SIM, stamp);
     let now = viz::Time::now();
     if stamp.step == 0 {
         // Transient-local keeps it for late viewers; once per episode is enough.
@@ -320,28 +399,29 @@ fn publish_step(
             out.view.map(now),
         );
     }
-    publish_viz(
-        &out.poses,
-        topics::ROBOT_POSES,
-        viz::POSE_ARRAY,
-        out.view.poses(&grid, now),
-    );
-    publish_viz(
-        &out.markers,
-        topics::MARKERS,
-        viz::MARKER_ARRAY,
-        out.view.markers(&grid, subgoals, now),
-    );
-    publish(&out.state, topics::STATE, grid);
-    for (agent, (topic, publisher)) in out.observations.iter().enumerate() {
-        publish(
-            publisher,
-            topic,
-            observation_msg(env, stamp, agent, rewards[agent], &infos[agent]),
-        );
+    if let Some(grid) = viz_grid {
+        if wanted.poses {
+            publish_viz(
+                &out.poses,
+                topics::ROBOT_POSES,
+                viz::POSE_ARRAY,
+                out.view.poses(&grid, now),
+            );
+        }
+        if wanted.markers {
+            publish_viz(
+                &out.markers,
+                topics::MARKERS,
+                viz::MARKER_ARRAY,
+                out.view.markers(&grid, subgoals, now),
+            );
+        }
     }
+    step_trace::mark(Event::SimViz, SIM, stamp);
 }
 
+// The node's pieces, each borrowed as it is used (no struct would own them all).
+#[allow(clippy::too_many_arguments)]
 async fn simulate(
     node: &mut RosNode,
     out: &Outputs,
@@ -350,6 +430,7 @@ async fn simulate(
     cfg: &SimConfig,
     env: &mut TrashGrid,
     inbox: &mut mpsc::UnboundedReceiver<Inbound>,
+    subgoal_readers: &mut SubgoalReaders,
 ) -> anyhow::Result<()> {
     wait_for_peers(node, out, action_topics, cfg).await;
     let n = graph.n_robots();
@@ -383,8 +464,13 @@ async fn simulate(
         loop {
             let stamp = Stamp::new(episode, step);
             collector.begin(stamp);
+            step_trace::mark(Event::SimBegin, SIM, stamp);
             let published = Instant::now();
-            publish_step(out, env, stamp, &rewards, &infos, &mut state, &subgoals);
+            let wanted = VizWanted::now(node, out);
+            subgoal_readers.sync(node, wanted.markers);
+            publish_step(
+                out, env, stamp, &rewards, &infos, &mut state, &subgoals, wanted,
+            );
             // Read at every step: `action_timeout_ms` may be set while running.
             let timeout = Duration::from_secs_f64(
                 node.params.f64_or(
@@ -412,6 +498,9 @@ async fn simulate(
                         let result = received
                             .map_err(gmah_msgs::Rejection::Malformed)
                             .and_then(|(msg, _)| collector.offer(agent, &msg).map(|_| ()));
+                        if result.is_ok() {
+                            step_trace::mark(Event::SimAction, agent, stamp);
+                        }
                         if let Err(rejection) = result {
                             stats.rejected_messages += 1;
                             rejected_total += 1;
@@ -460,6 +549,7 @@ async fn simulate(
                     &infos,
                     &mut state,
                     &subgoals,
+                    VizWanted::now(node, out),
                 );
                 stats.terminated = status.terminated;
                 stats.truncated = status.truncated;
