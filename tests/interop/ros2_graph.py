@@ -106,8 +106,9 @@ def check_graph(peer, fails):
         readers[f"/robot_{i}/observation"] = 2
         readers[f"/robot_{i}/action"] = 1
         readers[f"/robot_{i}/subgoal_status"] = 1
-        # The robot, and the sim's best-effort reader for the markers' subgoal text.
-        readers[f"/robot_{i}/subgoal"] = 2
+        # The robot only: the sim reads the subgoals (for the markers' text) only while
+        # /sim/markers has a reader, and nothing here reads it (issue 18).
+        readers[f"/robot_{i}/subgoal"] = 1
         pubs[f"/robot_{i}/observation"] = "sim"
         pubs[f"/robot_{i}/action"] = "robot"
         pubs[f"/robot_{i}/subgoal_status"] = "robot"
@@ -188,7 +189,7 @@ def check_graph(peer, fails):
     log(f"type hashes of {endpoints} endpoints of ours checked; example: /sim/state {rosidl_hash('gmah_msgs/msg/GridState')}")
     # 3 robots x 4 + coordinator 3 + 3 x 3 + sim 3 + 3 + 3 x 3 + each node's /rosout and
     # /parameter_events writers (5 x 2), at least.
-    fails.check(endpoints >= 45 and not invalid, f"all {endpoints} endpoints of ours carry rosidl's RIHS01 hash ({invalid[:6]})")
+    fails.check(endpoints >= 42 and not invalid, f"all {endpoints} endpoints of ours carry rosidl's RIHS01 hash ({invalid[:6]})")
 
 
 def check_rosout(peer, fails, seen):
