@@ -27,7 +27,7 @@
 //! cut-off last record as the end of the file and reports it ([`TapReader::truncated`]).
 
 use std::fs::File;
-use std::io::{BufWriter, Read, Write};
+use std::io::BufWriter;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Mutex;

@@ -9,11 +9,14 @@
 //! `env_config`, `robot_prefix`, `network_interfaces`.
 
 use std::process::ExitCode;
+use std::time::Instant;
 
 use anyhow::bail;
 use gmah_msgs::{
-    GridState, JointGoalValue, Observation, Rejection, SubgoalCommand, SubgoalReason, SubgoalStatus,
+    GridState, JointGoalValue, Observation, Rejection, Stamp, SubgoalCommand, SubgoalReason,
+    SubgoalStatus,
 };
+use gmah_nodes::decision_stats::{self, Role, StepTimer};
 use gmah_nodes::gmah;
 use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
 use gmah_nodes::lockstep::CoordinatorCore;
@@ -21,6 +24,7 @@ use gmah_nodes::node::{node_main, publish, NodeSetup, Received, RosNode, Shutdow
 use gmah_nodes::policy::{
     GoalMixer, PolicyKind, RandomSubgoals, Schedule, SubgoalPolicy, SumMixer,
 };
+use gmah_nodes::step_trace::{self, Event};
 use gmah_nodes::transport::{lockstep_qos, tools_qos, topics};
 use ros2_client::Publisher;
 use tokio::sync::mpsc;
@@ -143,29 +147,43 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
 
     let mut core = CoordinatorCore::new(graph.limits, schedule);
     let mut counters = Counters::default();
+    // The time of every core call, summed per step (decision_stats).
+    let mut timer = StepTimer::default();
     let signal = loop {
         let msg = tokio::select! {
             signal = shutdown.recv() => break signal,
             msg = inbox.recv() => msg,
         };
+        let started = Instant::now();
+        let mut stamp = None;
         let (topic, result) = match msg {
             None => bail!("the subscription readers stopped"),
             Some(Inbound::Observation(i, r)) => (
                 &obs_topics[usize::from(i)],
-                r.map_err(Rejection::Malformed)
-                    .and_then(|(m, _)| core.on_observation(i, &m, policy.as_mut())),
+                r.map_err(Rejection::Malformed).and_then(|(m, _)| {
+                    stamp = Some(Stamp::new(m.episode, m.step));
+                    step_trace::mark(Event::CoordObs, i, Stamp::new(m.episode, m.step));
+                    core.on_observation(i, &m, policy.as_mut())
+                }),
             ),
             Some(Inbound::Status(i, r)) => (
                 &status_topics[usize::from(i)],
-                r.map_err(Rejection::Malformed)
-                    .and_then(|(m, _)| core.on_status(i, &m, policy.as_mut())),
+                r.map_err(Rejection::Malformed).and_then(|(m, _)| {
+                    stamp = Some(Stamp::new(m.episode, m.step));
+                    step_trace::mark(Event::CoordStatus, i, Stamp::new(m.episode, m.step));
+                    core.on_status(i, &m, policy.as_mut())
+                }),
             ),
             Some(Inbound::State(r)) => (
                 &topics::STATE.to_string(),
-                r.map_err(Rejection::Malformed)
-                    .and_then(|(m, _)| core.on_state(&m).map(|()| None)),
+                r.map_err(Rejection::Malformed).and_then(|(m, _)| {
+                    stamp = Some(Stamp::new(m.episode, m.step));
+                    core.on_state(&m).map(|()| None)
+                }),
             ),
         };
+        let mut decided = started.elapsed();
+        let made_command = matches!(result, Ok(Some(_)));
         match result {
             Err(r) => {
                 counters.rejected += 1;
@@ -180,14 +198,37 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
                     counters.commands[usize::from(reason.code())] += 1;
                 }
                 let (topic, publisher) = &commands[usize::from(cmd.agent_id)];
+                let (agent, cmd_stamp) = (cmd.agent_id, Stamp::new(cmd.episode, cmd.step));
+                step_trace::mark(Event::CoordDecided, agent, cmd_stamp);
                 publish(publisher, topic, cmd);
+                step_trace::mark(Event::CoordCommand, agent, cmd_stamp);
             }
             Ok(None) => {}
         }
-        if let Some(joint) = core.joint_value(mixer.as_mut()) {
-            publish(&q_pub, topics::Q_TOT, joint);
+        let mixing = Instant::now();
+        let joint = core.joint_value(mixer.as_mut());
+        decided += mixing.elapsed();
+        if let Some(stamp) = stamp {
+            timer.add(stamp, decided, made_command);
+        }
+        // A tools topic: written only when someone reads it (or the node records), so a run
+        // without viewers does not pay the write and the DDS thread's wake-up (issue 18).
+        if let Some(joint) = joint {
+            if gmah_nodes::tap::is_on() || node.subscription_count(&q_pub) > 0 {
+                publish(&q_pub, topics::Q_TOT, joint);
+            }
         }
     };
+    timer.flush();
+    if let Err(e) = step_trace::write_at_exit("coordinator") {
+        node.log.warn(&format!("the step trace is lost: {e:#}"));
+    }
+    if let Err(e) =
+        decision_stats::write_at_exit(Role::Coordinator, "coordinator", &timer.histogram)
+    {
+        node.log
+            .warn(&format!("the decision times are lost: {e:#}"));
+    }
     let summary: Vec<String> = SubgoalReason::ALL
         .iter()
         .map(|r| {

@@ -5,7 +5,6 @@
 
 #[allow(unused_imports)]
 use super::*;
-use anyhow::Context as _;
 use gmah_msgs::RosMessage;
 use ros2_client::dds::rustdds::serialization::to_writer_with_rep_id;
 use ros2_client::dds::rustdds::RepresentationIdentifier;

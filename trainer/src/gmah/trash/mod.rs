@@ -55,6 +55,7 @@
 
 pub mod deploy;
 pub mod evaluate;
+pub mod fast_mlp;
 pub mod high;
 pub mod low;
 pub mod mix;
