@@ -246,20 +246,6 @@ fn same_json(a: &serde_json::Value, b: &serde_json::Value) -> bool {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn names_are_unique_and_found() {
-        for a in &ALGORITHMS {
-            assert_eq!(find(a.name), Some(a));
-            assert_eq!(ALGORITHMS.iter().filter(|b| b.name == a.name).count(), 1);
-        }
-        assert!(find("vdn").is_none());
-    }
-}
-
 /// Evaluates the policy of a DoorKey run folder (PPO, A2C or a GMAH high level).
 pub fn eval_doorkey(
     run: &Path,
@@ -304,4 +290,18 @@ pub fn eval_doorkey(
         &lens,
         &succ,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_unique_and_found() {
+        for a in &ALGORITHMS {
+            assert_eq!(find(a.name), Some(a));
+            assert_eq!(ALGORITHMS.iter().filter(|b| b.name == a.name).count(), 1);
+        }
+        assert!(find("vdn").is_none());
+    }
 }
