@@ -107,6 +107,23 @@ struct File {
     buckets: Vec<(usize, u64)>,
 }
 
+impl File {
+    /// The file of `node` (a `role` node) holding `h`.
+    fn of(role: &str, node: &str, h: &Histogram) -> Self {
+        File {
+            role: role.into(),
+            node: node.into(),
+            buckets: h
+                .counts
+                .iter()
+                .enumerate()
+                .filter(|(_, &c)| c > 0)
+                .map(|(k, &c)| (k, c))
+                .collect(),
+        }
+    }
+}
+
 /// Robot or coordinator.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Role {
@@ -130,17 +147,7 @@ pub fn write_at_exit(role: Role, node: &str, h: &Histogram) -> anyhow::Result<()
         return Ok(());
     };
     let dir = Path::new(&dir);
-    let file = File {
-        role: role.as_str().into(),
-        node: node.into(),
-        buckets: h
-            .counts
-            .iter()
-            .enumerate()
-            .filter(|(_, &c)| c > 0)
-            .map(|(k, &c)| (k, c))
-            .collect(),
-    };
+    let file = File::of(role.as_str(), node, h);
     let name = format!("{}-{}", role.as_str(), std::process::id());
     let tmp = dir.join(format!(".{name}.tmp"));
     let path = dir.join(format!("{name}.json"));
@@ -263,17 +270,7 @@ mod tests {
         h.record_us(5.0);
         h.record_us(7.0);
         let file = |role: &str, name: &str, h: &Histogram| {
-            let f = File {
-                role: role.into(),
-                node: name.into(),
-                buckets: h
-                    .counts
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, &c)| c > 0)
-                    .map(|(k, &c)| (k, c))
-                    .collect(),
-            };
+            let f = File::of(role, name, h);
             std::fs::write(
                 dir.join(format!("{name}.json")),
                 serde_json::to_string(&f).unwrap(),

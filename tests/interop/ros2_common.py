@@ -111,3 +111,17 @@ def our_endpoints(peer):
     found = endpoints(peer)
     own = {bytes(i.endpoint_gid)[:12] for _, i in found if i.node_name == peer.node.get_name()}
     return sum(1 for _, i in found if bytes(i.endpoint_gid)[:12] not in own)
+
+
+def check_clean_leave(graph, peer, fails, wait_s, note=""):
+    """Stops `graph` with SIGINT and checks that every endpoint and node of ours leaves rclpy's
+    graph within `wait_s` seconds (`note` is appended to the log line)."""
+    before = our_endpoints(peer)
+    stopped = time.time()
+    graph.stop()
+    log(f"graph stopped (SIGINT); {before} endpoints of ours in rclpy's graph")
+    gone = peer.spin_until(lambda: our_endpoints(peer) == 0, wait_s, "our endpoints to leave")
+    took = time.time() - stopped
+    log(f"our endpoints left rclpy's graph {took:.2f} s after SIGINT{note}")
+    fails.check(gone and before > 0, f"after a clean shutdown every endpoint of ours left rclpy's graph ({took:.2f} s)")
+    fails.check(not our_nodes(peer), "`node list` no longer shows our nodes")

@@ -322,15 +322,7 @@ def main():
         check_rosout(peer, fails, seen)
         check_parameters(peer, fails)
         check_gmah_topic(peer, fails)
-        before = rc.our_endpoints(peer)
-        stopped = time.time()
-        graph.stop()
-        log(f"graph stopped (SIGINT); {before} endpoints of ours in rclpy's graph")
-        gone = peer.spin_until(lambda: rc.our_endpoints(peer) == 0, LEASE_S / 2, "our endpoints to leave")
-        took = time.time() - stopped
-        log(f"our endpoints left rclpy's graph {took:.2f} s after SIGINT (the lease is {LEASE_S:.0f} s)")
-        fails.check(gone and before > 0, f"after a clean shutdown every endpoint of ours left rclpy's graph ({took:.2f} s)")
-        fails.check(not rc.our_nodes(peer), "`node list` no longer shows our nodes")
+        rc.check_clean_leave(graph, peer, fails, LEASE_S / 2, f" (the lease is {LEASE_S:.0f} s)")
     finally:
         graph.stop()
         if peer is not None:

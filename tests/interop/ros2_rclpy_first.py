@@ -71,15 +71,7 @@ def main():
         fails.check(len(seen) >= 10 and seen[0] == (0, 0) and in_order,
                     f"rclpy receives /sim/state from episode 0 step 0, every step in order ({len(seen)} samples, first {seen[:3]})")
 
-        before = rc.our_endpoints(peer)
-        stopped = time.time()
-        graph.stop()
-        log(f"graph stopped (SIGINT); {before} endpoints of ours in rclpy's graph")
-        gone = peer.spin_until(lambda: rc.our_endpoints(peer) == 0, LEAVE_WAIT_S, "our endpoints to leave")
-        took = time.time() - stopped
-        log(f"our endpoints left rclpy's graph {took:.2f} s after SIGINT")
-        fails.check(gone and before > 0, f"after a clean shutdown every endpoint of ours left rclpy's graph ({took:.2f} s)")
-        fails.check(not rc.our_nodes(peer), "`node list` no longer shows our nodes")
+        rc.check_clean_leave(graph, peer, fails, LEAVE_WAIT_S)
     finally:
         graph.stop()
         if peer is not None:

@@ -3,7 +3,6 @@
 //! [`TapReader`] reading them back (a cut-off last record ends the file), plus listing a folder's
 //! part files.
 
-#[allow(unused_imports)]
 use super::*;
 use gmah_msgs::RosMessage;
 use ros2_client::dds::rustdds::serialization::to_writer_with_rep_id;

@@ -3,7 +3,6 @@
 //! globs), and how one is put on a host's veth end ([`impair`]: nftables drops, `tc tbf`, `tc
 //! netem` where the kernel has it).
 
-#[allow(unused_imports)]
 use super::*;
 use crate::launch::file::LinkEntry;
 use anyhow::bail;

@@ -2,8 +2,6 @@
 //! monotonic [`Mixer`] with hypernetworks on the state, the masked argmax, the double-Q target
 //! and epsilon-greedy action selection (see [`super`]).
 
-#[allow(unused_imports)]
-use super::*;
 use crate::algos::marl::{Dims, OBS_SCALE};
 use crate::core::nn::Mlp;
 use crate::core::optim::named_vars;

@@ -2,7 +2,6 @@
 //! the scheduler closing segments (achieved, interval, adaptive trigger, episode end), and each
 //! closed segment turned into one PPO row with its GAE advantage (see [`super`]).
 
-#[allow(unused_imports)]
 use super::*;
 use crate::algos::ppo::FlatPolicy;
 use crate::core::dist::{kl_rows, sample_row};

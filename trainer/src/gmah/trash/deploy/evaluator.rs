@@ -2,7 +2,6 @@
 //! episodes exactly as the ROS graph does (the same per-robot and coordinator rules, the same
 //! seeds), with an optional per-step trace ([`StepTrace`]).
 
-#[allow(unused_imports)]
 use super::*;
 use crate::core::rng::derive;
 use crate::envs::trash::eval::TeamEpisode;

@@ -4,7 +4,6 @@
 //! on host copies of the weights ([`crate::gmah::trash::fast_mlp`]); the candle path stays as the
 //! reference the tests compare against.
 
-#[allow(unused_imports)]
 use super::*;
 use crate::core::dist::{argmax_row, kl_rows, sample_tempered};
 use crate::error::{Result, TrainerError};

@@ -2,7 +2,6 @@
 //! reward, collision and step costs, cuts of impossible or over-long sub-episodes, and HER copies
 //! of the failed ones (see [`super`] for the rules), turned into GAE-ready rows.
 
-#[allow(unused_imports)]
 use super::*;
 use crate::core::dist::{log_softmax_row, sample_row};
 use crate::core::gae::{gae, GaeInput};

@@ -1,7 +1,6 @@
 //! The mixer stage's replay buffer: joint transitions recorded from the team's steps, sampled
 //! uniformly into [`super::TdBatch`]es (not checkpointed; see [`super`]).
 
-#[allow(unused_imports)]
 use super::*;
 use crate::error::Result;
 use crate::gmah::trash::team::StepRecord;
