@@ -28,6 +28,15 @@ fn tiny_pipeline_beats_random() {
     let done = run(&cfg, Stage::All, &dir, true).unwrap();
     assert_eq!(done.len(), 3);
     assert!(done.iter().all(|s| s.summary.finished));
+    // summary.json: each stage's wall time and their sum (issue 18's interface).
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let stages = summary["stages"].as_array().unwrap();
+    assert_eq!(stages.len(), 3);
+    let sum: f64 = stages.iter().map(|s| s["wall_time_s"].as_f64().unwrap()).sum();
+    assert!(sum > 0.0 && (summary["wall_time_s"].as_f64().unwrap() - sum).abs() < 1e-9);
+    assert_eq!(stages[0]["stage"], "low");
+    assert_eq!(stages[0]["global_step"], done[0].summary.global_step);
     let p = Pipeline::load(&dir).unwrap();
     assert_eq!(p.stage, "mix");
     let eps = TeamEvaluator::new(&p, p.default_mode(1))

@@ -99,6 +99,7 @@ fn hand_high() -> AgentNets {
         hidden: vec![3],
         shared: true,
         action_mask: false,
+        contest: None,
     };
     let h = AgentNets::new(&spec, 0).unwrap();
     zero_all(&h.varmaps[0]);

@@ -104,7 +104,37 @@ impl SlotKinds {
 /// Width of [`egocentric`]'s output for an observation of `n_agents` agents, `n_trash` slots
 /// and `n_station` station cells.
 pub fn egocentric_dim(n_agents: usize, n_trash: usize, n_station: usize) -> usize {
-    7 + 4 * n_agents.saturating_sub(1) + 5 * n_trash + 2 * n_station
+    egocentric_dim_with(n_agents, n_trash, n_station, None)
+}
+
+/// Width of [`egocentric_with`]'s output: one more value per trash slot with `contest`.
+pub fn egocentric_dim_with(
+    n_agents: usize,
+    n_trash: usize,
+    n_station: usize,
+    contest: Option<&Contest>,
+) -> usize {
+    let per_trash = if contest.is_some() { 6 } else { 5 };
+    7 + 4 * n_agents.saturating_sub(1) + per_trash * n_trash + 2 * n_station
+}
+
+/// The "who is nearer" features of issue 13's allocation variant (ours, beyond the paper):
+/// each trash entry of [`egocentric_with`] gets a sixth value, `contested`, saying whether
+/// another robot that can still collect (its load below `capacity`) is nearer to that trash
+/// than this robot (Manhattan distance): 1 if one is strictly nearer, 0.5 if the nearest other
+/// is as near, 0 otherwise. It is read from the robot's own observation (other robots'
+/// positions and loads are in it), so a deployed robot computes it as training did; what to do
+/// with it is left to the learned levels. The paper's robots see the same facts but would have
+/// to learn the comparison; without it two robots often walk to the same trash (the scripted
+/// team avoids that by an explicit matching, see `gmah_env::trash_grid::scripted`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Contest {
+    /// The robots' carrying capacity (a full robot collects nothing, so it contests nothing).
+    pub capacity: u8,
+    /// Sort the trash entries uncontested first (then by distance), instead of by distance
+    /// alone.
+    pub free_first: bool,
 }
 
 /// Rotates `(drow, dcol)` into the frame of an agent heading `dir` (0 east, 1 south, 2 west,
@@ -138,6 +168,19 @@ pub fn egocentric(
     kinds: &SlotKinds,
     out: &mut [f32],
 ) {
+    egocentric_with(raw, n_agents, n_trash, kinds, None, out)
+}
+
+/// [`egocentric`], with the [`Contest`] value appended to each trash entry when `contest` is
+/// given (out is [`egocentric_dim_with`] long).
+pub fn egocentric_with(
+    raw: &[f32],
+    n_agents: usize,
+    n_trash: usize,
+    kinds: &SlotKinds,
+    contest: Option<&Contest>,
+    out: &mut [f32],
+) {
     let dir = raw[3].clamp(0.0, 3.0) as u8;
     out[..3].copy_from_slice(&raw[..3]);
     for k in 0..4 {
@@ -154,18 +197,29 @@ pub fn egocentric(
         o += 4;
         i += 4;
     }
-    let mut order = [(0u32, 0usize); MAX_SLOTS];
+    // (contest rank, distance, slot): the rank is 0 unless `free_first` sorts by it.
+    let mut order = [(0u8, 0u32, 0usize); MAX_SLOTS];
+    let mut contested = [0.0f32; MAX_SLOTS];
     let mut m = 0;
     for s in 0..n_trash.min(MAX_SLOTS) {
         let t = raw[i + 3 * s + 2];
         if t > 0.0 {
-            let d = (raw[i + 3 * s].abs() + raw[i + 3 * s + 1].abs()) as u32;
-            order[m] = (d, s);
+            let (dr, dc) = (raw[i + 3 * s], raw[i + 3 * s + 1]);
+            let d = (dr.abs() + dc.abs()) as u32;
+            let mut rank = 0u8;
+            if let Some(c) = contest {
+                contested[s] = contest_value(raw, n_agents, dr, dc, d, c.capacity);
+                if c.free_first {
+                    rank = (contested[s] * 2.0) as u8;
+                }
+            }
+            order[m] = (rank, d, s);
             m += 1;
         }
     }
     order[..m].sort_unstable();
-    for &(_, s) in &order[..m] {
+    let per_trash = if contest.is_some() { 6 } else { 5 };
+    for &(_, _, s) in &order[..m] {
         let (dr, dc, t) = (raw[i + 3 * s], raw[i + 3 * s + 1], raw[i + 3 * s + 2]);
         let (a, r) = rotate(dr, dc, dir);
         out[o] = a;
@@ -174,11 +228,14 @@ pub fn egocentric(
         out[o + 2] = if t == 1.0 && !split { 1.0 } else { 0.0 };
         out[o + 3] = if t == 2.0 { 1.0 } else { 0.0 };
         out[o + 4] = if t == 1.0 && split { 1.0 } else { 0.0 };
-        o += 5;
+        if contest.is_some() {
+            out[o + 5] = contested[s];
+        }
+        o += per_trash;
     }
     for _ in m..n_trash {
-        out[o..o + 5].fill(0.0);
-        o += 5;
+        out[o..o + per_trash].fill(0.0);
+        o += per_trash;
     }
     i += 3 * n_trash;
     while i + 1 < raw.len() {
@@ -188,6 +245,27 @@ pub fn egocentric(
         o += 2;
         i += 2;
     }
+}
+
+/// The [`Contest`] value of the trash at `(dr, dc)` from this robot (distance `d`): the
+/// other agents' entries of `raw` (SPEC §2.1: `(drow, dcol, load, dir)` relative to self)
+/// give their distance to it, `(dr - drow_j, dc - dcol_j)`.
+fn contest_value(raw: &[f32], n_agents: usize, dr: f32, dc: f32, d: u32, capacity: u8) -> f32 {
+    let mut best = 0.0f32;
+    for j in 1..n_agents {
+        let e = &raw[4 * j..4 * j + 4];
+        if e[2] >= f32::from(capacity) {
+            continue;
+        }
+        let dj = ((dr - e[0]).abs() + (dc - e[1]).abs()) as u32;
+        if dj < d {
+            return 1.0;
+        }
+        if dj == d {
+            best = 0.5;
+        }
+    }
+    best
 }
 
 #[cfg(test)]
@@ -241,6 +319,48 @@ mod tests {
         );
         // Facing north, (0, +1) is to the right.
         assert_eq!(&out[11..16], &[0.0, 1.0, 0.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn contest_marks_trash_another_robot_that_can_collect_is_nearer_to() {
+        // 3 agents: self at (4, 4) facing east, empty; agent 1 at (+1, +1), empty; agent 2 at
+        // (0, -3), full (load 3 = capacity: it contests nothing).
+        let mut raw = vec![4.0, 4.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, -3.0, 3.0, 0.0];
+        // T0 small at (+1, 0): self 1, agent 1 also 1 -> a tie, 0.5. T1 big at (0, -2): self 2,
+        // agent 1 4, agent 2 1 but full -> 0. T2 small at (+2, +1): self 3, agent 1 1 -> 1.
+        raw.extend([1.0, 0.0, 1.0, 0.0, -2.0, 2.0, 2.0, 1.0, 1.0]);
+        raw.extend([4.0, 5.0]);
+        let kinds = SlotKinds::seeded(3, 1);
+        let by_distance = Contest {
+            capacity: 3,
+            free_first: false,
+        };
+        let dim = egocentric_dim_with(3, 3, 1, Some(&by_distance));
+        assert_eq!(dim, 7 + 8 + 18 + 2);
+        let mut out = vec![9.0; dim];
+        egocentric_with(&raw, 3, 3, &kinds, Some(&by_distance), &mut out);
+        // Nearest first (T0, T1, T2), each (ahead, right, small, big, split, contested).
+        assert_eq!(&out[15..21], &[0.0, 1.0, 1.0, 0.0, 0.0, 0.5]);
+        assert_eq!(&out[21..27], &[-2.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
+        assert_eq!(&out[27..33], &[1.0, 2.0, 0.0, 0.0, 1.0, 1.0]);
+        assert_eq!(&out[33..35], &[5.0, 4.0]);
+        // Uncontested first: T1, then the tie T0, then T2.
+        let free_first = Contest {
+            free_first: true,
+            ..by_distance
+        };
+        egocentric_with(&raw, 3, 3, &kinds, Some(&free_first), &mut out);
+        assert_eq!(&out[15..21], &[-2.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
+        assert_eq!(&out[21..27], &[0.0, 1.0, 1.0, 0.0, 0.0, 0.5]);
+        assert_eq!(&out[27..33], &[1.0, 2.0, 0.0, 0.0, 1.0, 1.0]);
+        // Agent 2 with room again contests T1 (distance 1 < 2).
+        raw[10] = 2.0;
+        egocentric_with(&raw, 3, 3, &kinds, Some(&by_distance), &mut out);
+        assert_eq!(out[26], 1.0);
+        // Without contest the features are the plain egocentric ones.
+        let mut plain = vec![0.0; egocentric_dim(3, 3, 1)];
+        egocentric(&raw, 3, 3, &kinds, &mut plain);
+        assert_eq!(&plain[15..20], &out[15..20]);
     }
 
     /// The small / big / split flags of the trash at (0, +1), the only one on the grid.

@@ -102,6 +102,11 @@ pub struct LowConfig {
     /// at training and at deployment (ours, issue 13). Old folders read `false`.
     #[serde(default)]
     pub action_mask: bool,
+    /// Give both levels the "who is nearer" trash features ([`crate::envs::trash::features::Contest`],
+    /// ours, issue 13's allocation variant; needs `egocentric`). Off by default; old folders
+    /// read none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contest: Option<crate::envs::trash::features::Contest>,
 }
 
 /// The value a key added after a run folder was written takes when that folder is read back.
@@ -140,6 +145,7 @@ impl Default for LowConfig {
             collision_cost: 0.5,
             step_cost: 0.02,
             action_mask: true,
+            contest: None,
         }
     }
 }
@@ -352,6 +358,11 @@ pub fn train(
     opts: &RunOpts,
 ) -> Result<RunSummary> {
     let p = &cfg.ppo;
+    if cfg.contest.is_some() && !cfg.egocentric {
+        return Err(TrainerError::Config(
+            "low: `contest` adds to the egocentric features; it needs `egocentric: true`".into(),
+        ));
+    }
     if p.n_envs == 0 || cfg.minibatch_size == 0 || p.epochs == 0 || cfg.max_sub_steps == 0 {
         return Err(TrainerError::Config(
             "low: n_envs, epochs, minibatch_size and max_sub_steps must be at least 1".into(),
@@ -376,10 +387,11 @@ pub fn train(
     let raw = spec.observation_dim;
     let nspec = NetsSpec {
         obs_dim: if cfg.egocentric {
-            crate::gmah::trash::nets::egocentric_dim(
+            crate::gmah::trash::nets::egocentric_dim_with(
                 spec.n_agents,
                 env_cfg.n_trash(),
                 env_cfg.n_station_cells(),
+                cfg.contest.as_ref(),
             )
         } else {
             raw
@@ -395,6 +407,7 @@ pub fn train(
         n_agents: spec.n_agents,
         hidden: p.hidden.clone(),
         shared: cfg.shared,
+        contest: cfg.contest,
     };
     let mut nets = AgentNets::new(&nspec, p.seed)?;
     nets.norm = p.norm_obs.then(|| RunningMeanStd::new(nspec.obs_dim));

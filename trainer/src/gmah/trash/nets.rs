@@ -20,7 +20,10 @@ use crate::core::nn::{write_input_row, ActorCritic, PolicySpec};
 use crate::core::normalize::RunningMeanStd;
 use crate::core::optim::Adam;
 use crate::core::rng::rng_for;
-pub use crate::envs::trash::features::{egocentric, egocentric_dim, rotate, SlotKinds, MAX_SLOTS};
+pub use crate::envs::trash::features::{
+    egocentric, egocentric_dim, egocentric_dim_with, egocentric_with, rotate, Contest, SlotKinds,
+    MAX_SLOTS,
+};
 use crate::error::{Result, TrainerError};
 use crate::harness::checkpoint::load_into_varmap;
 use crate::harness::{Net, Optim};
@@ -53,6 +56,10 @@ pub struct NetsSpec {
     /// (`LowConfig::action_mask`); bundles written before it existed read `false`.
     #[serde(default)]
     pub action_mask: bool,
+    /// The "who is nearer" trash features of [`Contest`] (issue 13's allocation variant);
+    /// bundles written before it existed, and runs without it, have none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contest: Option<Contest>,
 }
 
 /// Largest feature width [`AgentNets`] handles.
@@ -144,7 +151,14 @@ impl AgentNets {
     /// values into `out`; `kinds` is unused without the egocentric transform).
     pub fn features(&self, raw: &[f32], kinds: &SlotKinds, out: &mut [f32]) {
         if self.spec.egocentric {
-            egocentric(raw, self.spec.env_agents, self.spec.env_trash, kinds, out);
+            egocentric_with(
+                raw,
+                self.spec.env_agents,
+                self.spec.env_trash,
+                kinds,
+                self.spec.contest.as_ref(),
+                out,
+            );
         } else {
             out[..raw.len()].copy_from_slice(raw);
         }

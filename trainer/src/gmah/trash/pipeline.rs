@@ -4,7 +4,8 @@
 //!
 //! `--steps N` sets the budget (joint env steps) of the stage run; for `all` it is split over
 //! the three stages in proportion to their configured budgets. `--seed S` sets every stage's
-//! seed. The resolved pipeline config is written to `<out>/pipeline.json`.
+//! seed. The resolved pipeline config is written to `<out>/pipeline.json`; after `all`, the
+//! training time of each stage and their sum go to `<out>/summary.json` ([`PipelineSummary`]).
 
 use std::path::Path;
 
@@ -75,6 +76,40 @@ pub struct StageSummary {
     pub summary: RunSummary,
 }
 
+/// `<out>/summary.json` after `trash all`: each stage's training wall time (as its run folder
+/// records it, so a stage finished earlier counts with the time it took then) and the total.
+#[derive(Debug, Clone, Serialize)]
+pub struct PipelineSummary {
+    pub stages: Vec<StageTime>,
+    /// Sum of the stages' `wall_time_s`.
+    pub wall_time_s: f64,
+}
+
+/// One stage's line of [`PipelineSummary`].
+#[derive(Debug, Clone, Serialize)]
+pub struct StageTime {
+    pub stage: &'static str,
+    pub global_step: u64,
+    pub wall_time_s: f64,
+}
+
+impl PipelineSummary {
+    pub fn of(stages: &[StageSummary]) -> Self {
+        let stages: Vec<StageTime> = stages
+            .iter()
+            .map(|s| StageTime {
+                stage: s.stage,
+                global_step: s.summary.global_step,
+                wall_time_s: s.summary.wall_time_s,
+            })
+            .collect();
+        PipelineSummary {
+            wall_time_s: stages.iter().map(|s| s.wall_time_s).sum(),
+            stages,
+        }
+    }
+}
+
 /// Runs `stage` (or all three in order) into the pipeline folder `out`.
 pub fn run(cfg: &TrashConfig, stage: Stage, out: &Path, quiet: bool) -> Result<Vec<StageSummary>> {
     cfg.env
@@ -122,6 +157,9 @@ pub fn run(cfg: &TrashConfig, stage: Stage, out: &Path, quiet: bool) -> Result<V
             stage: "mix",
             summary: s,
         });
+    }
+    if stage == Stage::All {
+        write_json(&out.join("summary.json"), &PipelineSummary::of(&done))?;
     }
     Ok(done)
 }
