@@ -33,7 +33,10 @@ fn tiny_pipeline_beats_random() {
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     let stages = summary["stages"].as_array().unwrap();
     assert_eq!(stages.len(), 3);
-    let sum: f64 = stages.iter().map(|s| s["wall_time_s"].as_f64().unwrap()).sum();
+    let sum: f64 = stages
+        .iter()
+        .map(|s| s["wall_time_s"].as_f64().unwrap())
+        .sum();
     assert!(sum > 0.0 && (summary["wall_time_s"].as_f64().unwrap() - sum).abs() < 1e-9);
     assert_eq!(stages[0]["stage"], "low");
     assert_eq!(stages[0]["global_step"], done[0].summary.global_step);
@@ -60,5 +63,24 @@ fn tiny_pipeline_beats_random() {
         gmah.line(),
         rnd.line()
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn contest_features_refuse_a_capacity_other_than_the_envs() {
+    let mut cfg = TrashConfig::default();
+    cfg.env.capacity = 2;
+    cfg.low.ppo.total_frames = 1_000;
+    let dir = tmp("contest-capacity");
+    let err = run(&cfg, Stage::Low, &dir, true).unwrap_err().to_string();
+    assert!(
+        err.contains("contest.capacity is 3") && err.contains("capacity is 2"),
+        "{err}"
+    );
+    // Turned off (`"contest": null` in a --config), the same environment trains.
+    cfg.low.contest = None;
+    cfg.low.ppo.n_envs = 2;
+    let done = run(&cfg, Stage::Low, &dir, true).unwrap();
+    assert!(done[0].summary.finished);
     let _ = std::fs::remove_dir_all(&dir);
 }

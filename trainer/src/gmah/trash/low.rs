@@ -103,8 +103,10 @@ pub struct LowConfig {
     #[serde(default)]
     pub action_mask: bool,
     /// Give both levels the "who is nearer" trash features ([`crate::envs::trash::features::Contest`],
-    /// ours, issue 13's allocation variant; needs `egocentric`). Off by default; old folders
-    /// read none.
+    /// ours, issue 13's allocation lever; needs `egocentric`, and `capacity` must be the env's).
+    /// On by default, sorted uncontested first (measured in RECIPE.md: about 2 steps faster per
+    /// cleared episode on every seed tried); `null` turns it off. Folders written before it
+    /// existed read none (what they were trained with).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub contest: Option<crate::envs::trash::features::Contest>,
 }
@@ -145,7 +147,10 @@ impl Default for LowConfig {
             collision_cost: 0.5,
             step_cost: 0.02,
             action_mask: true,
-            contest: None,
+            contest: Some(crate::envs::trash::features::Contest {
+                capacity: TrashGridConfig::default().capacity,
+                free_first: true,
+            }),
         }
     }
 }
@@ -358,10 +363,19 @@ pub fn train(
     opts: &RunOpts,
 ) -> Result<RunSummary> {
     let p = &cfg.ppo;
-    if cfg.contest.is_some() && !cfg.egocentric {
-        return Err(TrainerError::Config(
-            "low: `contest` adds to the egocentric features; it needs `egocentric: true`".into(),
-        ));
+    if let Some(c) = &cfg.contest {
+        if !cfg.egocentric {
+            return Err(TrainerError::Config(
+                "low: `contest` adds to the egocentric features; it needs `egocentric: true`"
+                    .into(),
+            ));
+        }
+        if c.capacity != env_cfg.capacity {
+            return Err(TrainerError::Config(format!(
+                "low: contest.capacity is {} but the environment's capacity is {}",
+                c.capacity, env_cfg.capacity
+            )));
+        }
     }
     if p.n_envs == 0 || cfg.minibatch_size == 0 || p.epochs == 0 || cfg.max_sub_steps == 0 {
         return Err(TrainerError::Config(

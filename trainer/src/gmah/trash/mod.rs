@@ -51,7 +51,14 @@
 //!   - the frozen low level samples at temperature 0.5 under the high level, at training and at
 //!     deployment ([`high::HighConfig`]`::low_temperature`);
 //!   - the high level is trained on the team reward; the mixer fine-tunes for 100k steps at a
-//!     high-level learning rate of 3e-6.
+//!     high-level learning rate of 3e-6;
+//!   - beyond the paper, the "who is nearer" trash features
+//!     ([`crate::envs::trash::features::Contest`], `low.contest`): each trash entry says whether
+//!     another robot with room is nearer to it, and the entries are sorted uncontested first,
+//!     so a robot's "nearest trash" is one no other robot is closer to. Both levels and the
+//!     trigger see them (they share the low level's features). It is the allocation the
+//!     scripted team gets from its matching, read from the robot's own observation, with the
+//!     decision still the learned levels'.
 
 pub mod deploy;
 pub mod evaluate;
