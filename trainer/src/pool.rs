@@ -106,6 +106,17 @@ impl<E: ParallelEnv> EnvPool<E> {
         Ok(pool)
     }
 
+    /// `n` envs from `make_env`, as [`EnvPool::new`].
+    pub fn from_factory(make_env: &dyn Fn() -> Result<E>, n: usize, seed: u64) -> Result<Self> {
+        let envs = (0..n).map(|_| make_env()).collect::<Result<Vec<E>>>()?;
+        EnvPool::new(envs, seed)
+    }
+
+    /// The spec all the pool's envs share.
+    pub fn spec(&self) -> gmah_env::EnvSpec {
+        self.envs[0].spec()
+    }
+
     pub fn len(&self) -> usize {
         self.envs.len()
     }

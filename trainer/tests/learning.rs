@@ -77,7 +77,7 @@ fn subgoal_rate(policy: Option<&low::GoalPolicy>) -> f64 {
                 Some(p) => {
                     let mut row = vec![0.0; p.net.input_dim()];
                     let mut scratch = vec![0.0; 148];
-                    p.write_row(&obs, goal, &mut row, &mut scratch);
+                    p.write_row(&obs, Some(goal), &mut row, &mut scratch);
                     let (logits, _) = gmah_trainer::rollout::forward_host(&p.net, &row, 1).unwrap();
                     let mut s = vec![0.0; 7];
                     gmah_trainer::core::dist::sample_row(&logits, &mut s, &mut rng).0 as u8
@@ -109,7 +109,7 @@ fn gmah_low_learns_subgoals_and_high_beats_random() {
     lc.ppo.n_minibatches = 8;
     let s = low::train(&lc, "doorkey", &make, &low_dir, &common::opts(T)).unwrap();
     assert!(s.finished);
-    let (policy, _) = low::GoalPolicy::load(&RunDir::open(&low_dir).unwrap()).unwrap();
+    let (policy, _) = low::load_low(&RunDir::open(&low_dir).unwrap()).unwrap();
     let trained = subgoal_rate(Some(&policy));
     let random = subgoal_rate(None);
     eprintln!("subgoal success: trained {trained:.3} vs random {random:.3}");

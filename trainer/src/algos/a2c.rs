@@ -17,7 +17,7 @@ use crate::core::dist::log_prob_and_entropy;
 use crate::core::optim::{linear_lr, Adam};
 use crate::error::{Result, TrainerError};
 use crate::harness::logger::Row;
-use crate::harness::{Opened, Run, RunOpts, RunSpec, RunSummary};
+use crate::harness::{Run, RunOpts, RunSpec, RunSummary};
 use crate::rollout::{collect, Rollout};
 
 /// A2C hyper-parameters. Defaults follow SB3's A2C (`n_steps` 5, `gae_lambda` 1, `ent_coef`
@@ -159,11 +159,11 @@ pub fn train<E: ParallelEnv>(
         n_updates * (cfg.n_envs * cfg.n_steps) as u64,
         opts.env_config.clone(),
     );
-    let mut run = match Run::open(out, cfg, spec, opts)? {
-        Opened::Done(meta) => return Ok(RunSummary::of_finished(&meta, cfg.log_window)),
-        Opened::Train(run) => *run,
+    let mut run = match Run::open_single(out, cfg, spec, opts, cfg.log_window)? {
+        Ok(run) => run,
+        Err(done) => return Ok(done),
     };
-    let mut st = FlatState::new(
+    let mut st = FlatState::single_agent(
         make_env,
         cfg.n_envs,
         &cfg.hidden,

@@ -4,14 +4,13 @@
 //! controller ([`FlatController`]).
 
 use crate::core::dist::{argmax_row, sample_row};
-use crate::core::nn::write_input_row;
-use crate::core::nn::{ActorCritic, PolicySpec};
+use crate::core::nn::{write_input_row, ActorCritic, PolicySpec};
 use crate::core::normalize::RunningMeanStd;
 use crate::core::optim::Adam;
 use crate::core::rng::{derive, rng_for};
 use crate::envs::doorkey::eval::Controller;
 use crate::error::{Result, TrainerError};
-use crate::harness::checkpoint::{load_into_varmap, Meta, MODEL_FILE};
+use crate::harness::checkpoint::{load_into_varmap, Meta, RunDir, META_FILE, MODEL_FILE};
 use crate::harness::logger::EpisodeWindow;
 use crate::harness::{Parts, TrainState};
 use crate::pool::EnvPool;
@@ -21,41 +20,73 @@ use gmah_env::Action;
 use gmah_env::ParallelEnv;
 use rand_chacha::ChaCha8Rng;
 
-/// A trained (or loaded) flat policy: the network and the observation normaliser.
+/// A trained (or loaded) actor-critic and its observation normaliser: PPO's and A2C's policy,
+/// and both DoorKey GMAH levels (the low level's input also carries the subgoal one-hot).
 pub struct FlatPolicy {
     pub varmap: VarMap,
     pub net: ActorCritic,
     pub norm: Option<RunningMeanStd>,
 }
 
-/// Builds the network for `obs_dim`/`n_actions` and `hidden`, initialised from `seed`.
-pub fn build_policy(
-    obs_dim: usize,
-    n_actions: usize,
-    hidden: &[usize],
-    seed: u64,
-) -> Result<FlatPolicy> {
-    let varmap = VarMap::new();
-    let spec = PolicySpec {
+impl FlatPolicy {
+    /// The network of `spec`, initialised from `seed`, without a normaliser.
+    pub fn new(spec: PolicySpec, seed: u64) -> Result<Self> {
+        let varmap = VarMap::new();
+        let net = ActorCritic::new(&spec, &varmap, &mut rng_for(seed, 0))?;
+        Ok(FlatPolicy {
+            varmap,
+            net,
+            norm: None,
+        })
+    }
+
+    /// Writes `[normalised obs | one_hot(goal)]` into `row` (no normaliser update; no one-hot
+    /// without a goal).
+    pub fn write_row(
+        &self,
+        obs: &[f32],
+        goal: Option<usize>,
+        row: &mut [f32],
+        scratch: &mut [f32],
+    ) {
+        let src: &[f32] = match &self.norm {
+            Some(n) => {
+                n.normalize(obs, scratch);
+                &scratch[..obs.len()]
+            }
+            None => obs,
+        };
+        write_input_row(row, src, goal, self.net.spec.n_goals, None, 0);
+    }
+
+    /// Loads the network of `spec` from a run folder's last checkpoint (`meta` its meta).
+    pub fn load(run: &RunDir, meta: &Meta, spec: PolicySpec) -> Result<Self> {
+        let obs_dim = spec.obs_dim;
+        let mut policy = FlatPolicy::new(spec, 0)?;
+        let model = run.load_checked(MODEL_FILE, meta)?;
+        load_into_varmap(&policy.varmap, &model, &run.file(MODEL_FILE), false)?;
+        policy.norm = meta.obs_norm_for(obs_dim, run)?;
+        Ok(policy)
+    }
+}
+
+/// The spec of a flat policy over `obs_dim` observations (no goal, no agent id).
+pub fn flat_spec(obs_dim: usize, n_actions: usize, hidden: &[usize]) -> PolicySpec {
+    PolicySpec {
         obs_dim,
         n_goals: 0,
         n_agent_ids: 0,
         n_actions,
         hidden: hidden.to_vec(),
-    };
-    let net = ActorCritic::new(&spec, &varmap, &mut rng_for(seed, 0))?;
-    Ok(FlatPolicy {
-        varmap,
-        net,
-        norm: None,
-    })
+    }
 }
 
-/// Loads the flat policy (PPO or A2C) of a run folder's last checkpoint.
-pub fn load_flat_policy(run: &crate::harness::checkpoint::RunDir) -> Result<(FlatPolicy, Meta)> {
+/// Loads the flat policy (PPO, A2C or the DoorKey high level) of a run folder's last
+/// checkpoint.
+pub fn load_flat_policy(run: &RunDir) -> Result<(FlatPolicy, Meta)> {
     let meta = run.meta()?;
     let bad = |msg: &str| TrainerError::BadRun {
-        path: run.file(crate::harness::checkpoint::META_FILE),
+        path: run.file(META_FILE),
         msg: msg.to_string(),
     };
     let obs_dim = meta.extra["obs_dim"]
@@ -66,64 +97,73 @@ pub fn load_flat_policy(run: &crate::harness::checkpoint::RunDir) -> Result<(Fla
         .ok_or_else(|| bad("extra.n_actions missing"))?;
     let hidden: Vec<usize> = serde_json::from_value(meta.extra["hidden"].clone())
         .map_err(|_| bad("extra.hidden missing"))?;
-    let mut policy = build_policy(obs_dim as usize, n_actions as usize, &hidden, 0)?;
-    let model = run.load_checked(MODEL_FILE, &meta)?;
-    load_into_varmap(&policy.varmap, &model, &run.file(MODEL_FILE), false)?;
-    policy.norm = meta.obs_norm_for(obs_dim as usize, run)?;
+    let spec = flat_spec(obs_dim as usize, n_actions as usize, &hidden);
+    let policy = FlatPolicy::load(run, &meta, spec)?;
     Ok((policy, meta))
 }
 
-/// The training state of a flat policy (PPO and A2C): network, optimiser, normaliser, RNG,
-/// env pool and episode window.
+/// The training state of one PPO- or A2C-trained policy: network, optimiser, normaliser, RNG,
+/// env pool and episode window (the harness's [`Parts::single`]). PPO and A2C checkpoint it
+/// as it is; the DoorKey GMAH levels hold it beside their own state.
 pub struct FlatState<E: ParallelEnv> {
     pub policy: FlatPolicy,
     pub opt: Adam,
     pub rng: ChaCha8Rng,
     pub pool: EnvPool<E>,
     pub window: EpisodeWindow,
-    hidden: Vec<usize>,
 }
 
 impl<E: ParallelEnv> FlatState<E> {
-    /// `n_envs` single-agent envs from `make_env` and a fresh policy seeded from `seed`.
-    #[allow(clippy::too_many_arguments)]
+    /// A fresh policy of `spec` seeded from `seed` over `pool`, with a normaliser if
+    /// `norm_obs` and an episode window of `window` episodes.
     pub fn new(
-        make_env: &dyn Fn() -> Result<E>,
-        n_envs: usize,
-        hidden: &[usize],
+        pool: EnvPool<E>,
+        spec: PolicySpec,
         norm_obs: bool,
         max_grad_norm: f64,
-        log_window: usize,
+        window: usize,
         seed: u64,
-        algorithm: &str,
     ) -> Result<Self> {
-        let envs = (0..n_envs)
-            .map(|_| make_env())
-            .collect::<Result<Vec<E>>>()?;
-        let spec = envs[0].spec();
-        if spec.n_agents != 1 {
-            return Err(TrainerError::Config(format!(
-                "{algorithm} here is single-agent; the env has {} agents",
-                spec.n_agents
-            )));
-        }
-        let pool = EnvPool::new(envs, derive(seed, &[1]))?;
-        let mut policy = build_policy(spec.observation_dim, spec.n_actions, hidden, seed)?;
-        policy.norm = norm_obs.then(|| RunningMeanStd::new(spec.observation_dim));
+        let obs_dim = spec.obs_dim;
+        let mut policy = FlatPolicy::new(spec, seed)?;
+        policy.norm = norm_obs.then(|| RunningMeanStd::new(obs_dim));
         let opt = Adam::clipped(&policy.varmap, max_grad_norm)?;
         Ok(FlatState {
             policy,
             opt,
             rng: rng_for(seed, 2),
             pool,
-            window: EpisodeWindow::new(log_window),
-            hidden: hidden.to_vec(),
+            window: EpisodeWindow::new(window),
         })
     }
-}
 
-impl<E: ParallelEnv> TrainState for FlatState<E> {
-    fn parts(&mut self) -> Parts<'_> {
+    /// `n_envs` single-agent envs from `make_env` (pool seed `derive(seed, [1])`) and a flat
+    /// policy over their observations; `algorithm` names the trainer in the error.
+    #[allow(clippy::too_many_arguments)]
+    pub fn single_agent(
+        make_env: &dyn Fn() -> Result<E>,
+        n_envs: usize,
+        hidden: &[usize],
+        norm_obs: bool,
+        max_grad_norm: f64,
+        window: usize,
+        seed: u64,
+        algorithm: &str,
+    ) -> Result<Self> {
+        let pool = EnvPool::from_factory(make_env, n_envs, derive(seed, &[1]))?;
+        let spec = pool.spec();
+        if spec.n_agents != 1 {
+            return Err(TrainerError::Config(format!(
+                "{algorithm} here is single-agent; the env has {} agents",
+                spec.n_agents
+            )));
+        }
+        let policy = flat_spec(spec.observation_dim, spec.n_actions, hidden);
+        FlatState::new(pool, policy, norm_obs, max_grad_norm, window, seed)
+    }
+
+    /// The checkpoint's parts: one network, its optimiser, no target.
+    pub fn single_parts(&mut self) -> Parts<'_> {
         Parts::single(
             &self.policy.varmap,
             &mut self.opt,
@@ -135,12 +175,23 @@ impl<E: ParallelEnv> TrainState for FlatState<E> {
     }
 
     /// What [`load_flat_policy`] rebuilds the network from.
-    fn extra(&self) -> serde_json::Value {
+    pub fn flat_extra(&self) -> serde_json::Value {
+        let spec = &self.policy.net.spec;
         serde_json::json!({
-            "obs_dim": self.policy.net.spec.obs_dim,
-            "n_actions": self.policy.net.spec.n_actions,
-            "hidden": self.hidden,
+            "obs_dim": spec.obs_dim,
+            "n_actions": spec.n_actions,
+            "hidden": spec.hidden,
         })
+    }
+}
+
+impl<E: ParallelEnv> TrainState for FlatState<E> {
+    fn parts(&mut self) -> Parts<'_> {
+        self.single_parts()
+    }
+
+    fn extra(&self) -> serde_json::Value {
+        self.flat_extra()
     }
 }
 
@@ -171,14 +222,8 @@ impl<E: ParallelEnv> Controller<E> for FlatController<'_> {
     }
 
     fn act(&mut self, _env: &E, obs: &[f32]) -> Result<Action> {
-        let src: &[f32] = match &self.policy.norm {
-            Some(n) => {
-                n.normalize(obs, &mut self.norm_buf);
-                &self.norm_buf
-            }
-            None => obs,
-        };
-        write_input_row(&mut self.row, src, None, 0, None, 0);
+        self.policy
+            .write_row(obs, None, &mut self.row, &mut self.norm_buf);
         let x = Tensor::from_slice(&self.row, (1, self.row.len()), &Device::Cpu)?;
         let logits = self
             .policy

@@ -15,15 +15,14 @@ use candle_core::{Device, Tensor};
 use gmah_env::ParallelEnv;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
-pub use crate::algos::flat::{build_policy, load_flat_policy, FlatPolicy, FlatState};
+pub use crate::algos::flat::{flat_spec, load_flat_policy, FlatPolicy, FlatState};
 use crate::core::dist::log_prob_and_entropy;
 use crate::core::nn::ActorCritic;
 use crate::core::optim::{linear_lr, Adam};
 use crate::error::{Result, TrainerError};
-use crate::harness::logger::EpisodeWindow;
-use crate::harness::{Opened, Run, RunOpts, RunSpec, RunSummary, TrainState};
+use crate::harness::{Run, RunOpts, RunSpec, RunSummary, TrainState};
 use crate::rollout::{collect, Rollout, Timing};
 
 // ------------------------------------------------------------------------------------------
@@ -312,18 +311,41 @@ pub fn ppo_update(
 // Training loop
 // ------------------------------------------------------------------------------------------
 
-/// A state [`update_loop`] trains: one actor-critic with its optimiser and RNG, and the window
-/// logged averages come from.
-pub trait PpoState: TrainState {
-    fn learner(&mut self) -> (&ActorCritic, &mut Adam, &mut ChaCha8Rng);
-    fn window(&self) -> &EpisodeWindow;
+/// A state [`update_loop`] trains: the flat learner ([`FlatState`]: one actor-critic with its
+/// optimiser, RNG, env pool and episode window), alone (PPO) or beside a GMAH level's own state.
+pub trait PpoState<E: ParallelEnv>: TrainState {
+    fn learner(&mut self) -> &mut FlatState<E>;
+}
+
+impl<E: ParallelEnv> PpoState<E> for FlatState<E> {
+    fn learner(&mut self) -> &mut FlatState<E> {
+        self
+    }
+}
+
+/// Opens the run folder `out` of a PPO-trained stage named `algorithm` (`cfg` its whole config,
+/// `p` its PPO settings, `window` the episodes its averages are taken over): the run to train,
+/// or (`Err`) the summary of a folder that had already finished.
+pub fn open_stage<C: Serialize + DeserializeOwned>(
+    out: &Path,
+    cfg: &C,
+    algorithm: &str,
+    env_name: &str,
+    p: &PpoConfig,
+    window: usize,
+    opts: &RunOpts,
+) -> Result<std::result::Result<Run, RunSummary>> {
+    p.validate()?;
+    let total = p.n_updates() * p.batch() as u64;
+    let spec = RunSpec::new(algorithm, env_name, p.seed, total, opts.env_config.clone());
+    Run::open_single(out, cfg, spec, opts, window)
 }
 
 /// The update loop of every PPO-trained single-policy stage (PPO itself and both DoorKey GMAH
 /// levels): restore `st` from the folder, then per update a rollout from `collect` (which
 /// returns it with the env frames it took), one PPO update (none on an empty rollout), a log
 /// row and a checkpoint on schedule; then finish and summarise.
-pub fn update_loop<S: PpoState>(
+pub fn update_loop<E: ParallelEnv, S: PpoState<E>>(
     run: &mut Run,
     st: &mut S,
     p: &PpoConfig,
@@ -336,30 +358,21 @@ pub fn update_loop<S: PpoState>(
         let lr = linear_lr(p.lr, run.update, n_updates, p.anneal_lr);
         let (ro, frames) = collect(st, &mut run.timing)?;
         let t0 = Instant::now();
+        let l = st.learner();
         let stats = if ro.is_empty() {
             LossStats::default()
         } else {
-            let (net, opt, rng) = st.learner();
-            ppo_update(net, opt, &ro, p, lr, rng)?
+            ppo_update(&l.policy.net, &mut l.opt, &ro, p, lr, &mut l.rng)?
         };
         run.timing.update += t0.elapsed().as_secs_f64();
-        run.end_update(frames, t_update, st.window(), &stats, lr, true)?;
+        run.end_update(frames, t_update, &l.window, &stats, lr, true)?;
         if run.due(p.checkpoint_every) && run.update < n_updates {
             run.checkpoint(st, false)?;
         }
     }
     let finished = run.update >= n_updates;
     run.finish(st, finished)?;
-    Ok(run.summary(st.window(), finished))
-}
-
-impl<E: ParallelEnv> PpoState for FlatState<E> {
-    fn learner(&mut self) -> (&ActorCritic, &mut Adam, &mut ChaCha8Rng) {
-        (&self.policy.net, &mut self.opt, &mut self.rng)
-    }
-    fn window(&self) -> &EpisodeWindow {
-        &self.window
-    }
+    Ok(run.summary(&st.learner().window, finished))
 }
 
 /// Trains PPO on envs from `make_env` into the run folder `out` (resuming it if it holds a
@@ -371,20 +384,11 @@ pub fn train<E: ParallelEnv>(
     out: &Path,
     opts: &RunOpts,
 ) -> Result<RunSummary> {
-    cfg.validate()?;
-    let n_updates = cfg.n_updates();
-    let spec = RunSpec::new(
-        "ppo",
-        env_name,
-        cfg.seed,
-        n_updates * cfg.batch() as u64,
-        opts.env_config.clone(),
-    );
-    let mut run = match Run::open(out, cfg, spec, opts)? {
-        Opened::Done(meta) => return Ok(RunSummary::of_finished(&meta, cfg.log_window)),
-        Opened::Train(run) => *run,
+    let mut run = match open_stage(out, cfg, "ppo", env_name, cfg, cfg.log_window, opts)? {
+        Ok(run) => run,
+        Err(done) => return Ok(done),
     };
-    let mut st = FlatState::new(
+    let mut st = FlatState::single_agent(
         make_env,
         cfg.n_envs,
         &cfg.hidden,

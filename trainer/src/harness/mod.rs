@@ -226,6 +226,21 @@ impl Run {
         })))
     }
 
+    /// [`Run::open`] for a single-level run: the run to train, or (`Err`) the summary of a
+    /// folder that had already finished (its episode window averaged over `window` episodes).
+    pub fn open_single<C: Serialize + DeserializeOwned>(
+        out: &Path,
+        cfg: &C,
+        spec: RunSpec,
+        opts: &RunOpts,
+        window: usize,
+    ) -> Result<std::result::Result<Run, RunSummary>> {
+        Ok(match Run::open(out, cfg, spec, opts)? {
+            Opened::Done(meta) => Err(RunSummary::of_finished(&meta, window)),
+            Opened::Train(run) => Ok(*run),
+        })
+    }
+
     /// The step budget ([`RunSpec::total`]).
     pub fn total(&self) -> u64 {
         self.total

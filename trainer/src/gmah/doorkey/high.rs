@@ -25,23 +25,21 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::algos::ppo::{build_policy, update_loop, FlatPolicy, PpoConfig, PpoState};
+use crate::algos::ppo::{
+    flat_spec, open_stage, update_loop, FlatPolicy, FlatState, PpoConfig, PpoState,
+};
 use crate::core::dist::{kl_rows, sample_row};
-use crate::core::nn::ActorCritic;
-use crate::core::normalize::RunningMeanStd;
-use crate::core::optim::Adam;
 use crate::core::rng::{derive, rng_for};
 use crate::envs::doorkey::eval::Controller;
 use crate::error::{Result, TrainerError};
-use crate::gmah::doorkey::low::GoalPolicy;
+use crate::gmah::doorkey::low::{load_low, GoalPolicy};
 use crate::gmah::scheduler::{adaptive_fires, SchedulerConfig, SubgoalScheduler, SwitchReason};
 use crate::gmah::trigger::{Autoencoder, TriggerConfig};
 use crate::harness::checkpoint::{
     load_into_varmap, load_tensors, save_tensors, varmap_tensors, RunDir, CONFIG_FILE, META_FILE,
     MODEL_FILE,
 };
-use crate::harness::logger::EpisodeWindow;
-use crate::harness::{Extra, Opened, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
+use crate::harness::{Extra, Parts, RunOpts, RunSummary, TrainState};
 use crate::pool::EnvPool;
 use crate::rollout::forward_host;
 
@@ -113,7 +111,7 @@ fn low_rows(
     for (e, &g) in goals.iter().enumerate() {
         low.write_row(
             &obs[e * d..(e + 1) * d],
-            g,
+            Some(g),
             &mut rows[e * w..(e + 1) * w],
             scratch,
         );
@@ -141,11 +139,8 @@ pub fn pretrain_trigger<E: ParallelEnv>(
     seed: u64,
 ) -> Result<(Autoencoder, u64, (f64, f64))> {
     let p = &cfg.ppo;
-    let envs = (0..p.n_envs)
-        .map(|_| make_env())
-        .collect::<Result<Vec<E>>>()?;
-    let spec = envs[0].spec();
-    let mut pool = EnvPool::new(envs, derive(seed, &[77]))?;
+    let mut pool = EnvPool::from_factory(make_env, p.n_envs, derive(seed, &[77]))?;
+    let spec = pool.spec();
     let mut rng = rng_for(seed, 78);
     let (n, d, ng, na) = (
         p.n_envs,
@@ -209,51 +204,34 @@ fn copy_low(low_run: &Path, dest: &Path) -> Result<()> {
 
 /// The high level's training state (the frozen low level and trigger live beside it).
 struct HighState<E: ParallelEnv> {
-    high: FlatPolicy,
-    opt: Adam,
-    rng: ChaCha8Rng,
-    pool: EnvPool<E>,
-    window: EpisodeWindow,
+    /// The high-level policy over the subgoals, checkpointed as a flat policy.
+    learner: FlatState<E>,
     envs: HighEnvState,
     counts: SwitchCounts,
-    hidden: Vec<usize>,
     adaptive: bool,
     pretrain_frames: u64,
     pretrain_losses: serde_json::Value,
 }
 
-impl<E: ParallelEnv> PpoState for HighState<E> {
-    fn learner(&mut self) -> (&ActorCritic, &mut Adam, &mut ChaCha8Rng) {
-        (&self.high.net, &mut self.opt, &mut self.rng)
-    }
-    fn window(&self) -> &EpisodeWindow {
-        &self.window
+impl<E: ParallelEnv> PpoState<E> for HighState<E> {
+    fn learner(&mut self) -> &mut FlatState<E> {
+        &mut self.learner
     }
 }
 
 impl<E: ParallelEnv> TrainState for HighState<E> {
     fn parts(&mut self) -> Parts<'_> {
-        Parts::single(
-            &self.high.varmap,
-            &mut self.opt,
-            &mut self.rng,
-            &mut self.high.norm,
-            &mut self.pool,
-            &mut self.window,
-        )
+        self.learner.single_parts()
     }
 
     fn extra(&self) -> serde_json::Value {
-        serde_json::json!({
-            "obs_dim": self.high.net.spec.obs_dim,
-            "n_actions": self.high.net.spec.n_actions,
-            "hidden": self.hidden,
-            "env_state": self.envs,
-            "switches": self.counts,
-            "adaptive": self.adaptive,
-            "trigger_pretrain_frames": self.pretrain_frames,
-            "trigger_pretrain_losses": self.pretrain_losses,
-        })
+        let mut extra = self.learner.flat_extra();
+        extra["env_state"] = serde_json::json!(self.envs);
+        extra["switches"] = serde_json::json!(self.counts);
+        extra["adaptive"] = self.adaptive.into();
+        extra["trigger_pretrain_frames"] = self.pretrain_frames.into();
+        extra["trigger_pretrain_losses"] = self.pretrain_losses.clone();
+        extra
     }
 
     fn restore_extra(&mut self, extra: &Extra) -> Result<()> {
@@ -276,52 +254,39 @@ pub fn train<E: ParallelEnv>(
     opts: &RunOpts,
 ) -> Result<RunSummary> {
     let p = &cfg.ppo;
-    p.validate()?;
-    let n_updates = p.n_updates();
-    let spec = RunSpec::new(
-        "gmah-high",
-        env_name,
-        p.seed,
-        n_updates * p.batch() as u64,
-        opts.env_config.clone(),
-    );
-    let mut run = match Run::open(out, cfg, spec, opts)? {
-        Opened::Done(meta) => return Ok(RunSummary::of_finished(&meta, p.log_window)),
-        Opened::Train(run) => *run,
+    let mut run = match open_stage(out, cfg, "gmah-high", env_name, p, p.log_window, opts)? {
+        Ok(run) => run,
+        Err(done) => return Ok(done),
     };
     let low_dir = run.dir.file(LOW_DIR);
     if !run.is_resume() {
         copy_low(low_run, &low_dir)?;
     }
-    let (low, _) = GoalPolicy::load(&RunDir::open(&low_dir)?)?;
-    let envs = (0..p.n_envs)
-        .map(|_| make_env())
-        .collect::<Result<Vec<E>>>()?;
-    let spec = envs[0].spec();
+    let (low, _) = load_low(&RunDir::open(&low_dir)?)?;
+    let pool = EnvPool::from_factory(make_env, p.n_envs, derive(p.seed, &[1]))?;
+    let spec = pool.spec();
     if low.net.spec.obs_dim != spec.observation_dim || low.net.spec.n_goals != spec.n_subgoals {
         return Err(TrainerError::BadRun {
             path: low_dir,
             msg: "the low level was trained for a different observation or subgoal size".into(),
         });
     }
-    let pool = EnvPool::new(envs, derive(p.seed, &[1]))?;
-    let mut high = build_policy(spec.observation_dim, spec.n_subgoals, &p.hidden, p.seed)?;
-    high.norm = p
-        .norm_obs
-        .then(|| RunningMeanStd::new(spec.observation_dim));
-    let opt = Adam::clipped(&high.varmap, p.max_grad_norm)?;
-    let mut st = HighState {
-        high,
-        opt,
-        rng: rng_for(p.seed, 2),
+    let policy = flat_spec(spec.observation_dim, spec.n_subgoals, &p.hidden);
+    let learner = FlatState::new(
         pool,
-        window: EpisodeWindow::new(p.log_window),
+        policy,
+        p.norm_obs,
+        p.max_grad_norm,
+        p.log_window,
+        p.seed,
+    )?;
+    let mut st = HighState {
+        learner,
         envs: HighEnvState {
             scheds: vec![SubgoalScheduler::new(); p.n_envs],
             open: vec![None; p.n_envs],
         },
         counts: SwitchCounts::default(),
-        hidden: p.hidden.clone(),
         adaptive: cfg.scheduler.adaptive,
         pretrain_frames: 0,
         pretrain_losses: serde_json::json!([null, null]),
@@ -331,10 +296,12 @@ pub fn train<E: ParallelEnv>(
     let trigger = if !cfg.scheduler.adaptive {
         None
     } else if run.is_resume() {
-        let ae = Autoencoder::new(spec.observation_dim, &cfg.trigger, &mut rng_for(p.seed, 79))?;
-        let (t, _) = load_tensors(&trigger_path)?;
-        load_into_varmap(&ae.varmap, &t, &trigger_path, false)?;
-        Some(ae)
+        Some(load_trigger(
+            spec.observation_dim,
+            &cfg.trigger,
+            p.seed,
+            &trigger_path,
+        )?)
     } else {
         let (ae, frames, losses) = pretrain_trigger(&low, make_env, cfg, p.seed)?;
         save_tensors(
@@ -348,19 +315,34 @@ pub fn train<E: ParallelEnv>(
     };
     let frozen = Frozen { low, trigger };
     update_loop(&mut run, &mut st, p, |st, timing| {
+        let l = &mut st.learner;
         let ro = collect_high(
-            &mut st.pool,
-            &mut st.high,
+            &mut l.pool,
+            &mut l.policy,
             &frozen,
             &mut st.envs,
             cfg,
-            &mut st.rng,
-            &mut st.window,
+            &mut l.rng,
+            &mut l.window,
             &mut st.counts,
             timing,
         )?;
         Ok((ro, p.batch() as u64))
     })
+}
+
+/// The trigger's autoencoder over `obs_dim` observations (initialised from `seed`, then
+/// overwritten) loaded from `path`.
+fn load_trigger(
+    obs_dim: usize,
+    cfg: &TriggerConfig,
+    seed: u64,
+    path: &Path,
+) -> Result<Autoencoder> {
+    let ae = Autoencoder::new(obs_dim, cfg, &mut rng_for(seed, 79))?;
+    let (t, _) = load_tensors(path)?;
+    load_into_varmap(&ae.varmap, &t, path, false)?;
+    Ok(ae)
 }
 
 /// GMAH (high + low level, optional trigger) as an evaluation controller.
@@ -379,20 +361,15 @@ pub struct GmahController {
 impl GmahController {
     /// Loads a GMAH high-level run folder (with its `low/` copy and trigger).
     pub fn load(run: &RunDir, seed: u64, greedy: bool) -> Result<Self> {
-        let meta = run.meta()?;
         let cfg: HighConfig = crate::harness::checkpoint::read_json(&run.file(CONFIG_FILE))?;
         let (high, _) = crate::algos::ppo::load_flat_policy(run)?;
-        let (low, _) = GoalPolicy::load(&RunDir::open(&run.file(LOW_DIR))?)?;
+        let (low, _) = load_low(&RunDir::open(&run.file(LOW_DIR))?)?;
         let trigger = if cfg.scheduler.adaptive {
-            let ae = Autoencoder::new(low.net.spec.obs_dim, &cfg.trigger, &mut rng_for(0, 0))?;
             let path = run.file(TRIGGER_FILE);
-            let (t, _) = load_tensors(&path)?;
-            load_into_varmap(&ae.varmap, &t, &path, false)?;
-            Some(ae)
+            Some(load_trigger(low.net.spec.obs_dim, &cfg.trigger, 0, &path)?)
         } else {
             None
         };
-        let _ = meta;
         Ok(GmahController {
             high,
             frozen: Frozen { low, trigger },
@@ -441,7 +418,7 @@ impl<E: ParallelEnv> Controller<E> for GmahController {
         let low = &self.frozen.low;
         let mut row = vec![0.0; low.net.input_dim()];
         let mut scratch = vec![0.0; obs.len()];
-        low.write_row(obs, g, &mut row, &mut scratch);
+        low.write_row(obs, Some(g), &mut row, &mut scratch);
         let logits = forward_host(&low.net, &row, 1)?.0;
         let a = if self.greedy {
             crate::core::dist::argmax_row(&logits)

@@ -18,24 +18,22 @@
 use std::path::Path;
 use std::time::Instant;
 
-use candle_nn::VarMap;
 use gmah_env::{Action, ParallelEnv, StepInfo};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::algos::ppo::{update_loop, PpoConfig, PpoState};
+use crate::algos::ppo::{
+    flat_spec, open_stage, update_loop, FlatPolicy, FlatState, PpoConfig, PpoState,
+};
 use crate::core::dist::sample_row;
 use crate::core::gae::{gae, GaeInput};
-use crate::core::nn::{write_input_row, ActorCritic, PolicySpec};
-use crate::core::normalize::RunningMeanStd;
-use crate::core::optim::Adam;
-use crate::core::rng::{derive, rng_for};
+use crate::core::nn::PolicySpec;
+use crate::core::rng::derive;
 use crate::error::{Result, TrainerError};
 use crate::gmah::her::intrinsic_reward;
-use crate::harness::checkpoint::{load_into_varmap, Meta, RunDir, MODEL_FILE};
-use crate::harness::logger::EpisodeWindow;
-use crate::harness::{Extra, Opened, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
+use crate::harness::checkpoint::{Meta, RunDir};
+use crate::harness::{Extra, Parts, RunOpts, RunSummary, TrainState};
 use crate::pool::{EnvPool, Episode};
 use crate::rollout::{forward_host, values_host, Rollout, Timing};
 
@@ -72,59 +70,16 @@ impl Default for LowConfig {
     }
 }
 
-/// A goal-conditioned policy with its (frozen at use) observation normaliser.
-pub struct GoalPolicy {
-    pub varmap: VarMap,
-    pub net: ActorCritic,
-    pub norm: Option<RunningMeanStd>,
-}
+/// A goal-conditioned policy with its (frozen at use) observation normaliser: a flat policy
+/// whose input carries the subgoal one-hot.
+pub type GoalPolicy = FlatPolicy;
 
-impl GoalPolicy {
-    pub fn new(
-        obs_dim: usize,
-        n_goals: usize,
-        n_actions: usize,
-        hidden: &[usize],
-        seed: u64,
-    ) -> Result<Self> {
-        let varmap = VarMap::new();
-        let spec = PolicySpec {
-            obs_dim,
-            n_goals,
-            n_agent_ids: 0,
-            n_actions,
-            hidden: hidden.to_vec(),
-        };
-        let net = ActorCritic::new(&spec, &varmap, &mut rng_for(seed, 0))?;
-        Ok(GoalPolicy {
-            varmap,
-            net,
-            norm: None,
-        })
-    }
-
-    /// Writes `[normalised obs | one_hot(goal)]` into `row` (no normaliser update).
-    pub fn write_row(&self, obs: &[f32], goal: usize, row: &mut [f32], scratch: &mut [f32]) {
-        let src: &[f32] = match &self.norm {
-            Some(n) => {
-                n.normalize(obs, scratch);
-                &scratch[..obs.len()]
-            }
-            None => obs,
-        };
-        write_input_row(row, src, Some(goal), self.net.spec.n_goals, None, 0);
-    }
-
-    /// Loads the low level of a run folder.
-    pub fn load(run: &RunDir) -> Result<(Self, Meta)> {
-        let meta = run.meta_of("gmah-low", "a GMAH low level")?;
-        let spec: PolicySpec = meta.extra_as("policy", run)?;
-        let p = GoalPolicy::new(spec.obs_dim, spec.n_goals, spec.n_actions, &spec.hidden, 0)?;
-        let model = run.load_checked(MODEL_FILE, &meta)?;
-        load_into_varmap(&p.varmap, &model, &run.file(MODEL_FILE), false)?;
-        let norm = meta.obs_norm_for(spec.obs_dim, run)?;
-        Ok((GoalPolicy { norm, ..p }, meta))
-    }
+/// Loads the low level of a run folder.
+pub fn load_low(run: &RunDir) -> Result<(GoalPolicy, Meta)> {
+    let meta = run.meta_of("gmah-low", "a GMAH low level")?;
+    let spec: PolicySpec = meta.extra_as("policy", run)?;
+    let policy = FlatPolicy::load(run, &meta, spec)?;
+    Ok((policy, meta))
 }
 
 /// A sub-episode that ended without its subgoal, for HER (steps are rollout-local).
@@ -249,7 +204,7 @@ fn collect_low<E: ParallelEnv>(
         }
         for e in 0..n {
             let r = &mut ro.inputs[(t * n + e) * w..(t * n + e + 1) * w];
-            policy.write_row(pool.obs_of(e, 0), goals[e], r, &mut scratch);
+            policy.write_row(pool.obs_of(e, 0), Some(goals[e]), r, &mut scratch);
         }
         let t0 = Instant::now();
         let (logits, values) =
@@ -286,7 +241,7 @@ fn collect_low<E: ParallelEnv>(
             cut[i] = terminal[i] || st.truncated;
             if st.truncated && !terminal[i] {
                 let fo = &pool.next_obs[e * d..(e + 1) * d];
-                policy.write_row(fo, goals[e], &mut row, &mut scratch);
+                policy.write_row(fo, Some(goals[e]), &mut row, &mut scratch);
                 next_values[i] = values_host(&policy.net, &row, 1)?[0];
             }
             if cut[i] {
@@ -315,7 +270,7 @@ fn collect_low<E: ParallelEnv>(
     for e in 0..n {
         policy.write_row(
             pool.obs_of(e, 0),
-            goals[e],
+            Some(goals[e]),
             &mut last_rows[e * w..(e + 1) * w],
             &mut scratch,
         );
@@ -410,41 +365,27 @@ fn collect_low<E: ParallelEnv>(
 
 /// The low level's training state.
 struct LowState<E: ParallelEnv> {
-    policy: GoalPolicy,
-    opt: Adam,
-    rng: ChaCha8Rng,
-    pool: EnvPool<E>,
-    window: EpisodeWindow,
+    learner: FlatState<E>,
     /// Each env's current subgoal.
     goals: Vec<usize>,
     /// HER segments and rows added in this session (diagnostics).
     her: [u64; 2],
 }
 
-impl<E: ParallelEnv> PpoState for LowState<E> {
-    fn learner(&mut self) -> (&ActorCritic, &mut Adam, &mut ChaCha8Rng) {
-        (&self.policy.net, &mut self.opt, &mut self.rng)
-    }
-    fn window(&self) -> &EpisodeWindow {
-        &self.window
+impl<E: ParallelEnv> PpoState<E> for LowState<E> {
+    fn learner(&mut self) -> &mut FlatState<E> {
+        &mut self.learner
     }
 }
 
 impl<E: ParallelEnv> TrainState for LowState<E> {
     fn parts(&mut self) -> Parts<'_> {
-        Parts::single(
-            &self.policy.varmap,
-            &mut self.opt,
-            &mut self.rng,
-            &mut self.policy.norm,
-            &mut self.pool,
-            &mut self.window,
-        )
+        self.learner.single_parts()
     }
 
     fn extra(&self) -> serde_json::Value {
         serde_json::json!({
-            "policy": self.policy.net.spec,
+            "policy": self.learner.policy.net.spec,
             "env_state": LowEnvState { goals: self.goals.clone() },
             "her_segments_last_session": self.her[0],
             "her_rows_last_session": self.her[1],
@@ -467,65 +408,43 @@ pub fn train<E: ParallelEnv>(
     opts: &RunOpts,
 ) -> Result<RunSummary> {
     let p = &cfg.ppo;
-    p.validate()?;
-    let n_updates = p.n_updates();
     let window = p.log_window.max(400);
-    let spec = RunSpec::new(
-        "gmah-low",
-        env_name,
-        p.seed,
-        n_updates * p.batch() as u64,
-        opts.env_config.clone(),
-    );
-    let mut run = match Run::open(out, cfg, spec, opts)? {
-        Opened::Done(meta) => return Ok(RunSummary::of_finished(&meta, window)),
-        Opened::Train(run) => *run,
+    let mut run = match open_stage(out, cfg, "gmah-low", env_name, p, window, opts)? {
+        Ok(run) => run,
+        Err(done) => return Ok(done),
     };
-    let envs = (0..p.n_envs)
-        .map(|_| make_env())
-        .collect::<Result<Vec<E>>>()?;
-    let spec = envs[0].spec();
+    let pool = EnvPool::from_factory(make_env, p.n_envs, derive(p.seed, &[1]))?;
+    let spec = pool.spec();
     if spec.n_agents != 1 || spec.n_subgoals == 0 {
         return Err(TrainerError::Config(
             "the DoorKey low level needs a single-agent env with subgoals".into(),
         ));
     }
-    let pool = EnvPool::new(envs, derive(p.seed, &[1]))?;
-    let mut policy = GoalPolicy::new(
-        spec.observation_dim,
-        spec.n_subgoals,
-        spec.n_actions,
-        &p.hidden,
-        p.seed,
-    )?;
-    policy.norm = p
-        .norm_obs
-        .then(|| RunningMeanStd::new(spec.observation_dim));
-    let opt = Adam::clipped(&policy.varmap, p.max_grad_norm)?;
-    let mut rng = rng_for(p.seed, 2);
+    let policy = PolicySpec {
+        n_goals: spec.n_subgoals,
+        ..flat_spec(spec.observation_dim, spec.n_actions, &p.hidden)
+    };
+    let mut learner = FlatState::new(pool, policy, p.norm_obs, p.max_grad_norm, window, p.seed)?;
     let goals: Vec<usize> = (0..p.n_envs)
-        .map(|_| rng.gen_range(0..spec.n_subgoals))
+        .map(|_| learner.rng.gen_range(0..spec.n_subgoals))
         .collect();
     let mut st = LowState {
-        policy,
-        opt,
-        rng,
-        pool,
-        window: EpisodeWindow::new(window),
+        learner,
         goals,
         her: [0; 2],
     };
     update_loop(&mut run, &mut st, p, |st, timing| {
+        let l = &mut st.learner;
         let (ro, finished, her) = collect_low(
-            &mut st.pool,
-            &mut st.policy,
+            &mut l.pool,
+            &mut l.policy,
             &mut st.goals,
             cfg,
-            &mut st.rng,
+            &mut l.rng,
             spec.max_steps,
             timing,
         )?;
-        st.window.extend(&finished);
+        l.window.extend(&finished);
         st.her[0] += her[0];
         st.her[1] += her[1];
         Ok((ro, p.batch() as u64))
