@@ -53,6 +53,21 @@ pub struct Rollout {
 }
 
 impl Rollout {
+    /// `rows` zeroed rows of `input_dim` inputs each, without an action mask.
+    pub fn zeroed(rows: usize, input_dim: usize) -> Self {
+        Rollout {
+            input_dim,
+            inputs: vec![0.0; rows * input_dim],
+            actions: vec![0; rows],
+            log_probs: vec![0.0; rows],
+            values: vec![0.0; rows],
+            rewards: vec![0.0; rows],
+            advantages: vec![0.0; rows],
+            returns: vec![0.0; rows],
+            logit_bias: Vec::new(),
+        }
+    }
+
     pub fn len(&self) -> usize {
         self.actions.len()
     }
@@ -113,17 +128,7 @@ pub fn collect<E: ParallelEnv>(
     let na = net.spec.n_actions;
     let b = n_envs * a;
     let rows_total = n_steps * b;
-    let mut ro = Rollout {
-        input_dim: w,
-        inputs: vec![0.0; rows_total * w],
-        actions: vec![0; rows_total],
-        log_probs: vec![0.0; rows_total],
-        values: vec![0.0; rows_total],
-        rewards: vec![0.0; rows_total],
-        advantages: vec![0.0; rows_total],
-        returns: vec![0.0; rows_total],
-        logit_bias: Vec::new(),
-    };
+    let mut ro = Rollout::zeroed(rows_total, w);
     let mut next_values = vec![0.0; rows_total];
     let mut terminal = vec![false; rows_total];
     let mut cut = vec![false; rows_total];

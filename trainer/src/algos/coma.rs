@@ -166,11 +166,7 @@ impl ComaCritic {
 
 /// Trains COMA into `out` (resuming it if it holds a checkpoint; see [`crate::algos::marl`]).
 pub fn train(cfg: &ComaConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
-    let opts = RunOpts {
-        quiet,
-        ..RunOpts::default()
-    };
-    train_opts(cfg, out, &opts)
+    train_opts(cfg, out, &RunOpts::quiet(quiet))
 }
 
 /// [`train`] with the run options (`stop_after_updates` for tests, progress label).
@@ -380,9 +376,7 @@ pub fn train_opts(cfg: &ComaConfig, out: &Path, opts: &RunOpts) -> Result<MarlSu
             last_target_update = episodes_done;
         }
         envs.reset_all();
-        run.update += 1;
-        run.log(&stats)?;
-        if run.due(cfg.save_every) {
+        if run.end_update(&stats, cfg.save_every)? {
             run.checkpoint(parts!(), false)?;
         }
     }

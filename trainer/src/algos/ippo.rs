@@ -25,11 +25,7 @@ pub fn default_config() -> MappoConfig {
 /// Trains IPPO (resuming `out` if it holds a checkpoint). `cfg.critic` must be
 /// [`CriticInput::Local`].
 pub fn train(cfg: &MappoConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
-    let opts = RunOpts {
-        quiet,
-        ..RunOpts::default()
-    };
-    train_opts(cfg, out, &opts)
+    train_opts(cfg, out, &RunOpts::quiet(quiet))
 }
 
 /// [`train`] with the run options (`stop_after_updates` for tests, progress label).

@@ -222,11 +222,7 @@ pub fn train_with(
     out: &Path,
     quiet: bool,
 ) -> Result<MarlSummary> {
-    let opts = RunOpts {
-        quiet,
-        ..RunOpts::default()
-    };
-    run_with(cfg, algorithm, out, &opts)
+    run_with(cfg, algorithm, out, &RunOpts::quiet(quiet))
 }
 
 /// [`train_with`] with the run options.
@@ -555,9 +551,7 @@ pub fn run_with(
             stats.entropy /= n_mb;
             stats.approx_kl /= n_mb;
         }
-        run.update += 1;
-        run.log(&stats)?;
-        if run.due(cfg.save_every) {
+        if run.end_update(&stats, cfg.save_every)? {
             run.checkpoint(parts!(), false)?;
         }
     }

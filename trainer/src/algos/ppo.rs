@@ -22,7 +22,7 @@ use crate::core::dist::log_prob_and_entropy;
 use crate::core::nn::ActorCritic;
 use crate::core::optim::{linear_lr, Adam};
 use crate::error::{Result, TrainerError};
-use crate::harness::{Run, RunOpts, RunSpec, RunSummary, TrainState};
+use crate::harness::{Extra, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
 use crate::rollout::{collect, Rollout, Timing};
 
 // ------------------------------------------------------------------------------------------
@@ -320,6 +320,41 @@ pub trait PpoState<E: ParallelEnv>: TrainState {
 impl<E: ParallelEnv> PpoState<E> for FlatState<E> {
     fn learner(&mut self) -> &mut FlatState<E> {
         self
+    }
+}
+
+/// What a GMAH level keeps beside its [`FlatState`] learner, and how it goes into the
+/// checkpoint's `extra`.
+pub trait LevelState<E: ParallelEnv> {
+    /// The level's `extra` keys (`learner`: the policy it is kept beside).
+    fn extra(&self, learner: &FlatState<E>) -> serde_json::Value;
+    /// Restores what [`LevelState::extra`] saved.
+    fn restore_extra(&mut self, extra: &Extra) -> Result<()>;
+}
+
+/// The training state of a PPO-trained GMAH level: the learner and the level's own state.
+pub struct Level<E: ParallelEnv, X> {
+    pub learner: FlatState<E>,
+    pub own: X,
+}
+
+impl<E: ParallelEnv, X: LevelState<E>> PpoState<E> for Level<E, X> {
+    fn learner(&mut self) -> &mut FlatState<E> {
+        &mut self.learner
+    }
+}
+
+impl<E: ParallelEnv, X: LevelState<E>> TrainState for Level<E, X> {
+    fn parts(&mut self) -> Parts<'_> {
+        self.learner.single_parts()
+    }
+
+    fn extra(&self) -> serde_json::Value {
+        self.own.extra(&self.learner)
+    }
+
+    fn restore_extra(&mut self, extra: &Extra) -> Result<()> {
+        self.own.restore_extra(extra)
     }
 }
 

@@ -59,6 +59,16 @@ pub struct RunOpts {
     pub env_config: serde_json::Value,
 }
 
+impl RunOpts {
+    /// The defaults, with or without a progress bar.
+    pub fn quiet(quiet: bool) -> Self {
+        RunOpts {
+            quiet,
+            ..RunOpts::default()
+        }
+    }
+}
+
 /// What a finished (or stopped) single-level run reports.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
 pub struct RunSummary {

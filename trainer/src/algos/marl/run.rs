@@ -252,6 +252,14 @@ impl MarlRun {
         .map_err(|e| TrainerError::io(&p, e))
     }
 
+    /// Ends an update: counts and logs it; returns whether a checkpoint is due (every
+    /// `save_every` updates).
+    pub fn end_update(&mut self, s: &UpdateStats, save_every: u64) -> Result<bool> {
+        self.run.update += 1;
+        self.log(s)?;
+        Ok(self.run.due(save_every))
+    }
+
     /// Writes a whole checkpoint (see [`Run::checkpoint`]).
     pub fn checkpoint(&mut self, parts: Parts, finished: bool) -> Result<()> {
         let mut lent = Lent {

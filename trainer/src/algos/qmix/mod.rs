@@ -125,11 +125,7 @@ impl QmixConfig {
 
 /// Trains QMIX into `out` (resuming it if it holds a checkpoint; see [`crate::algos::marl`]).
 pub fn train(cfg: &QmixConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
-    let opts = RunOpts {
-        quiet,
-        ..RunOpts::default()
-    };
-    train_opts(cfg, out, &opts)
+    train_opts(cfg, out, &RunOpts::quiet(quiet))
 }
 
 /// [`train`] with the run options (`stop_after_updates` for tests, progress label).
@@ -299,9 +295,7 @@ pub fn train_opts(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSu
             hard_update(&tvars, &vars)?;
             last_target_update = episodes_done;
         }
-        run.update += 1;
-        run.log(&stats)?;
-        if run.due(cfg.save_every) {
+        if run.end_update(&stats, cfg.save_every)? {
             run.checkpoint(parts!(), false)?;
         }
     }

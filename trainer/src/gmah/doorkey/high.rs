@@ -26,7 +26,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::ppo::{
-    flat_spec, open_stage, update_loop, FlatPolicy, FlatState, PpoConfig, PpoState,
+    flat_spec, open_stage, update_loop, FlatPolicy, FlatState, Level, LevelState, PpoConfig,
 };
 use crate::core::dist::{kl_rows, sample_row};
 use crate::core::rng::{derive, rng_for};
@@ -39,7 +39,7 @@ use crate::harness::checkpoint::{
     load_into_varmap, load_tensors, save_tensors, varmap_tensors, RunDir, CONFIG_FILE, META_FILE,
     MODEL_FILE,
 };
-use crate::harness::{Extra, Parts, RunOpts, RunSummary, TrainState};
+use crate::harness::{Extra, RunOpts, RunSummary};
 use crate::pool::EnvPool;
 use crate::rollout::forward_host;
 
@@ -202,10 +202,9 @@ fn copy_low(low_run: &Path, dest: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The high level's training state (the frozen low level and trigger live beside it).
-struct HighState<E: ParallelEnv> {
-    /// The high-level policy over the subgoals, checkpointed as a flat policy.
-    learner: FlatState<E>,
+/// What the high level keeps beside its learner (the frozen low level and trigger live
+/// beside both).
+struct HighOwn {
     envs: HighEnvState,
     counts: SwitchCounts,
     adaptive: bool,
@@ -213,19 +212,10 @@ struct HighState<E: ParallelEnv> {
     pretrain_losses: serde_json::Value,
 }
 
-impl<E: ParallelEnv> PpoState<E> for HighState<E> {
-    fn learner(&mut self) -> &mut FlatState<E> {
-        &mut self.learner
-    }
-}
-
-impl<E: ParallelEnv> TrainState for HighState<E> {
-    fn parts(&mut self) -> Parts<'_> {
-        self.learner.single_parts()
-    }
-
-    fn extra(&self) -> serde_json::Value {
-        let mut extra = self.learner.flat_extra();
+impl<E: ParallelEnv> LevelState<E> for HighOwn {
+    /// The flat policy's keys (the high level loads as one) and the level's own.
+    fn extra(&self, learner: &FlatState<E>) -> serde_json::Value {
+        let mut extra = learner.flat_extra();
         extra["env_state"] = serde_json::json!(self.envs);
         extra["switches"] = serde_json::json!(self.counts);
         extra["adaptive"] = self.adaptive.into();
@@ -280,8 +270,7 @@ pub fn train<E: ParallelEnv>(
         p.log_window,
         p.seed,
     )?;
-    let mut st = HighState {
-        learner,
+    let mut own = HighOwn {
         envs: HighEnvState {
             scheds: vec![SubgoalScheduler::new(); p.n_envs],
             open: vec![None; p.n_envs],
@@ -309,22 +298,23 @@ pub fn train<E: ParallelEnv>(
             &varmap_tensors(&[&ae.varmap]),
             HashMap::new(),
         )?;
-        st.pretrain_frames = frames;
-        st.pretrain_losses = serde_json::json!([losses.0, losses.1]);
+        own.pretrain_frames = frames;
+        own.pretrain_losses = serde_json::json!([losses.0, losses.1]);
         Some(ae)
     };
     let frozen = Frozen { low, trigger };
+    let mut st = Level { learner, own };
     update_loop(&mut run, &mut st, p, |st, timing| {
-        let l = &mut st.learner;
+        let (l, own) = (&mut st.learner, &mut st.own);
         let ro = collect_high(
             &mut l.pool,
             &mut l.policy,
             &frozen,
-            &mut st.envs,
+            &mut own.envs,
             cfg,
             &mut l.rng,
             &mut l.window,
-            &mut st.counts,
+            &mut own.counts,
             timing,
         )?;
         Ok((ro, p.batch() as u64))

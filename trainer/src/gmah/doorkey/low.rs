@@ -24,7 +24,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::ppo::{
-    flat_spec, open_stage, update_loop, FlatPolicy, FlatState, PpoConfig, PpoState,
+    flat_spec, open_stage, update_loop, FlatPolicy, FlatState, Level, LevelState, PpoConfig,
 };
 use crate::core::dist::sample_row;
 use crate::core::gae::{gae, GaeInput};
@@ -33,7 +33,7 @@ use crate::core::rng::derive;
 use crate::error::{Result, TrainerError};
 use crate::gmah::her::intrinsic_reward;
 use crate::harness::checkpoint::{Meta, RunDir};
-use crate::harness::{Extra, Parts, RunOpts, RunSummary, TrainState};
+use crate::harness::{Extra, RunOpts, RunSummary};
 use crate::pool::{EnvPool, Episode};
 use crate::rollout::{forward_host, values_host, Rollout, Timing};
 
@@ -175,17 +175,7 @@ fn collect_low<E: ParallelEnv>(
     let w = policy.net.input_dim();
     let steps = cfg.ppo.n_steps;
     let rows_total = steps * n;
-    let mut ro = Rollout {
-        input_dim: w,
-        inputs: vec![0.0; rows_total * w],
-        actions: vec![0; rows_total],
-        log_probs: vec![0.0; rows_total],
-        values: vec![0.0; rows_total],
-        rewards: vec![0.0; rows_total],
-        advantages: vec![0.0; rows_total],
-        returns: vec![0.0; rows_total],
-        logit_bias: Vec::new(),
-    };
+    let mut ro = Rollout::zeroed(rows_total, w);
     let mut next_values = vec![0.0; rows_total];
     let mut terminal = vec![false; rows_total];
     let mut cut = vec![false; rows_total];
@@ -363,29 +353,18 @@ fn collect_low<E: ParallelEnv>(
     Ok((ro, finished, her_counts))
 }
 
-/// The low level's training state.
-struct LowState<E: ParallelEnv> {
-    learner: FlatState<E>,
+/// What the low level keeps beside its learner.
+struct LowOwn {
     /// Each env's current subgoal.
     goals: Vec<usize>,
     /// HER segments and rows added in this session (diagnostics).
     her: [u64; 2],
 }
 
-impl<E: ParallelEnv> PpoState<E> for LowState<E> {
-    fn learner(&mut self) -> &mut FlatState<E> {
-        &mut self.learner
-    }
-}
-
-impl<E: ParallelEnv> TrainState for LowState<E> {
-    fn parts(&mut self) -> Parts<'_> {
-        self.learner.single_parts()
-    }
-
-    fn extra(&self) -> serde_json::Value {
+impl<E: ParallelEnv> LevelState<E> for LowOwn {
+    fn extra(&self, learner: &FlatState<E>) -> serde_json::Value {
         serde_json::json!({
-            "policy": self.learner.policy.net.spec,
+            "policy": learner.policy.net.spec,
             "env_state": LowEnvState { goals: self.goals.clone() },
             "her_segments_last_session": self.her[0],
             "her_rows_last_session": self.her[1],
@@ -428,25 +407,22 @@ pub fn train<E: ParallelEnv>(
     let goals: Vec<usize> = (0..p.n_envs)
         .map(|_| learner.rng.gen_range(0..spec.n_subgoals))
         .collect();
-    let mut st = LowState {
-        learner,
-        goals,
-        her: [0; 2],
-    };
+    let own = LowOwn { goals, her: [0; 2] };
+    let mut st = Level { learner, own };
     update_loop(&mut run, &mut st, p, |st, timing| {
-        let l = &mut st.learner;
+        let (l, own) = (&mut st.learner, &mut st.own);
         let (ro, finished, her) = collect_low(
             &mut l.pool,
             &mut l.policy,
-            &mut st.goals,
+            &mut own.goals,
             cfg,
             &mut l.rng,
             spec.max_steps,
             timing,
         )?;
         l.window.extend(&finished);
-        st.her[0] += her[0];
-        st.her[1] += her[1];
+        own.her[0] += her[0];
+        own.her[1] += her[1];
         Ok((ro, p.batch() as u64))
     })
 }
