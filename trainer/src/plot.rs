@@ -6,6 +6,7 @@
 use std::path::Path;
 
 use crate::error::{Result, TrainerError};
+use crate::stats::MeanCi;
 
 /// One curve: `mean[i]` at `x[i]`, band `[lo[i], hi[i]]` (NaN points are skipped).
 #[derive(Debug, Clone)]
@@ -197,46 +198,59 @@ pub fn nice_range(values: impl IntoIterator<Item = f64>, fallback: (f64, f64)) -
     (lo, hi)
 }
 
-/// Draws `series` into a PNG at `path`, y clamped to `[y_min, y_max]`, the legend inside the
-/// plot (bottom right).
+/// Where a chart's legend goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Legend {
+    /// Inside the plot, bottom right.
+    Inside,
+    /// In a column right of the plot (for many series, whose legend would hide curves).
+    Right,
+}
+
+/// The mean curve of a method over `xs` with its 95% band (`points`: the mean and the number
+/// of seeds at each x), also appended to `csv` as rows `method,x,mean,lo,hi,n`.
+pub fn band_series(
+    method: &str,
+    color: [u8; 3],
+    xs: &[f64],
+    points: &[(MeanCi, usize)],
+    csv: &mut String,
+) -> Series {
+    let mut s = Series {
+        name: method.to_uppercase(),
+        color,
+        x: xs.to_vec(),
+        mean: Vec::with_capacity(xs.len()),
+        lo: Vec::with_capacity(xs.len()),
+        hi: Vec::with_capacity(xs.len()),
+    };
+    for (x, (mc, n)) in xs.iter().zip(points) {
+        let (lo, hi) = (mc.mean - mc.ci95, mc.mean + mc.ci95);
+        csv.push_str(&format!(
+            "{method},{x},{:.6},{lo:.6},{hi:.6},{n}\n",
+            mc.mean
+        ));
+        s.mean.push(mc.mean);
+        s.lo.push(lo);
+        s.hi.push(hi);
+    }
+    s
+}
+
+/// Width of the legend column of [`Legend::Right`].
+const LEGEND_W: usize = 190;
+
+/// Draws `series` into a PNG at `path`, y clamped to `[y_min, y_max]`.
 pub fn line_chart(
     path: &Path,
     title: &str,
     x_label: &str,
     y_label: &str,
     series: &[Series],
-    y_min: f64,
-    y_max: f64,
-) -> Result<()> {
-    chart(path, title, x_label, y_label, series, (y_min, y_max), false)
-}
-
-/// As [`line_chart`], with the legend in a column right of the plot (for many series, whose
-/// legend would hide curves).
-pub fn line_chart_legend_right(
-    path: &Path,
-    title: &str,
-    x_label: &str,
-    y_label: &str,
-    series: &[Series],
-    y_min: f64,
-    y_max: f64,
-) -> Result<()> {
-    chart(path, title, x_label, y_label, series, (y_min, y_max), true)
-}
-
-/// Width of the legend column of [`line_chart_legend_right`].
-const LEGEND_W: usize = 190;
-
-fn chart(
-    path: &Path,
-    title: &str,
-    x_label: &str,
-    y_label: &str,
-    series: &[Series],
     (y_min, y_max): (f64, f64),
-    legend_right: bool,
+    legend: Legend,
 ) -> Result<()> {
+    let legend_right = legend == Legend::Right;
     let mut cv = Canvas::new(if legend_right { W + LEGEND_W } else { W }, H);
     let x_max = series
         .iter()
@@ -481,7 +495,16 @@ mod tests {
             lo: vec![0.0, 0.4, f64::NAN],
             hi: vec![0.2, 0.6, f64::NAN],
         };
-        line_chart(&p, "TEST", "FRAMES", "RETURN", &[s], 0.0, 1.0).unwrap();
+        line_chart(
+            &p,
+            "TEST",
+            "FRAMES",
+            "RETURN",
+            &[s],
+            (0.0, 1.0),
+            Legend::Inside,
+        )
+        .unwrap();
         let bytes = std::fs::read(&p).unwrap();
         assert_eq!(&bytes[1..4], b"PNG");
         assert_eq!(fmt_tick(250000.0), "250K");
@@ -500,7 +523,7 @@ mod tests {
             lo: vec![0.5; 2],
             hi: vec![0.5; 2],
         };
-        line_chart_legend_right(&p, "T", "X", "Y", &[s], 0.0, 1.0).unwrap();
+        line_chart(&p, "T", "X", "Y", &[s], (0.0, 1.0), Legend::Right).unwrap();
         let dec = png::Decoder::new(std::fs::File::open(&p).unwrap());
         assert_eq!(dec.read_info().unwrap().info().width as usize, W + LEGEND_W);
         let _ = std::fs::remove_file(&p);

@@ -24,7 +24,7 @@ use crate::error::Result;
 use crate::gmah::doorkey::{high, low};
 use crate::harness::checkpoint::{write_atomic, write_json, RunDir, METRICS_FILE};
 use crate::harness::{RunOpts, RunSummary};
-use crate::plot::{line_chart, Series, PALETTE};
+use crate::plot::{band_series, line_chart, Legend, PALETTE};
 use crate::stats::{column, sample_curve};
 pub use crate::stats::{mean_ci, MeanCi};
 
@@ -162,29 +162,17 @@ pub fn run_doorkey(cfg: &ExperimentConfig, out: &Path, quiet: bool) -> Result<Su
             (&per_seed, &mut curves_csv, &mut series),
             (&per_seed_min, &mut min_csv, &mut min_series),
         ] {
-            let mut s = Series {
-                name: m.to_uppercase(),
-                color: PALETTE[mi % PALETTE.len()],
-                x: xs.clone(),
-                mean: vec![],
-                lo: vec![],
-                hi: vec![],
-            };
-            for &x in &xs {
-                let vals: Vec<f64> = data.iter().map(|(st, v)| sample_curve(st, v, x)).collect();
-                let mc = mean_ci(&vals);
-                let n = vals.iter().filter(|v| v.is_finite()).count();
-                csv.push_str(&format!(
-                    "{m},{x},{:.6},{:.6},{:.6},{n}\n",
-                    mc.mean,
-                    mc.mean - mc.ci95,
-                    mc.mean + mc.ci95
-                ));
-                s.mean.push(mc.mean);
-                s.lo.push(mc.mean - mc.ci95);
-                s.hi.push(mc.mean + mc.ci95);
-            }
-            out_series.push(s);
+            let points: Vec<(MeanCi, usize)> = xs
+                .iter()
+                .map(|&x| {
+                    let vals: Vec<f64> =
+                        data.iter().map(|(st, v)| sample_curve(st, v, x)).collect();
+                    let n = vals.iter().filter(|v| v.is_finite()).count();
+                    (mean_ci(&vals), n)
+                })
+                .collect();
+            let color = PALETTE[mi % PALETTE.len()];
+            out_series.push(band_series(m, color, &xs, &points, csv));
         }
         let finals: Vec<f64> = mine.iter().map(|r| r.2.final_return).collect();
         let reach: Vec<f64> = per_seed
@@ -231,8 +219,8 @@ pub fn run_doorkey(cfg: &ExperimentConfig, out: &Path, quiet: bool) -> Result<Su
         "FRAMES",
         "EPISODIC RETURN",
         &series,
-        0.0,
-        1.0,
+        (0.0, 1.0),
+        Legend::Inside,
     )?;
     line_chart(
         &out.join("min_curves.png"),
@@ -240,8 +228,8 @@ pub fn run_doorkey(cfg: &ExperimentConfig, out: &Path, quiet: bool) -> Result<Su
         "FRAMES",
         "WINDOW MINIMUM RETURN",
         &min_series[..2],
-        0.0,
-        1.0,
+        (0.0, 1.0),
+        Legend::Inside,
     )?;
     let trigger_frames = runs
         .iter()

@@ -60,7 +60,7 @@ use crate::gmah::trash::pipeline::TrashConfig;
 use crate::gmah::trash::{HIGH_DIR, LOW_DIR, MIX_DIR};
 use crate::harness::checkpoint::{write_atomic, write_json, Meta, RunDir, METRICS_FILE};
 use crate::plot::{
-    heatmap, image_sheet, line_chart_legend_right, nice_range, Series, Tile, PALETTE,
+    band_series, heatmap, image_sheet, line_chart, nice_range, Legend, Series, Tile, PALETTE,
 };
 use crate::stats::{column, interp_curve, mean_ci, MeanCi};
 
@@ -363,27 +363,7 @@ pub fn run(
     let color =
         |m: &str| PALETTE[METHODS.iter().position(|x| *x == m).unwrap_or(0) % PALETTE.len()];
     for (m, cs) in &curves {
-        let b = band(cs, &xs);
-        let mut s = Series {
-            name: m.to_uppercase(),
-            color: color(m),
-            x: xs.clone(),
-            mean: Vec::new(),
-            lo: Vec::new(),
-            hi: Vec::new(),
-        };
-        for (x, (mc, n)) in xs.iter().zip(&b) {
-            csv.push_str(&format!(
-                "{m},{x},{:.6},{:.6},{:.6},{n}\n",
-                mc.mean,
-                mc.mean - mc.ci95,
-                mc.mean + mc.ci95
-            ));
-            s.mean.push(mc.mean);
-            s.lo.push(mc.mean - mc.ci95);
-            s.hi.push(mc.mean + mc.ci95);
-        }
-        series.push(s);
+        series.push(band_series(m, color(m), &xs, &band(cs, &xs), &mut csv));
     }
     for (m, y) in &refs {
         series.push(Series {
@@ -407,7 +387,7 @@ pub fn run(
         });
     let pad = 0.1 * (m_hi - m_lo);
     let (lo, hi) = nice_range([m_lo - pad, m_hi + pad], (-5.0, 10.0));
-    line_chart_legend_right(
+    line_chart(
         &out.join("curves.png"),
         &format!(
             "TRASH-GRID T={} ({} SEEDS, TEAM RETURN)",
@@ -416,8 +396,8 @@ pub fn run(
         "JOINT ENV STEPS",
         "TRAINING TEAM RETURN",
         &series,
-        lo,
-        hi,
+        (lo, hi),
+        Legend::Right,
     )?;
 
     // Heatmaps and the rendered episode.
