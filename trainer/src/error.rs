@@ -1,7 +1,10 @@
 //! The trainer's error type: every failure a library caller can see, with the file, tensor or
 //! field that was wrong named in the message.
 
-use std::path::PathBuf;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::Tensor;
 
 /// Errors of `gmah_trainer`.
 #[derive(Debug, thiserror::Error)]
@@ -50,4 +53,29 @@ impl TrainerError {
             source,
         }
     }
+}
+
+/// The tensor `key` of the file `path` (loaded as `tensors`), which must have the shape `dims`:
+/// a missing key or another shape is an error naming the file and the key.
+pub fn expect_tensor<'t>(
+    tensors: &'t HashMap<String, Tensor>,
+    key: &str,
+    dims: &[usize],
+    path: &Path,
+) -> Result<&'t Tensor> {
+    let t = tensors
+        .get(key)
+        .ok_or_else(|| TrainerError::MissingTensor {
+            path: path.to_path_buf(),
+            tensor: key.to_string(),
+        })?;
+    if t.dims() != dims {
+        return Err(TrainerError::WrongShape {
+            path: path.to_path_buf(),
+            tensor: key.to_string(),
+            expected: dims.to_vec(),
+            found: t.dims().to_vec(),
+        });
+    }
+    Ok(t)
 }

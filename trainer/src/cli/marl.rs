@@ -69,17 +69,3 @@ pub fn train(
         }
     })
 }
-
-/// `train` and print the summary as JSON (the `gmah-train trash <algo>` command).
-pub fn run(
-    algo: MarlAlgo,
-    config: Option<&Path>,
-    steps: Option<u64>,
-    seed: Option<u64>,
-    quiet: bool,
-    out: &Path,
-) -> anyhow::Result<()> {
-    let s = train(algo, config, steps, seed, quiet, out)?;
-    println!("{}", serde_json::to_string_pretty(&s)?);
-    Ok(())
-}

@@ -68,14 +68,16 @@ pub fn run(args: TrashArgs) -> anyhow::Result<()> {
                 &format!("{:?}", args.stage).to_lowercase(),
             )
             .context("unknown MARL baseline")?;
-            return crate::cli::marl::run(
+            let s = crate::cli::marl::train(
                 algo,
                 args.config.as_deref(),
                 args.steps,
                 args.seed,
                 args.quiet,
                 &args.out,
-            );
+            )?;
+            println!("{}", serde_json::to_string_pretty(&s)?);
+            return Ok(());
         }
     };
     let mut cfg = load_config(args.config.as_deref())?;

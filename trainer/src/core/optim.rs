@@ -13,7 +13,7 @@ use candle_core::backprop::GradStore;
 use candle_core::{Tensor, Var};
 use candle_nn::VarMap;
 
-use crate::error::{Result, TrainerError};
+use crate::error::{expect_tensor, Result, TrainerError};
 
 /// Adam hyper-parameters.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -170,20 +170,7 @@ impl Adam {
         for s in &mut self.slots {
             for (suffix, buf) in [("m", &mut s.m), ("v", &mut s.v)] {
                 let key = format!("{}.{suffix}", s.name);
-                let t = tensors
-                    .get(&key)
-                    .ok_or_else(|| TrainerError::MissingTensor {
-                        path: path.to_path_buf(),
-                        tensor: key.clone(),
-                    })?;
-                if t.dims() != s.var.dims() {
-                    return Err(TrainerError::WrongShape {
-                        path: path.to_path_buf(),
-                        tensor: key,
-                        expected: s.var.dims().to_vec(),
-                        found: t.dims().to_vec(),
-                    });
-                }
+                let t = expect_tensor(tensors, &key, s.var.dims(), path)?;
                 *buf = t.flatten_all()?.to_vec1::<f32>()?;
             }
         }

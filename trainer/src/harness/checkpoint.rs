@@ -20,7 +20,7 @@
 //! `.tmp` files of an interrupted write are removed then too. Non-finite tensors (NaN, Inf) are
 //! refused on load, naming the file and the tensor.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -30,7 +30,7 @@ use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 use crate::core::normalize::RunningMeanStd;
 use crate::core::rng::RngState;
-use crate::error::{Result, TrainerError};
+use crate::error::{expect_tensor, Result, TrainerError};
 use crate::pool::PoolState;
 
 pub const MODEL_FILE: &str = "model.safetensors";
@@ -176,6 +176,27 @@ pub fn varmap_tensors(varmaps: &[&VarMap]) -> HashMap<String, Tensor> {
     out
 }
 
+/// Sets every parameter of `varmap` (in name order) from `tensors` (loaded from `path`) under
+/// `prefix` + its name: each key must be there with the parameter's shape. Returns the keys used.
+pub fn load_prefixed(
+    varmap: &VarMap,
+    prefix: &str,
+    tensors: &HashMap<String, Tensor>,
+    path: &Path,
+) -> Result<HashSet<String>> {
+    let data = varmap.data().lock().expect("var map lock poisoned");
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    let mut used = HashSet::with_capacity(names.len());
+    for name in names {
+        let var = &data[name];
+        let key = format!("{prefix}{name}");
+        var.set(expect_tensor(tensors, &key, var.dims(), path)?)?;
+        used.insert(key);
+    }
+    Ok(used)
+}
+
 /// Copies `tensors` (loaded from `path`) into `varmap`: every parameter must be present with
 /// the right shape. Tensors outside `varmap` are ignored only if `allow_extra`.
 pub fn load_into_varmap(
@@ -184,29 +205,9 @@ pub fn load_into_varmap(
     path: &Path,
     allow_extra: bool,
 ) -> Result<()> {
-    let data = varmap.data().lock().expect("var map lock poisoned");
-    let mut names: Vec<&String> = data.keys().collect();
-    names.sort();
-    for name in names {
-        let var = &data[name];
-        let t = tensors
-            .get(name.as_str())
-            .ok_or_else(|| TrainerError::MissingTensor {
-                path: path.to_path_buf(),
-                tensor: name.clone(),
-            })?;
-        if t.dims() != var.dims() {
-            return Err(TrainerError::WrongShape {
-                path: path.to_path_buf(),
-                tensor: name.clone(),
-                expected: var.dims().to_vec(),
-                found: t.dims().to_vec(),
-            });
-        }
-        var.set(t)?;
-    }
+    let used = load_prefixed(varmap, "", tensors, path)?;
     if !allow_extra {
-        let mut extra: Vec<&String> = tensors.keys().filter(|k| !data.contains_key(*k)).collect();
+        let mut extra: Vec<&String> = tensors.keys().filter(|k| !used.contains(*k)).collect();
         extra.sort();
         if let Some(name) = extra.first() {
             return Err(TrainerError::UnexpectedTensor {

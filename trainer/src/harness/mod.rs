@@ -39,8 +39,8 @@ pub use state::{Blob, Extra, Net, Optim, Parts, Pool, TrainState, Window};
 use crate::core::rng::RngState;
 use crate::error::{Result, TrainerError};
 use crate::harness::checkpoint::{
-    read_json, varmap_tensors, write_atomic, write_json, Meta, RunDir, CONFIG_FILE, META_FILE,
-    METRICS_FILE, MODEL_FILE, OPTIM_FILE,
+    load_prefixed, read_json, varmap_tensors, write_atomic, write_json, Meta, RunDir, CONFIG_FILE,
+    META_FILE, METRICS_FILE, MODEL_FILE, OPTIM_FILE,
 };
 use crate::harness::logger::Timing;
 use crate::harness::logger::{CsvLog, EpisodeWindow, LossStats, Progress, Row};
@@ -562,29 +562,8 @@ fn load_net(
     path: &Path,
     owned: &mut HashSet<String>,
 ) -> Result<()> {
-    let data = net.varmap.data().lock().expect("var map lock poisoned");
-    let mut names: Vec<&String> = data.keys().collect();
-    names.sort();
-    for name in names {
-        let key = format!("{kind}{}{name}", net.prefix);
-        let var = &data[name];
-        let t = tensors
-            .get(&key)
-            .ok_or_else(|| TrainerError::MissingTensor {
-                path: path.to_path_buf(),
-                tensor: key.clone(),
-            })?;
-        if t.dims() != var.dims() {
-            return Err(TrainerError::WrongShape {
-                path: path.to_path_buf(),
-                tensor: key,
-                expected: var.dims().to_vec(),
-                found: t.dims().to_vec(),
-            });
-        }
-        var.set(t)?;
-        owned.insert(key);
-    }
+    let prefix = format!("{kind}{}", net.prefix);
+    owned.extend(load_prefixed(net.varmap, &prefix, tensors, path)?);
     Ok(())
 }
 
