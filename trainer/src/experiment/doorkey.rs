@@ -21,10 +21,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::algos::{a2c, ppo};
 use crate::error::Result;
+use crate::experiment::band_series;
 use crate::gmah::doorkey::{high, low};
 use crate::harness::checkpoint::{write_atomic, write_json, RunDir, METRICS_FILE};
 use crate::harness::{RunOpts, RunSummary};
-use crate::plot::{band_series, line_chart, Legend, PALETTE};
+use crate::plot::{line_chart, Legend, PALETTE};
 use crate::stats::{column, sample_curve};
 pub use crate::stats::{mean_ci, MeanCi};
 

@@ -53,15 +53,14 @@ use crate::envs::trash::eval::{
 };
 use crate::envs::trash::make_env;
 use crate::error::TrainerError;
+use crate::experiment::band_series;
 use crate::gmah::trash::deploy::{Pipeline, TeamEvaluator};
 use crate::gmah::trash::low::LowConfig;
 use crate::gmah::trash::mix::MixConfig;
 use crate::gmah::trash::pipeline::TrashConfig;
 use crate::gmah::trash::{HIGH_DIR, LOW_DIR, MIX_DIR};
 use crate::harness::checkpoint::{write_atomic, write_json, Meta, RunDir, METRICS_FILE};
-use crate::plot::{
-    band_series, heatmap, image_sheet, line_chart, nice_range, Legend, Series, Tile, PALETTE,
-};
+use crate::plot::{heatmap, image_sheet, line_chart, nice_range, Legend, Series, Tile, PALETTE};
 use crate::stats::{column, interp_curve, mean_ci, MeanCi};
 
 /// Every row of the comparison, in table and plotting order.
