@@ -68,6 +68,34 @@ impl Rollout {
         }
     }
 
+    /// Fills `advantages` and `returns` by GAE over the rollout's rewards and values (`n_envs`
+    /// streams, time-major) with one discount `gamma`.
+    pub fn compute_gae(
+        &mut self,
+        n_envs: usize,
+        next_values: &[f32],
+        terminal: &[bool],
+        cut: &[bool],
+        gamma: f32,
+        lambda: f32,
+    ) {
+        let discounts = vec![gamma; self.rewards.len()];
+        gae(
+            &GaeInput {
+                n_envs,
+                rewards: &self.rewards,
+                values: &self.values,
+                next_values,
+                terminal,
+                cut,
+                discounts: &discounts,
+            },
+            lambda,
+            &mut self.advantages,
+            &mut self.returns,
+        );
+    }
+
     pub fn len(&self) -> usize {
         self.actions.len()
     }
@@ -208,20 +236,6 @@ pub fn collect<E: ParallelEnv>(
             };
         }
     }
-    let discounts = vec![gamma; rows_total];
-    gae(
-        &GaeInput {
-            n_envs: b,
-            rewards: &ro.rewards,
-            values: &ro.values,
-            next_values: &next_values,
-            terminal: &terminal,
-            cut: &cut,
-            discounts: &discounts,
-        },
-        lambda,
-        &mut ro.advantages,
-        &mut ro.returns,
-    );
+    ro.compute_gae(b, &next_values, &terminal, &cut, gamma, lambda);
     Ok(ro)
 }

@@ -278,21 +278,8 @@ fn collect_low<E: ParallelEnv>(
             }
         }
     }
-    let discounts = vec![cfg.ppo.gamma; rows_total];
-    gae(
-        &GaeInput {
-            n_envs: n,
-            rewards: &ro.rewards,
-            values: &ro.values,
-            next_values: &next_values,
-            terminal: &terminal,
-            cut: &cut,
-            discounts: &discounts,
-        },
-        cfg.ppo.gae_lambda,
-        &mut ro.advantages,
-        &mut ro.returns,
-    );
+    let (gamma, lambda) = (cfg.ppo.gamma, cfg.ppo.gae_lambda);
+    ro.compute_gae(n, &next_values, &terminal, &cut, gamma, lambda);
 
     // HER: relabelled copies of failed sub-episodes.
     let Relabelled {
