@@ -107,38 +107,35 @@ pub fn run_doorkey(cfg: &ExperimentConfig, out: &Path, quiet: bool) -> Result<Su
             &opts(format!("seed {seed} low")),
         )?;
         low_runs.push(ls);
+        // Each method's child run `<seed dir>/<name>`, trained by `train` into its folder.
+        let mut child =
+            |name: &str, train: &dyn Fn(&Path, &RunOpts) -> Result<RunSummary>| -> Result<()> {
+                let d = dir.join(name);
+                let s = train(&d, &opts(format!("seed {seed} {name}")))?;
+                runs.push((name.into(), d, s));
+                Ok(())
+            };
         for (name, adaptive) in [("gmah-adapt", true), ("gmah-no", false)] {
             let mut hc = high::HighConfig::default();
             hc.ppo.total_frames = cfg.frames;
             hc.ppo.seed = seed;
             hc.scheduler.adaptive = adaptive;
-            let d = dir.join(name);
-            let s = high::train(
-                &hc,
-                "doorkey",
-                &make,
-                &low_dir,
-                &d,
-                &opts(format!("seed {seed} {name}")),
-            )?;
-            runs.push((name.into(), d, s));
+            child(name, &|d, o| {
+                high::train(&hc, "doorkey", &make, &low_dir, d, o)
+            })?;
         }
         let pc = ppo::PpoConfig {
             total_frames: cfg.frames,
             seed,
             ..Default::default()
         };
-        let d = dir.join("ppo");
-        let s = ppo::train(&pc, "doorkey", &make, &d, &opts(format!("seed {seed} ppo")))?;
-        runs.push(("ppo".into(), d, s));
+        child("ppo", &|d, o| ppo::train(&pc, "doorkey", &make, d, o))?;
         let ac = a2c::A2cConfig {
             total_frames: cfg.frames,
             seed,
             ..Default::default()
         };
-        let d = dir.join("a2c");
-        let s = a2c::train(&ac, "doorkey", &make, &d, &opts(format!("seed {seed} a2c")))?;
-        runs.push(("a2c".into(), d, s));
+        child("a2c", &|d, o| a2c::train(&ac, "doorkey", &make, d, o))?;
     }
 
     // Curves on a common grid.
