@@ -16,7 +16,7 @@ use crate::algos::ppo::{normalize_advantages, FlatPolicy, FlatState};
 use crate::core::dist::log_prob_and_entropy;
 use crate::core::optim::{linear_lr, Adam};
 use crate::error::{Result, TrainerError};
-use crate::harness::logger::Row;
+use crate::harness::logger::{LossStats, Row};
 use crate::harness::{Run, RunOpts, RunSpec, RunSummary};
 use crate::rollout::{collect, Rollout};
 
@@ -103,22 +103,15 @@ impl A2cConfig {
     }
 }
 
-/// Statistics of one A2C step.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct A2cStats {
-    pub policy_loss: f64,
-    pub value_loss: f64,
-    pub entropy: f64,
-}
-
-/// One gradient step on the whole rollout.
+/// One gradient step on the whole rollout. Its statistics have no KL or clipped fraction (NaN:
+/// there is no old policy to compare with).
 pub fn a2c_update(
     policy: &FlatPolicy,
     opt: &mut Adam,
     ro: &Rollout,
     cfg: &A2cConfig,
     lr: f64,
-) -> Result<A2cStats> {
+) -> Result<LossStats> {
     let dev = Device::Cpu;
     let n = ro.len();
     let x = Tensor::from_slice(&ro.inputs, (n, ro.input_dim), &dev)?; // [n, input_dim]
@@ -135,10 +128,12 @@ pub fn a2c_update(
     let ent = entropy.mean_all()?;
     let loss = ((&pg - (&ent * cfg.ent_coef as f64)?)? + (&v * cfg.vf_coef as f64)?)?;
     opt.step(&loss.backward()?, lr)?;
-    Ok(A2cStats {
+    Ok(LossStats {
         policy_loss: pg.to_scalar::<f32>()? as f64,
         value_loss: v.to_scalar::<f32>()? as f64,
         entropy: ent.to_scalar::<f32>()? as f64,
+        approx_kl: f64::NAN,
+        clip_frac: f64::NAN,
     })
 }
 
@@ -198,19 +193,8 @@ pub fn train<E: ParallelEnv>(
         run.global_step += ro.len() as u64;
         frames_block += ro.len() as u64;
         if run.update % log_every == 0 || run.update >= n_updates {
-            let (ret, len, succ) = st.window.stats();
-            let row = Row {
-                global_step: run.global_step,
-                episodic_return: ret,
-                episodic_length: len,
-                success_rate: succ,
-                value_loss: stats.value_loss,
-                policy_loss: stats.policy_loss,
-                entropy: stats.entropy,
-                approx_kl: f64::NAN,
-                learning_rate: lr,
-                steps_per_s: frames_block as f64 / t_block.elapsed().as_secs_f64(),
-            };
+            let sps = frames_block as f64 / t_block.elapsed().as_secs_f64();
+            let row = Row::of_update(run.global_step, &st.window, &stats, lr, sps);
             run.log(&row, st.window.min_return())?;
             t_block = Instant::now();
             frames_block = 0;
