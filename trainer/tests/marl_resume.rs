@@ -35,11 +35,11 @@ fn opts(stop: Option<u64>) -> RunOpts {
 fn finished_folders_return_their_summary_and_changed_configs_name_the_field() {
     let d = tmp("finished");
     let cfg = small_qmix();
-    let first = qmix::train(&cfg, &d, true).unwrap();
+    let first = qmix::train(&cfg, &d, &RunOpts::quiet(true)).unwrap();
     assert!(first.finished);
     let before = std::fs::read(d.join(MODEL_FILE)).unwrap();
     let metrics = std::fs::read_to_string(d.join(METRICS_FILE)).unwrap();
-    let again = qmix::train(&cfg, &d, true).unwrap();
+    let again = qmix::train(&cfg, &d, &RunOpts::quiet(true)).unwrap();
     assert!(again.finished);
     assert_eq!(
         (again.env_steps, again.updates),
@@ -65,20 +65,22 @@ fn finished_folders_return_their_summary_and_changed_configs_name_the_field() {
             ..small_qmix()
         },
         &d,
-        true,
+        &RunOpts::quiet(true),
     )
     .unwrap_err()
     .to_string();
     assert!(e.contains("config.json") && e.contains("`lr`"), "{e}");
     let mut other = small_qmix();
     other.env.max_steps = 20;
-    let e = qmix::train(&other, &d, true).unwrap_err().to_string();
+    let e = qmix::train(&other, &d, &RunOpts::quiet(true))
+        .unwrap_err()
+        .to_string();
     assert!(
         e.contains("`env.max_steps`") && e.contains("16") && e.contains("20"),
         "{e}"
     );
     // Another algorithm in the same folder is refused too.
-    let e = mappo::train(&small_mappo(), &d, true)
+    let e = mappo::train(&small_mappo(), &d, &RunOpts::quiet(true))
         .unwrap_err()
         .to_string();
     assert!(e.contains("qmix") && e.contains("mappo"), "{e}");
@@ -89,7 +91,7 @@ fn finished_folders_return_their_summary_and_changed_configs_name_the_field() {
             ..small_qmix()
         },
         &d,
-        true,
+        &RunOpts::quiet(true),
     )
     .unwrap();
     assert!(more.finished && more.updates > first.updates, "{more:?}");
@@ -110,10 +112,15 @@ fn wrong_shape(file: &Path, name: &str) {
 fn corrupt_and_wrong_shape_checkpoints_are_refused_with_names() {
     let cfg = small_qmix();
     let d = tmp("corrupt");
-    qmix::train_opts(&cfg, &d, &opts(Some(2))).unwrap();
+    qmix::train(&cfg, &d, &opts(Some(2))).unwrap();
     let model = d.join(MODEL_FILE);
     let good = std::fs::read(&model).unwrap();
-    let resume = || format!("{:#}", qmix::train(&cfg, &d, true).unwrap_err());
+    let resume = || {
+        format!(
+            "{:#}",
+            qmix::train(&cfg, &d, &RunOpts::quiet(true)).unwrap_err()
+        )
+    };
     let eval = || format!("{:#}", eval_run(&d, 1, false, 1).unwrap_err());
 
     // Truncated model file: resume and eval name the file.
@@ -160,13 +167,20 @@ fn corrupt_and_wrong_shape_checkpoints_are_refused_with_names() {
     assert!(e.contains("replay.bin") && e.contains("truncated"), "{e}");
     // Restored, the folder resumes and finishes.
     std::fs::write(&replay, &good_replay).unwrap();
-    assert!(qmix::train(&cfg, &d, true).unwrap().finished);
+    assert!(
+        qmix::train(&cfg, &d, &RunOpts::quiet(true))
+            .unwrap()
+            .finished
+    );
 
     // The shared actor of MAPPO (and IPPO, COMA) too.
     let m = tmp("corrupt-mappo");
-    mappo::train_opts(&small_mappo(), &m, &opts(Some(1))).unwrap();
+    mappo::train(&small_mappo(), &m, &opts(Some(1))).unwrap();
     wrong_shape(&m.join(MODEL_FILE), "actor.0.weight");
-    let e = format!("{:#}", mappo::train(&small_mappo(), &m, true).unwrap_err());
+    let e = format!(
+        "{:#}",
+        mappo::train(&small_mappo(), &m, &RunOpts::quiet(true)).unwrap_err()
+    );
     assert!(
         e.contains("model.safetensors") && e.contains("actor.0.weight"),
         "{e}"

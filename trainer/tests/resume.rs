@@ -244,7 +244,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
         Case {
             name: "mappo",
             train: Box::new(|d, s| {
-                mappo::train_opts(&small_mappo(), d, &opts(s)).unwrap();
+                mappo::train(&small_mappo(), d, &opts(s)).unwrap();
             }),
             stop: 3,
             full: None,
@@ -258,7 +258,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
                     reward: RewardMode::Individual,
                     ..small_mappo()
                 };
-                ippo::train_opts(&cfg, d, &opts(s)).unwrap();
+                ippo::train(&cfg, d, &opts(s)).unwrap();
             }),
             stop: 2,
             full: None,
@@ -267,7 +267,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
         Case {
             name: "coma",
             train: Box::new(|d, s| {
-                coma::train_opts(&small_coma(), d, &opts(s)).unwrap();
+                coma::train(&small_coma(), d, &opts(s)).unwrap();
             }),
             stop: 3,
             full: None,
@@ -276,7 +276,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
         Case {
             name: "qmix",
             train: Box::new(|d, s| {
-                qmix::train_opts(&small_qmix(), d, &opts(s)).unwrap();
+                qmix::train(&small_qmix(), d, &opts(s)).unwrap();
             }),
             stop: 3,
             full: None,

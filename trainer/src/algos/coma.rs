@@ -106,6 +106,17 @@ impl Default for ComaConfig {
     }
 }
 
+impl ComaConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.n_envs == 0 || self.critic_steps == 0 {
+            return Err(TrainerError::Config(
+                "n_envs and critic_steps must be positive".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Width of the critic's input.
 pub fn critic_in(d: Dims) -> usize {
     d.state_dim + d.obs_dim + d.n_agents + d.n_agents * d.n_actions
@@ -165,17 +176,8 @@ impl ComaCritic {
 }
 
 /// Trains COMA into `out` (resuming it if it holds a checkpoint; see [`crate::algos::marl`]).
-pub fn train(cfg: &ComaConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
-    train_opts(cfg, out, &RunOpts::quiet(quiet))
-}
-
-/// [`train`] with the run options (`stop_after_updates` for tests, progress label).
-pub fn train_opts(cfg: &ComaConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary> {
-    if cfg.n_envs == 0 || cfg.critic_steps == 0 {
-        return Err(TrainerError::Config(
-            "n_envs and critic_steps must be positive".into(),
-        ));
-    }
+pub fn train(cfg: &ComaConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary> {
+    cfg.validate()?;
     let mut run = match MarlRun::open(out, cfg, "coma", cfg.seed, &cfg.env, cfg.total_steps, opts)?
     {
         Opened::Done(summary) => return Ok(summary),

@@ -24,16 +24,11 @@ pub fn default_config() -> MappoConfig {
 
 /// Trains IPPO (resuming `out` if it holds a checkpoint). `cfg.critic` must be
 /// [`CriticInput::Local`].
-pub fn train(cfg: &MappoConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
-    train_opts(cfg, out, &RunOpts::quiet(quiet))
-}
-
-/// [`train`] with the run options (`stop_after_updates` for tests, progress label).
-pub fn train_opts(cfg: &MappoConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary> {
+pub fn train(cfg: &MappoConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary> {
     if cfg.critic != CriticInput::Local {
         return Err(crate::error::TrainerError::Config(
             "IPPO needs critic = \"local\" (a global critic is MAPPO)".into(),
         ));
     }
-    mappo::run_with(cfg, "ippo", out, opts)
+    mappo::train_with(cfg, "ippo", out, opts)
 }

@@ -191,28 +191,25 @@ pub fn huber(err: &Tensor, delta: f32) -> Result<Tensor> {
     Ok(((m.sqr()? * 0.5)? + ((a - &m)? * delta as f64)?)?)
 }
 
-fn validate(cfg: &MappoConfig) -> Result<()> {
-    if cfg.n_envs == 0 || cfg.n_steps == 0 || cfg.epochs == 0 || cfg.minibatches == 0 {
-        return Err(TrainerError::Config(
-            "n_envs, n_steps, epochs and minibatches must be positive".into(),
-        ));
+impl MappoConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.n_envs == 0 || self.n_steps == 0 || self.epochs == 0 || self.minibatches == 0 {
+            return Err(TrainerError::Config(
+                "n_envs, n_steps, epochs and minibatches must be positive".into(),
+            ));
+        }
+        if self.critic == CriticInput::Global && self.reward == RewardMode::Individual {
+            return Err(TrainerError::Config(
+                "a global critic V(s) learns the team reward: use reward = \"team\"".into(),
+            ));
+        }
+        Ok(())
     }
-    if cfg.critic == CriticInput::Global && cfg.reward == RewardMode::Individual {
-        return Err(TrainerError::Config(
-            "a global critic V(s) learns the team reward: use reward = \"team\"".into(),
-        ));
-    }
-    Ok(())
 }
 
 /// Trains MAPPO into `out` (resuming it if it holds a checkpoint; see [`crate::algos::marl`]).
-pub fn train(cfg: &MappoConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
-    train_with(cfg, "mappo", out, quiet)
-}
-
-/// [`train`] with the run options (`stop_after_updates` for tests, progress label).
-pub fn train_opts(cfg: &MappoConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary> {
-    run_with(cfg, "mappo", out, opts)
+pub fn train(cfg: &MappoConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary> {
+    train_with(cfg, "mappo", out, opts)
 }
 
 /// The PPO loop for MAPPO and IPPO (`algorithm` names the run; the critic comes from the config).
@@ -220,19 +217,9 @@ pub fn train_with(
     cfg: &MappoConfig,
     algorithm: &str,
     out: &Path,
-    quiet: bool,
-) -> Result<MarlSummary> {
-    run_with(cfg, algorithm, out, &RunOpts::quiet(quiet))
-}
-
-/// [`train_with`] with the run options.
-pub fn run_with(
-    cfg: &MappoConfig,
-    algorithm: &str,
-    out: &Path,
     opts: &RunOpts,
 ) -> Result<MarlSummary> {
-    validate(cfg)?;
+    cfg.validate()?;
     let mut run = match MarlRun::open(
         out,
         cfg,

@@ -18,6 +18,7 @@ use crate::algos::mappo::MappoConfig;
 use crate::algos::marl::policy::MarlAlgo;
 use crate::algos::marl::MarlSummary;
 use crate::algos::qmix::{self, QmixConfig};
+use crate::harness::RunOpts;
 
 /// `defaults` with the JSON file at `path` deep-merged over them (see
 /// [`crate::harness::config`]).
@@ -50,22 +51,22 @@ pub fn train(
             steps.inspect(|&s| c.total_steps = s);
             seed.inspect(|&s| c.seed = s);
             if algo == MarlAlgo::Mappo {
-                crate::algos::mappo::train(&c, out, quiet).with_context(ctx)?
+                crate::algos::mappo::train(&c, out, &RunOpts::quiet(quiet)).with_context(ctx)?
             } else {
-                ippo::train(&c, out, quiet).with_context(ctx)?
+                ippo::train(&c, out, &RunOpts::quiet(quiet)).with_context(ctx)?
             }
         }
         MarlAlgo::Coma => {
             let mut c = load_over(ComaConfig::default(), config)?;
             steps.inspect(|&s| c.total_steps = s);
             seed.inspect(|&s| c.seed = s);
-            crate::algos::coma::train(&c, out, quiet).with_context(ctx)?
+            crate::algos::coma::train(&c, out, &RunOpts::quiet(quiet)).with_context(ctx)?
         }
         MarlAlgo::Qmix => {
             let mut c = load_over(QmixConfig::default(), config)?;
             steps.inspect(|&s| c.total_steps = s);
             seed.inspect(|&s| c.seed = s);
-            qmix::train(&c, out, quiet).with_context(ctx)?
+            qmix::train(&c, out, &RunOpts::quiet(quiet)).with_context(ctx)?
         }
     })
 }

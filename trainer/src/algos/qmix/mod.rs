@@ -116,6 +116,16 @@ impl Default for QmixConfig {
 }
 
 impl QmixConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.n_envs == 0 || self.batch_size == 0 || self.buffer_episodes == 0 || self.hidden == 0
+        {
+            return Err(TrainerError::Config(
+                "n_envs, batch_size, buffer_episodes and hidden must be positive".into(),
+            ));
+        }
+        Ok(())
+    }
+
     /// Epsilon after `steps` env steps (linear, then constant).
     pub fn epsilon(&self, steps: u64) -> f64 {
         let f = (steps as f64 / self.epsilon_anneal_steps.max(1) as f64).min(1.0);
@@ -124,17 +134,8 @@ impl QmixConfig {
 }
 
 /// Trains QMIX into `out` (resuming it if it holds a checkpoint; see [`crate::algos::marl`]).
-pub fn train(cfg: &QmixConfig, out: &Path, quiet: bool) -> Result<MarlSummary> {
-    train_opts(cfg, out, &RunOpts::quiet(quiet))
-}
-
-/// [`train`] with the run options (`stop_after_updates` for tests, progress label).
-pub fn train_opts(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary> {
-    if cfg.n_envs == 0 || cfg.batch_size == 0 || cfg.buffer_episodes == 0 || cfg.hidden == 0 {
-        return Err(TrainerError::Config(
-            "n_envs, batch_size, buffer_episodes and hidden must be positive".into(),
-        ));
-    }
+pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary> {
+    cfg.validate()?;
     let mut run = match MarlRun::open(out, cfg, "qmix", cfg.seed, &cfg.env, cfg.total_steps, opts)?
     {
         Opened::Done(summary) => return Ok(summary),
