@@ -33,11 +33,29 @@ pub struct PoolState {
     pub envs: Vec<(u64, Vec<Action>)>,
 }
 
+/// One env's current episode: its index, the joint actions taken in it and its running return.
 struct Track {
     episode: u64,
     actions: Vec<Action>,
     ret: f32,
     len: u32,
+}
+
+impl Track {
+    /// Starts episode `episode` (nothing taken yet).
+    fn start(&mut self, episode: u64) {
+        self.episode = episode;
+        self.actions.clear();
+        self.ret = 0.0;
+        self.len = 0;
+    }
+
+    /// Records one step: the joint action and the agents' rewards.
+    fn record(&mut self, act: &[Action], rewards: &[f32]) {
+        self.actions.extend_from_slice(act);
+        self.ret += rewards.iter().sum::<f32>();
+        self.len += 1;
+    }
 }
 
 /// Many environments stepped together.
@@ -161,10 +179,7 @@ impl<E: ParallelEnv> EnvPool<E> {
                 &mut self.infos[i * a..(i + 1) * a],
             )?;
             self.status[i] = st;
-            let tr = &mut self.tracks[i];
-            tr.actions.extend_from_slice(act);
-            tr.ret += self.rewards[i * a..(i + 1) * a].iter().sum::<f32>();
-            tr.len += 1;
+            self.tracks[i].record(act, &self.rewards[i * a..(i + 1) * a]);
             self.write_obs(i);
             let o = i * a * d..(i + 1) * a * d;
             self.next_obs[o.clone()].copy_from_slice(&self.obs[o]);
@@ -176,12 +191,9 @@ impl<E: ParallelEnv> EnvPool<E> {
                     len: tr.len,
                     success: st.terminated,
                 });
-                tr.episode += 1;
-                tr.actions.clear();
-                tr.ret = 0.0;
-                tr.len = 0;
-                let s = derive(self.seed, &[i as u64, tr.episode]);
-                self.envs[i].reset_in_place(s);
+                let next = tr.episode + 1;
+                tr.start(next);
+                self.envs[i].reset_in_place(derive(self.seed, &[i as u64, next]));
                 self.write_obs(i);
             }
         }
@@ -220,15 +232,10 @@ impl<E: ParallelEnv> EnvPool<E> {
         for (i, (episode, actions)) in state.envs.iter().enumerate() {
             self.envs[i].reset_in_place(derive(self.seed, &[i as u64, *episode]));
             let tr = &mut self.tracks[i];
-            tr.episode = *episode;
-            tr.actions.clear();
-            tr.ret = 0.0;
-            tr.len = 0;
+            tr.start(*episode);
             for act in actions.chunks(a) {
                 let st = self.envs[i].step_in_place(act, &mut r, &mut inf)?;
-                tr.actions.extend_from_slice(act);
-                tr.ret += r.iter().sum::<f32>();
-                tr.len += 1;
+                tr.record(act, &r);
                 if st.done() {
                     return Err(TrainerError::Config(format!(
                         "saved pool: env {i}'s replay ends its episode early"
