@@ -141,6 +141,32 @@ fn bits(v: &[f32]) -> Vec<u32> {
 /// Observations and state as bits, and the action masks, of every agent.
 type Views = (Vec<u32>, Vec<u32>, Vec<bool>);
 
+/// What `write` writes into a buffer of `len` entries, checked on a NaN-filled and a junk-filled
+/// buffer: it must write every entry (and no NaN), and not depend on the old contents. `what`
+/// names the writer in the error.
+fn written_fully(
+    len: usize,
+    what: &str,
+    ctx: &str,
+    write: impl Fn(&mut [f32]),
+) -> Result<Vec<f32>, String> {
+    let mut a = vec![f32::NAN; len];
+    let mut b = vec![-12345.0f32; len];
+    write(&mut a);
+    write(&mut b);
+    if let Some(i) = a.iter().position(|x| x.is_nan()) {
+        return Err(format!(
+            "{ctx}: {what} left entry {i} unwritten (or wrote NaN)"
+        ));
+    }
+    if bits(&a) != bits(&b) {
+        return Err(format!(
+            "{ctx}: {what} depends on the buffer's old contents"
+        ));
+    }
+    Ok(a)
+}
+
 /// Observation, state and masks of every agent, checking that the writers fill every entry
 /// and ignore the buffer's previous contents.
 fn views<E: ParallelEnv>(env: &E, ctx: &str) -> Result<Views, String> {
@@ -148,20 +174,10 @@ fn views<E: ParallelEnv>(env: &E, ctx: &str) -> Result<Views, String> {
     let mut obs = Vec::with_capacity(spec.n_agents * spec.observation_dim);
     let mut masks = Vec::with_capacity(spec.n_agents * spec.n_actions);
     for agent in 0..spec.n_agents {
-        let mut a = vec![f32::NAN; spec.observation_dim];
-        let mut b = vec![-12345.0f32; spec.observation_dim];
-        env.write_observation(agent, &mut a);
-        env.write_observation(agent, &mut b);
-        if let Some(i) = a.iter().position(|x| x.is_nan()) {
-            return Err(format!(
-                "{ctx}: write_observation(agent {agent}) left entry {i} unwritten (or wrote NaN)"
-            ));
-        }
-        if bits(&a) != bits(&b) {
-            return Err(format!(
-                "{ctx}: write_observation(agent {agent}) depends on the buffer's old contents"
-            ));
-        }
+        let what = format!("write_observation(agent {agent})");
+        let a = written_fully(spec.observation_dim, &what, ctx, |out| {
+            env.write_observation(agent, out)
+        })?;
         let convenience = env.observations();
         if convenience.len() != spec.n_agents || convenience[agent].len() != spec.observation_dim {
             return Err(format!(
@@ -197,20 +213,9 @@ fn views<E: ParallelEnv>(env: &E, ctx: &str) -> Result<Views, String> {
         }
         masks.extend(m1);
     }
-    let mut s1 = vec![f32::NAN; spec.state_dim];
-    let mut s2 = vec![-12345.0f32; spec.state_dim];
-    env.write_state(&mut s1);
-    env.write_state(&mut s2);
-    if let Some(i) = s1.iter().position(|x| x.is_nan()) {
-        return Err(format!(
-            "{ctx}: write_state left entry {i} unwritten (or wrote NaN)"
-        ));
-    }
-    if bits(&s1) != bits(&s2) {
-        return Err(format!(
-            "{ctx}: write_state depends on the buffer's old contents"
-        ));
-    }
+    let s1 = written_fully(spec.state_dim, "write_state", ctx, |out| {
+        env.write_state(out)
+    })?;
     let convenience = env.state();
     if convenience.len() != spec.state_dim || bits(&convenience) != bits(&s1) {
         return Err(format!(
