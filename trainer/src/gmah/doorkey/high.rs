@@ -120,10 +120,8 @@ fn low_rows(
 
 fn low_normalised(low: &GoalPolicy, obs: &[f32], d: usize) -> Vec<f32> {
     let mut out = obs.to_vec();
-    if let Some(n) = &low.norm {
-        for (src, dst) in obs.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
-            n.normalize(src, dst);
-        }
+    for (src, dst) in obs.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+        low.normalize_into(src, dst);
     }
     out
 }
@@ -374,10 +372,7 @@ impl GmahController {
 
     fn high_logits(&self, obs: &[f32]) -> Result<Vec<f32>> {
         let mut row = vec![0.0; obs.len()];
-        match &self.high.norm {
-            Some(n) => n.normalize(obs, &mut row),
-            None => row.copy_from_slice(obs),
-        }
+        self.high.normalize_into(obs, &mut row);
         Ok(forward_host(&self.high.net, &row, 1)?.0)
     }
 

@@ -68,10 +68,7 @@ pub(super) fn collect_high<E: ParallelEnv>(
                 nm.update(&obs);
             }
             for o in obs.chunks_exact(d) {
-                match &high.norm {
-                    Some(nm) => nm.normalize(o, &mut hrow),
-                    None => hrow.copy_from_slice(o),
-                }
+                high.normalize_into(o, &mut hrow);
                 rows.extend_from_slice(&hrow);
             }
             let t0 = Instant::now();
@@ -129,10 +126,7 @@ pub(super) fn collect_high<E: ParallelEnv>(
                 for src in [&prev_obs, &pool.next_obs] {
                     for &e in &cand {
                         let o = &src[e * d..(e + 1) * d];
-                        match &high.norm {
-                            Some(nm) => nm.normalize(o, &mut hrow),
-                            None => hrow.copy_from_slice(o),
-                        }
+                        high.normalize_into(o, &mut hrow);
                         rows.extend_from_slice(&hrow);
                     }
                 }
@@ -194,10 +188,7 @@ pub(super) fn collect_high<E: ParallelEnv>(
     }
     let mut rows = Vec::with_capacity(m * wh);
     for c in &closed {
-        match &high.norm {
-            Some(nm) => nm.normalize(&c.next_obs, &mut hrow),
-            None => hrow.copy_from_slice(&c.next_obs),
-        }
+        high.normalize_into(&c.next_obs, &mut hrow);
         rows.extend_from_slice(&hrow);
     }
     let next_v = values_host(&high.net, &rows, m)?;
