@@ -1,7 +1,9 @@
 //! The flat policy PPO and A2C train and evaluate: one actor-critic over the observation with
-//! its normaliser ([`FlatPolicy`]), how a run folder's is rebuilt ([`load_flat_policy`]), the
-//! training state both trainers checkpoint ([`FlatState`]), and the policy as an evaluation
-//! controller ([`FlatController`]).
+//! its normaliser ([`FlatPolicy`]; the DoorKey GMAH levels' policies are ones too, the low
+//! level's input carrying the subgoal one-hot), how a run folder's is rebuilt
+//! ([`load_flat_policy`]), the training state PPO and A2C checkpoint and the DoorKey levels
+//! hold beside their own ([`FlatState`]), and the policy as an evaluation controller
+//! ([`FlatController`]).
 
 use crate::core::dist::{argmax_row, sample_row};
 use crate::core::nn::{write_input_row, ActorCritic, PolicySpec};
