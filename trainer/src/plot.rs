@@ -197,46 +197,29 @@ pub fn nice_range(values: impl IntoIterator<Item = f64>, fallback: (f64, f64)) -
     (lo, hi)
 }
 
-/// Draws `series` into a PNG at `path`, y clamped to `[y_min, y_max]`, the legend inside the
-/// plot (bottom right).
+/// Where a chart's legend goes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Legend {
+    /// Inside the plot, bottom right.
+    Inside,
+    /// In a column right of the plot (for many series, whose legend would hide curves).
+    Right,
+}
+
+/// Width of the legend column of [`Legend::Right`].
+const LEGEND_W: usize = 190;
+
+/// Draws `series` into a PNG at `path`, y clamped to `[y_min, y_max]`.
 pub fn line_chart(
     path: &Path,
     title: &str,
     x_label: &str,
     y_label: &str,
     series: &[Series],
-    y_min: f64,
-    y_max: f64,
-) -> Result<()> {
-    chart(path, title, x_label, y_label, series, (y_min, y_max), false)
-}
-
-/// As [`line_chart`], with the legend in a column right of the plot (for many series, whose
-/// legend would hide curves).
-pub fn line_chart_legend_right(
-    path: &Path,
-    title: &str,
-    x_label: &str,
-    y_label: &str,
-    series: &[Series],
-    y_min: f64,
-    y_max: f64,
-) -> Result<()> {
-    chart(path, title, x_label, y_label, series, (y_min, y_max), true)
-}
-
-/// Width of the legend column of [`line_chart_legend_right`].
-const LEGEND_W: usize = 190;
-
-fn chart(
-    path: &Path,
-    title: &str,
-    x_label: &str,
-    y_label: &str,
-    series: &[Series],
     (y_min, y_max): (f64, f64),
-    legend_right: bool,
+    legend: Legend,
 ) -> Result<()> {
+    let legend_right = legend == Legend::Right;
     let mut cv = Canvas::new(if legend_right { W + LEGEND_W } else { W }, H);
     let x_max = series
         .iter()
@@ -481,7 +464,16 @@ mod tests {
             lo: vec![0.0, 0.4, f64::NAN],
             hi: vec![0.2, 0.6, f64::NAN],
         };
-        line_chart(&p, "TEST", "FRAMES", "RETURN", &[s], 0.0, 1.0).unwrap();
+        line_chart(
+            &p,
+            "TEST",
+            "FRAMES",
+            "RETURN",
+            &[s],
+            (0.0, 1.0),
+            Legend::Inside,
+        )
+        .unwrap();
         let bytes = std::fs::read(&p).unwrap();
         assert_eq!(&bytes[1..4], b"PNG");
         assert_eq!(fmt_tick(250000.0), "250K");
@@ -500,7 +492,7 @@ mod tests {
             lo: vec![0.5; 2],
             hi: vec![0.5; 2],
         };
-        line_chart_legend_right(&p, "T", "X", "Y", &[s], 0.0, 1.0).unwrap();
+        line_chart(&p, "T", "X", "Y", &[s], (0.0, 1.0), Legend::Right).unwrap();
         let dec = png::Decoder::new(std::fs::File::open(&p).unwrap());
         assert_eq!(dec.read_info().unwrap().info().width as usize, W + LEGEND_W);
         let _ = std::fs::remove_file(&p);

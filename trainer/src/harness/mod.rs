@@ -39,8 +39,8 @@ pub use state::{Blob, Extra, Net, Optim, Parts, Pool, TrainState, Window};
 use crate::core::rng::RngState;
 use crate::error::{Result, TrainerError};
 use crate::harness::checkpoint::{
-    read_json, varmap_tensors, write_atomic, write_json, Meta, RunDir, CONFIG_FILE, META_FILE,
-    METRICS_FILE, MODEL_FILE, OPTIM_FILE,
+    load_prefixed, read_json, varmap_tensors, write_atomic, write_json, Meta, RunDir, CONFIG_FILE,
+    META_FILE, METRICS_FILE, MODEL_FILE, OPTIM_FILE,
 };
 use crate::harness::logger::Timing;
 use crate::harness::logger::{CsvLog, EpisodeWindow, LossStats, Progress, Row};
@@ -57,6 +57,16 @@ pub struct RunOpts {
     pub label: String,
     /// The environment's configuration, stored in `meta.json` (`extra.env_config`) for eval.
     pub env_config: serde_json::Value,
+}
+
+impl RunOpts {
+    /// The defaults, with or without a progress bar.
+    pub fn quiet(quiet: bool) -> Self {
+        RunOpts {
+            quiet,
+            ..RunOpts::default()
+        }
+    }
 }
 
 /// What a finished (or stopped) single-level run reports.
@@ -224,6 +234,21 @@ impl Run {
             timing: Timing::default(),
             resumed,
         })))
+    }
+
+    /// [`Run::open`] for a single-level run: the run to train, or (`Err`) the summary of a
+    /// folder that had already finished (its episode window averaged over `window` episodes).
+    pub fn open_single<C: Serialize + DeserializeOwned>(
+        out: &Path,
+        cfg: &C,
+        spec: RunSpec,
+        opts: &RunOpts,
+        window: usize,
+    ) -> Result<std::result::Result<Run, RunSummary>> {
+        Ok(match Run::open(out, cfg, spec, opts)? {
+            Opened::Done(meta) => Err(RunSummary::of_finished(&meta, window)),
+            Opened::Train(run) => Ok(*run),
+        })
     }
 
     /// The step budget ([`RunSpec::total`]).
@@ -537,29 +562,8 @@ fn load_net(
     path: &Path,
     owned: &mut HashSet<String>,
 ) -> Result<()> {
-    let data = net.varmap.data().lock().expect("var map lock poisoned");
-    let mut names: Vec<&String> = data.keys().collect();
-    names.sort();
-    for name in names {
-        let key = format!("{kind}{}{name}", net.prefix);
-        let var = &data[name];
-        let t = tensors
-            .get(&key)
-            .ok_or_else(|| TrainerError::MissingTensor {
-                path: path.to_path_buf(),
-                tensor: key.clone(),
-            })?;
-        if t.dims() != var.dims() {
-            return Err(TrainerError::WrongShape {
-                path: path.to_path_buf(),
-                tensor: key,
-                expected: var.dims().to_vec(),
-                found: t.dims().to_vec(),
-            });
-        }
-        var.set(t)?;
-        owned.insert(key);
-    }
+    let prefix = format!("{kind}{}", net.prefix);
+    owned.extend(load_prefixed(net.varmap, &prefix, tensors, path)?);
     Ok(())
 }
 
