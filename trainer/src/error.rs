@@ -37,6 +37,8 @@ pub enum TrainerError {
     BadRun { path: PathBuf, msg: String },
     #[error("invalid configuration: {0}")]
     Config(String),
+    #[error("statistics: {0}")]
+    Stats(String),
 }
 
 /// Shorthand for results of this crate.

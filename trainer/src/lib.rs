@@ -4,7 +4,7 @@
 //!
 //! - [`core`]: the learning core every algorithm uses (networks, init, distributions, GAE,
 //!   normalisation, optimiser, schedules, target updates, RNG state); [`error`], [`stats`],
-//!   [`plot`].
+//!   [`rliable`], [`plot`].
 //! - [`pool`]: batched env stepping with exact, replayable positions.
 //! - [`harness`]: run folders and atomic checkpoints ([`harness::checkpoint`]), CSV logs and
 //!   progress ([`harness::logger`]), the one run harness and the one `--config` loader.
@@ -32,6 +32,7 @@ pub mod malloc_tuning;
 pub mod plot;
 pub mod pool;
 pub mod registry;
+pub mod rliable;
 pub mod rollout;
 pub mod stats;
 

@@ -12,7 +12,7 @@ const LAYERS: [&[&str]; 9] = [
     &["error", "malloc_tuning"],
     &["core", "plot"],
     &["pool"],
-    &["harness", "stats"],
+    &["harness", "stats", "rliable"],
     &["rollout"],
     &["envs"],
     &["algos", "gmah"],
