@@ -109,8 +109,13 @@ impl Scores {
         self.tasks
     }
 
-    /// Score of `run` on `task`.
-    pub fn get(&self, run: usize, task: usize) -> f64 {
+    /// Score of `run` on `task` (`None` outside the matrix).
+    pub fn get(&self, run: usize, task: usize) -> Option<f64> {
+        (run < self.runs && task < self.tasks).then(|| self.at(run, task))
+    }
+
+    /// Score of `run` on `task`, both in range (callers loop over `runs` and `tasks`).
+    fn at(&self, run: usize, task: usize) -> f64 {
         self.data[run * self.tasks + task]
     }
 
@@ -122,7 +127,7 @@ impl Scores {
     /// The per-task means over runs.
     fn task_means(&self) -> Vec<f64> {
         (0..self.tasks)
-            .map(|t| (0..self.runs).map(|r| self.get(r, t)).sum::<f64>() / self.runs as f64)
+            .map(|t| (0..self.runs).map(|r| self.at(r, t)).sum::<f64>() / self.runs as f64)
             .collect()
     }
 
@@ -192,9 +197,9 @@ fn poi_unchecked(x: &Scores, y: &Scores) -> f64 {
     for t in 0..x.tasks {
         let mut u = 0.0;
         for i in 0..x.runs {
-            let a = x.get(i, t);
+            let a = x.at(i, t);
             for j in 0..y.runs {
-                let b = y.get(j, t);
+                let b = y.at(j, t);
                 u += if a > b {
                     1.0
                 } else if a == b {
@@ -464,6 +469,10 @@ mod tests {
         assert!(close(iqm(&one(&[0.0, 1.0, 5.0])), 2.0));
         // Tasks are flattened: [[1, 2], [3, 100]] -> cut 1 each end of [1, 2, 3, 100] -> 2.5.
         let m = Scores::new(&[vec![1.0, 2.0], vec![3.0, 100.0]]).unwrap();
+        assert_eq!(
+            (m.runs(), m.tasks(), m.get(1, 0), m.get(2, 0)),
+            (2, 2, Some(3.0), None)
+        );
         assert!(close(iqm(&m), 2.5));
         // Task means (2, 51): mean 26.5, median 26.5; three tasks: median of (1, 10, 4) = 4.
         assert!(close(mean(&m), 26.5) && close(median(&m), 26.5));
