@@ -201,7 +201,7 @@ def main():
     interval = {n: 0.0 for n in metrics}
     worst = {}
     n_endpoints, n_close, n_in_band, failures = 0, 0, 0, []
-    over_tol = {}  # case -> endpoints more than INTERVAL_TOL of the scale apart
+    over_tol = {}  # "case: metric" -> endpoints more than INTERVAL_TOL of the scale apart
     for c_in, o, t in zip(inp["cases"], ours, theirs):
         assert o["name"] == t["name"]
         flat = [v for row in c_in["x"] + c_in["y"] for v in row]
@@ -223,7 +223,8 @@ def main():
                 close = bool(d <= INTERVAL_TOL)
                 n_close += close
                 if not close:
-                    over_tol[o["name"]] = over_tol.get(o["name"], 0) + 1
+                    key = f"{o['name']}: {metric}"
+                    over_tol[key] = over_tol.get(key, 0) + 1
                 n_in_band += in_band
                 if not (close or in_band):
                     failures.append({"case": o["name"], "metric": metric, "ours": a,
@@ -242,7 +243,7 @@ def main():
         "point_max_abs_diff": point, "point_tol": POINT_TOL, "point_ok": point_ok,
         "endpoints_compared": n_endpoints,
         "endpoints_within_tol_of_scale": n_close, "interval_tol": INTERVAL_TOL,
-        "endpoints_over_tol_by_case": over_tol,
+        "endpoints_over_tol_by_case_metric": over_tol,
         "endpoints_within_quantile_band": n_in_band, "quantile_band": BAND,
         "interval_failures": failures, "interval_ok": interval_ok,
         "interval_max_diff_over_scale": interval, "worst_interval": worst,

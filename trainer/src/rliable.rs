@@ -39,9 +39,10 @@ use serde::{Deserialize, Serialize};
 use crate::core::rng::rng_for;
 use crate::error::{Result, TrainerError};
 
-/// Bootstrap replications by default: rliable's `create_performance_profile` default and the
-/// count its examples use for the probability of improvement. rliable's `get_interval_estimates`
-/// defaults to 50,000 (the paper's aggregate-score figures); pass that for final tables.
+/// Bootstrap replications by default: rliable's `create_performance_profile` default, cheap
+/// enough for every call. rliable's `get_interval_estimates` defaults to 50,000, which its README
+/// examples use for the aggregates and the probability of improvement; pass that for final
+/// tables.
 pub const DEFAULT_REPS: usize = 2000;
 
 /// The RNG stream id of the bootstrap (any fixed value; it keeps the bootstrap's draws apart from
