@@ -44,10 +44,7 @@ impl FlatPolicy {
 
     /// Writes `obs` normalised (as it is, without a normaliser) into `out`.
     pub fn normalize_into(&self, obs: &[f32], out: &mut [f32]) {
-        match &self.norm {
-            Some(n) => n.normalize(obs, out),
-            None => out.copy_from_slice(obs),
-        }
+        crate::core::normalize::normalize_or_copy(self.norm.as_ref(), obs, out)
     }
 
     /// Writes `[normalised obs | one_hot(goal)]` into `row` (no normaliser update; no one-hot

@@ -70,6 +70,14 @@ impl RunningMeanStd {
     }
 }
 
+/// `x` through `norm` into `out`, or copied as is when a run has no normaliser.
+pub fn normalize_or_copy(norm: Option<&RunningMeanStd>, x: &[f32], out: &mut [f32]) {
+    match norm {
+        Some(n) => n.normalize(x, out),
+        None => out.copy_from_slice(x),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

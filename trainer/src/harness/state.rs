@@ -133,6 +133,29 @@ impl<'a> Parts<'a> {
     }
 }
 
+impl<'a> Parts<'a> {
+    /// Several networks and their optimisers with a normaliser and an episode window, no
+    /// target and no env pool (the Trash-Grid GMAH stages, which play whole episodes per
+    /// update); a stage with target networks sets `targets` after.
+    pub fn stage(
+        nets: Vec<Net<'a>>,
+        optims: Vec<Optim<'a>>,
+        rng: &'a mut ChaCha8Rng,
+        obs_norm: &'a mut Option<RunningMeanStd>,
+        window: &'a mut dyn Window,
+    ) -> Self {
+        Parts {
+            nets,
+            targets: Vec::new(),
+            optims,
+            rng,
+            obs_norm: Some(obs_norm),
+            pool: None,
+            window: Some(window),
+        }
+    }
+}
+
 /// Binary state too large or too dense for JSON, written to its own file.
 pub struct Blob {
     pub file: &'static str,

@@ -66,10 +66,12 @@ impl DeployOpts {
     }
 }
 
-/// [`crate::gmah::trash::deploy::TeamEvaluator::evaluate`], writing each step to `path` as a JSON
-/// line with its episode index (the same episodes and seeds).
+/// [`crate::gmah::trash::deploy::TeamEvaluator::evaluate_on`], writing each step to `path` as a
+/// JSON line with its episode index (the same episodes and seeds).
 fn write_traces(
     ev: &crate::gmah::trash::deploy::TeamEvaluator,
+    env_cfg: &gmah_env::trash_grid::TrashGridConfig,
+    layout: Option<&gmah_env::trash_grid::TrashLayout>,
     episodes: usize,
     seed: u64,
     path: &Path,
@@ -78,10 +80,13 @@ fn write_traces(
     let file =
         std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     let mut out = std::io::BufWriter::new(file);
-    let mut env = crate::envs::trash::make_env(&ev.pipeline.env)?;
+    let mut env = crate::envs::trash::make_env(env_cfg)?;
     let mut eps = Vec::with_capacity(episodes);
     for k in 0..episodes {
-        env.reset_in_place(crate::core::rng::derive(seed, &[k as u64]));
+        match layout {
+            Some(l) => env.reset_with_layout(l)?,
+            None => env.reset_in_place(crate::core::rng::derive(seed, &[k as u64])),
+        }
         let mut trace = Vec::new();
         eps.push(ev.run_episode(&mut env, k as u64, Some(&mut trace))?);
         for st in &trace {
@@ -120,10 +125,7 @@ pub fn evaluate_folder(
     let (env_cfg, layout) = deploy.env(&pipe.env)?;
     let eps = match &deploy.trace {
         None => ev.evaluate_on(&env_cfg, layout.as_ref(), episodes, seed)?,
-        Some(_) if deploy.trash.is_some() || layout.is_some() => {
-            bail!("--trace records the pipeline's own environment; drop --trash / --layout")
-        }
-        Some(path) => write_traces(&ev, episodes, seed, path)?,
+        Some(path) => write_traces(&ev, &env_cfg, layout.as_ref(), episodes, seed, path)?,
     };
     let label = format!(
         "gmah-{} ({})",

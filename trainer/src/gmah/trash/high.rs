@@ -391,15 +391,7 @@ impl TrainState for HighState<'_> {
         if let Some(ae) = &self.trigger {
             nets.push(Net::plain(&ae.varmap));
         }
-        Parts {
-            nets,
-            targets: Vec::new(),
-            optims,
-            rng: &mut self.rng,
-            obs_norm: Some(norm),
-            pool: None,
-            window: Some(&mut self.window),
-        }
+        Parts::stage(nets, optims, &mut self.rng, norm, &mut self.window)
     }
 
     fn extra(&self) -> serde_json::Value {

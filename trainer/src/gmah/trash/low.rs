@@ -318,15 +318,7 @@ struct LowState {
 impl TrainState for LowState {
     fn parts(&mut self) -> Parts<'_> {
         let (nets, optims, norm) = self.nets.parts("", &mut self.optims);
-        Parts {
-            nets,
-            targets: Vec::new(),
-            optims,
-            rng: &mut self.rng,
-            obs_norm: Some(norm),
-            pool: None,
-            window: Some(&mut self.window),
-        }
+        Parts::stage(nets, optims, &mut self.rng, norm, &mut self.window)
     }
 
     fn extra(&self) -> serde_json::Value {

@@ -286,15 +286,9 @@ impl TrainState for MixState {
         targets.extend(self.target_high.named("high/"));
         let mut optims = vec![Optim::plain(&mut self.opt_mix)];
         optims.extend(high_optims);
-        Parts {
-            nets,
-            targets,
-            optims,
-            rng: &mut self.rng,
-            obs_norm: Some(norm),
-            pool: None,
-            window: Some(&mut self.window),
-        }
+        let mut parts = Parts::stage(nets, optims, &mut self.rng, norm, &mut self.window);
+        parts.targets = targets;
+        parts
     }
 
     fn extra(&self) -> serde_json::Value {

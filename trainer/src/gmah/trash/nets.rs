@@ -169,10 +169,7 @@ impl AgentNets {
         let mut f = [0.0f32; MAX_FEATURES];
         let d = self.spec.obs_dim;
         self.features(raw, kinds, &mut f[..d]);
-        match &self.norm {
-            Some(n) => n.normalize(&f[..d], &mut out[..d]),
-            None => out[..d].copy_from_slice(&f[..d]),
-        }
+        crate::core::normalize::normalize_or_copy(self.norm.as_ref(), &f[..d], &mut out[..d]);
     }
 
     /// Writes agent `agent`'s input row for the raw observation `obs` of an episode with slot
