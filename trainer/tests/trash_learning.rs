@@ -84,3 +84,33 @@ fn contest_features_refuse_a_capacity_other_than_the_envs() {
     assert!(done[0].summary.finished);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn train_spawn_moves_the_low_levels_layouts_and_refuses_a_block_too_small() {
+    use gmah_trainer::gmah::trash::low::SpawnBlock;
+    let mut cfg = TrashConfig::default();
+    // One cell cannot hold 10 trash: refused before training, naming the option.
+    cfg.low.train_spawn = Some(SpawnBlock {
+        rows: [0, 0],
+        cols: [9, 9],
+    });
+    let dir = tmp("train-spawn");
+    let err = run(&cfg, Stage::Low, &dir, true).unwrap_err().to_string();
+    assert!(err.contains("low.train_spawn"), "{err}");
+    // The whole grid: the training env gets the block, the pipeline's env keeps its own.
+    cfg.low.train_spawn = Some(SpawnBlock {
+        rows: [0, 9],
+        cols: [0, 9],
+    });
+    let train_env = cfg.low.training_env(&cfg.env).unwrap();
+    assert_eq!(
+        (train_env.spawn_rows, train_env.spawn_cols),
+        ([0, 9], [0, 9])
+    );
+    assert_eq!(cfg.env.spawn_rows, [3, 7]);
+    cfg.low.ppo.total_frames = 1_000;
+    cfg.low.ppo.n_envs = 2;
+    let done = run(&cfg, Stage::Low, &dir, true).unwrap();
+    assert!(done[0].summary.finished);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -109,6 +109,36 @@ pub struct LowConfig {
     /// existed read none (what they were trained with).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub contest: Option<crate::envs::trash::features::Contest>,
+    /// Train on seeded layouts whose trash spawns in this block instead of the env's
+    /// (`{"rows": [r0, r1], "cols": [c0, c1]}`, inclusive; the station and start cells stay
+    /// free), so the low level also meets trash near the walls and the start row (ours, issue
+    /// 13's robustness lever; the high level and every evaluation keep the env's layouts). Off
+    /// by default; old folders read none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_spawn: Option<SpawnBlock>,
+}
+
+/// A block of cells where seeded layouts put trash ([`LowConfig::train_spawn`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpawnBlock {
+    pub rows: [u8; 2],
+    pub cols: [u8; 2],
+}
+
+impl LowConfig {
+    /// The environment the low level trains on: `env_cfg`, with [`LowConfig::train_spawn`]'s
+    /// block when set (validated like any env config).
+    pub fn training_env(&self, env_cfg: &TrashGridConfig) -> Result<TrashGridConfig> {
+        let mut cfg = env_cfg.clone();
+        if let Some(b) = self.train_spawn {
+            cfg.spawn_rows = b.rows;
+            cfg.spawn_cols = b.cols;
+            cfg.validate()
+                .map_err(|e| TrainerError::Config(format!("low.train_spawn: {e}")))?;
+        }
+        Ok(cfg)
+    }
 }
 
 /// The value a key added after a run folder was written takes when that folder is read back.
@@ -151,6 +181,7 @@ impl Default for LowConfig {
                 capacity: TrashGridConfig::default().capacity,
                 free_first: true,
             }),
+            train_spawn: None,
         }
     }
 }
@@ -374,6 +405,7 @@ pub fn train(
             "low: n_envs, epochs, minibatch_size and max_sub_steps must be at least 1".into(),
         ));
     }
+    let train_env = cfg.training_env(env_cfg)?;
     let window = p.log_window.max(400);
     let spec = RunSpec::new(
         ALGORITHM,
@@ -387,7 +419,7 @@ pub fn train(
         Opened::Train(run) => *run,
     };
     let mut envs = (0..p.n_envs)
-        .map(|_| make_env(env_cfg))
+        .map(|_| make_env(&train_env))
         .collect::<Result<Vec<_>>>()?;
     let spec = envs[0].spec();
     let raw = spec.observation_dim;

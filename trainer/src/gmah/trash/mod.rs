@@ -58,7 +58,10 @@
 //!     so a robot's "nearest trash" is one no other robot is closer to. Both levels and the
 //!     trigger see them (they share the low level's features). It is the allocation the
 //!     scripted team gets from its matching, read from the robot's own observation, with the
-//!     decision still the learned levels'.
+//!     decision still the learned levels';
+//!   - an option, off by default: the low level trains on trash spawned in a wider block
+//!     (`low.train_spawn`); it fixes layouts with trash in the corners but collides more on the
+//!     env's own layouts (RECIPE.md, run `wide`).
 
 pub mod deploy;
 pub mod evaluate;
