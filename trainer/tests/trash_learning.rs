@@ -93,6 +93,7 @@ fn train_spawn_moves_the_low_levels_layouts_and_refuses_a_block_too_small() {
     cfg.low.train_spawn = Some(SpawnBlock {
         rows: [0, 0],
         cols: [9, 9],
+        envs: None,
     });
     let dir = tmp("train-spawn");
     let err = run(&cfg, Stage::Low, &dir, true).unwrap_err().to_string();
@@ -101,6 +102,7 @@ fn train_spawn_moves_the_low_levels_layouts_and_refuses_a_block_too_small() {
     cfg.low.train_spawn = Some(SpawnBlock {
         rows: [0, 9],
         cols: [0, 9],
+        envs: None,
     });
     let train_env = cfg.low.training_env(&cfg.env).unwrap();
     assert_eq!(

@@ -124,6 +124,10 @@ pub struct LowConfig {
 pub struct SpawnBlock {
     pub rows: [u8; 2],
     pub cols: [u8; 2],
+    /// How many of the `n_envs` training envs use the block (the first ones; the rest keep the
+    /// env's layouts). `None`: all of them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub envs: Option<usize>,
 }
 
 impl LowConfig {
@@ -419,7 +423,12 @@ pub fn train(
         Opened::Train(run) => *run,
     };
     let mut envs = (0..p.n_envs)
-        .map(|_| make_env(&train_env))
+        .map(|e| {
+            let wide = cfg
+                .train_spawn
+                .is_some_and(|b| b.envs.is_none_or(|k| e < k));
+            make_env(if wide { &train_env } else { env_cfg })
+        })
         .collect::<Result<Vec<_>>>()?;
     let spec = envs[0].spec();
     let raw = spec.observation_dim;
