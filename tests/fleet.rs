@@ -97,15 +97,6 @@ fn ns_of(pid: u32) -> String {
         .to_string()
 }
 
-fn summary(launch: &Launch) -> Value {
-    launch
-        .summary
-        .lock()
-        .expect("summary lock")
-        .clone()
-        .expect("no summary line")
-}
-
 fn run_all(args: &[&str], episodes: usize) -> (Vec<Value>, Value, Vec<String>) {
     let mut launch = Launch::start(args);
     let eps: Vec<Value> = (0..episodes)
@@ -115,7 +106,7 @@ fn run_all(args: &[&str], episodes: usize) -> (Vec<Value>, Value, Vec<String>) {
     let log = launch.log_lines();
     assert_eq!(code, 0, "launch {args:?} failed:\n{}", log.join("\n"));
     assert_no_panics(&log);
-    (eps, summary(&launch), log)
+    (eps, launch.summary_line(), log)
 }
 
 /// The episode fields that must not depend on the network.
@@ -248,7 +239,7 @@ fn ten_percent_loss_finishes_every_episode() {
     let log = launch.log_lines();
     assert_eq!(code, 0, "the lossy launch failed:\n{}", launch.log_tail(60));
     assert_no_panics(&log);
-    let sum = summary(&launch);
+    let sum = launch.summary_line();
     assert_eq!(sum["failed_episodes"], 0, "{sum}");
     assert_eq!(sum["episodes"], EPISODES as u64);
     for e in &eps {
@@ -527,7 +518,7 @@ fn launch_file_host_fields_and_links_place_and_impair_nodes() {
     launch.next_episode(Duration::from_secs(120));
     let code = launch.wait(Duration::from_secs(60));
     assert_eq!(code, 0, "{}", launch.log_tail(40));
-    let sum = summary(&launch);
+    let sum = launch.summary_line();
     let hosts: Vec<(String, Vec<String>)> = sum["hosts"]
         .as_array()
         .expect("hosts")

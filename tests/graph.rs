@@ -61,12 +61,7 @@ fn full_launch_completes_episodes_and_matches_in_process() {
         launch.log_tail(40)
     );
     assert_no_panics(&log);
-    let summary = launch
-        .summary
-        .lock()
-        .expect("summary")
-        .clone()
-        .expect("a summary line");
+    let summary = launch.summary_line();
     for key in [
         "trash_delivered",
         "team_return",
@@ -671,12 +666,7 @@ fn gmah_graph_reproduces_the_in_process_team_evaluator() {
 
     // The nodes' decision times made it into the summary (issue 18): present, positive, ordered,
     // and counted once per robot and step (no robot was respawned here). No timed bound.
-    let summary = launch
-        .summary
-        .lock()
-        .expect("summary")
-        .clone()
-        .expect("a summary line");
+    let summary = launch.summary_line();
     let steps: u64 = episodes
         .iter()
         .map(|e| e["steps"].as_u64().expect("steps"))

@@ -150,11 +150,14 @@ class Failures:
             log(f"FAILED: {what}")
         return ok
 
-    def finish(self):
+    def finish(self, graph=None):
+        """The exit code (1 if a check failed); on failure, also the tails of `graph`'s node logs."""
         if self.failed:
             print(f"{len(self.failed)} of {len(self.failed) + self.passed} checks failed:")
             for f in self.failed:
                 print(f"  - {f}")
+            if graph is not None:
+                graph.dump_logs()
             return 1
         print(f"all {self.passed} checks passed")
         return 0

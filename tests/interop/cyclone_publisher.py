@@ -152,10 +152,7 @@ def main():
         f"robot 0 rejected and logged {rejected} samples; {len(injected)} malformed were sent ({sorted(set(injected))})",
     )
     fails.check("panicked" not in log_text, "robot 0 did not panic")
-    code = fails.finish()
-    if code:
-        graph.dump_logs()
-    return code
+    return fails.finish(graph)
 
 
 if __name__ == "__main__":

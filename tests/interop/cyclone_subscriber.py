@@ -147,10 +147,7 @@ def main():
         == (o.terminated, o.truncated, o.delivered, o.achieved, o.collided)
     )
     fails.check(observations and same == len(observations), f"{same} of {len(observations)} Observations equal what the sim published (MCAP)")
-    code = fails.finish()
-    if code:
-        graph.dump_logs()
-    return code
+    return fails.finish(graph)
 
 
 if __name__ == "__main__":

@@ -184,10 +184,7 @@ def main():
         stop.set()
         publisher.join(timeout=2)
         graph.stop()
-    code = fails.finish()
-    if code:
-        graph.dump_logs()
-    return code
+    return fails.finish(graph)
 
 
 if __name__ == "__main__":

@@ -222,10 +222,7 @@ def main():
     fails.check(gif_bytes[:6] == b"GIF89a" and n_frames == want_frames, f"GIF of episode 1 has {n_frames} frames (steps + 1 = {want_frames})")
     fails.check(len(pngs) == want_frames and pngs[0] == "frame_0001_0000.png", f"{len(pngs)} PNG frames of episode 1")
     fails.check((w, h) == (3 * 10 * 32 + 2 * 16, 10 * 32), f"heatmap: 3 robot panels of 10 x 10 cells ({w} x {h})")
-    code = fails.finish()
-    if code:
-        graph.dump_logs()
-    return code
+    return fails.finish(graph)
 
 
 if __name__ == "__main__":

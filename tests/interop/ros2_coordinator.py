@@ -90,10 +90,7 @@ def main():
     expected = rc.N_ROBOTS * sum(s.steps - 1 for s in stats)
     fails.check(checked == expected, f"a status followed {checked} of the {expected} commanded steps that have a next step")
     fails.check(checked > 0 and obeyed == checked, f"the robots obeyed {obeyed} of {checked} of rclpy's commands {wrong}")
-    code = fails.finish()
-    if code:
-        graph.dump_logs()
-    return code
+    return fails.finish(graph)
 
 
 if __name__ == "__main__":

@@ -76,10 +76,7 @@ def main():
         graph.stop()
         if peer is not None:
             peer.close()
-    code = fails.finish()
-    if code:
-        graph.dump_logs()
-    return code
+    return fails.finish(graph)
 
 
 if __name__ == "__main__":

@@ -244,10 +244,7 @@ def main():
             check_recorded_viz(fails, received, sent, schemas)
     else:
         fails.check(len(received["/sim/state"]) == steps + len(stats), f"rclpy got every state ({len(received['/sim/state'])})")
-    code = fails.finish()
-    if code:
-        graph.dump_logs()
-    return code
+    return fails.finish(graph)
 
 
 if __name__ == "__main__":

@@ -162,6 +162,15 @@ impl Launch {
         self.log.lock().expect("log lock").clone()
     }
 
+    /// The launcher's `--json` summary line (panics if the run printed none).
+    pub fn summary_line(&self) -> Value {
+        self.summary
+            .lock()
+            .expect("summary lock")
+            .clone()
+            .expect("a summary line")
+    }
+
     pub fn log_tail(&self, n: usize) -> String {
         let lines = self.log_lines();
         lines[lines.len().saturating_sub(n)..].join("\n")

@@ -6,7 +6,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
-use gmah_env::ParallelEnv;
 
 use crate::envs::trash::eval::TrashReport;
 
@@ -83,10 +82,7 @@ fn write_traces(
     let mut env = crate::envs::trash::make_env(env_cfg)?;
     let mut eps = Vec::with_capacity(episodes);
     for k in 0..episodes {
-        match layout {
-            Some(l) => env.reset_with_layout(l)?,
-            None => env.reset_in_place(crate::core::rng::derive(seed, &[k as u64])),
-        }
+        crate::gmah::trash::deploy::reset_episode(&mut env, layout, seed, k)?;
         let mut trace = Vec::new();
         eps.push(ev.run_episode(&mut env, k as u64, Some(&mut trace))?);
         for st in &trace {

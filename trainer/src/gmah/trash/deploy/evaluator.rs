@@ -199,12 +199,24 @@ impl<'a> TeamEvaluator<'a> {
         let mut env = TrashGrid::new(env_cfg.clone())?;
         (0..episodes)
             .map(|k| {
-                match layout {
-                    Some(l) => env.reset_with_layout(l)?,
-                    None => env.reset_in_place(derive(seed, &[k as u64])),
-                }
+                reset_episode(&mut env, layout, seed, k)?;
                 self.run_episode(&mut env, k as u64, None)
             })
             .collect()
     }
+}
+
+/// Starts evaluation episode `k`: from `layout` when one is given, else the seeded layout
+/// `derive(seed, [k])` (what [`TeamEvaluator::evaluate_on`] and `eval --trace` play).
+pub fn reset_episode(
+    env: &mut TrashGrid,
+    layout: Option<&gmah_env::trash_grid::TrashLayout>,
+    seed: u64,
+    k: usize,
+) -> Result<()> {
+    match layout {
+        Some(l) => env.reset_with_layout(l)?,
+        None => env.reset_in_place(derive(seed, &[k as u64])),
+    }
+    Ok(())
 }

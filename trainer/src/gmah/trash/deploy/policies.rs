@@ -131,11 +131,7 @@ impl LowLevelPolicy {
         subgoal: usize,
         out: &mut [f32],
     ) -> Result<usize> {
-        if subgoal >= N_SUBGOALS {
-            return Err(TrainerError::Config(format!(
-                "subgoal {subgoal} out of range 0..{N_SUBGOALS}"
-            )));
-        }
+        check_subgoal(subgoal)?;
         let n = self.nets.spec.n_actions;
         let l = &mut out[..n];
         host_logits_into(&self.nets, &self.host, agent, obs, kinds, Some(subgoal), l)?;
@@ -152,11 +148,7 @@ impl LowLevelPolicy {
         kinds: &SlotKinds,
         subgoal: usize,
     ) -> Result<Vec<f32>> {
-        if subgoal >= N_SUBGOALS {
-            return Err(TrainerError::Config(format!(
-                "subgoal {subgoal} out of range 0..{N_SUBGOALS}"
-            )));
-        }
+        check_subgoal(subgoal)?;
         let mut l = logits_of(&self.nets, agent, obs, kinds, Some(subgoal))?;
         self.apply_mask(obs, &mut l);
         Ok(l)
@@ -228,6 +220,16 @@ impl LowLevelPolicy {
         let mut s = [0.0f32; MAX_ACTIONS];
         Ok(sample_tempered(&l[..n], self.temperature, &mut s[..n], rng).0 as Action)
     }
+}
+
+/// Refuses a subgoal outside the task tree's `0..N_SUBGOALS`.
+fn check_subgoal(subgoal: usize) -> Result<()> {
+    if subgoal >= N_SUBGOALS {
+        return Err(TrainerError::Config(format!(
+            "subgoal {subgoal} out of range 0..{N_SUBGOALS}"
+        )));
+    }
+    Ok(())
 }
 
 /// The high level, whose outputs are the per-agent goal values `Q_i(o_i, g)`.
