@@ -16,10 +16,9 @@ use candle_nn::VarMap;
 use clap::Args;
 use gmah_env::doorkey::{DoorKey, DoorKeyConfig};
 use gmah_env::ParallelEnv;
-use rand::Rng;
 use serde::Serialize;
 
-use crate::algos::ppo::{ppo_update, PpoConfig};
+use crate::algos::ppo::{ppo_update, ppo_update_autograd, PpoConfig};
 use crate::core::nn::{ActorCritic, PolicySpec};
 use crate::core::optim::Adam;
 use crate::core::rng::rng_for;
@@ -60,6 +59,10 @@ pub struct UpdateReport {
     pub update_ms_min: f64,
     /// One minibatch gradient step (forward, loss, backward, clip, Adam), from the median.
     pub minibatch_step_ms: f64,
+    /// The same update through candle's autograd ([`ppo_update_autograd`], the path before the
+    /// host update), median and best, ms.
+    pub autograd_update_ms: f64,
+    pub autograd_update_ms_min: f64,
     /// One batch-1 actor forward, median of batches of 100, µs.
     pub forward_us: f64,
 }
@@ -67,35 +70,6 @@ pub struct UpdateReport {
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
-}
-
-/// A rollout of `rows` synthetic rows: inputs in [-2, 2] (normalised observations), uniform
-/// actions with their uniform-policy log-probs, and advantages, values and returns in [-1, 1].
-fn synthetic_rollout(rows: usize, input_dim: usize, n_actions: usize, seed: u64) -> Rollout {
-    let mut rng = rng_for(seed, 1);
-    let mut uniform = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
-        (0..n).map(|_| rng.gen_range(lo..hi)).collect()
-    };
-    let inputs = uniform(rows * input_dim, -2.0, 2.0);
-    let advantages = uniform(rows, -1.0, 1.0);
-    let values = uniform(rows, -1.0, 1.0);
-    let returns = uniform(rows, -1.0, 1.0);
-    let rewards = uniform(rows, -1.0, 1.0);
-    let mut rng = rng_for(seed, 2);
-    let actions = (0..rows)
-        .map(|_| rng.gen_range(0..n_actions as u32))
-        .collect();
-    Rollout {
-        input_dim,
-        inputs,
-        actions,
-        log_probs: vec![-(n_actions as f32).ln(); rows],
-        values,
-        rewards,
-        advantages,
-        returns,
-        logit_bias: Vec::new(),
-    }
 }
 
 pub fn run(args: &BenchUpdateArgs) -> Result<UpdateReport> {
@@ -121,18 +95,29 @@ pub fn run(args: &BenchUpdateArgs) -> Result<UpdateReport> {
     let varmap = VarMap::new();
     let net = ActorCritic::new(&pspec, &varmap, &mut rng_for(args.seed, 0))?;
     let mut opt = Adam::clipped(&varmap, cfg.max_grad_norm)?;
-    let ro = synthetic_rollout(cfg.batch(), net.input_dim(), spec.n_actions, args.seed);
+    let ro = Rollout::synthetic(cfg.batch(), net.input_dim(), spec.n_actions, args.seed);
     let mut rng = rng_for(args.seed, 3);
 
+    // The two update paths alternate, each after an untimed warm-up, so load on this shared
+    // machine falls on both alike.
+    let mut autograd_opt = Adam::clipped(&varmap, cfg.max_grad_norm)?;
     ppo_update(&net, &mut opt, &ro, &cfg, cfg.lr, &mut rng)?;
+    ppo_update_autograd(&net, &mut autograd_opt, &ro, &cfg, cfg.lr, &mut rng)?;
     let mut times = Vec::with_capacity(args.updates);
+    let mut autograd_times = Vec::with_capacity(args.updates);
     for _ in 0..args.updates {
         let start = Instant::now();
         ppo_update(&net, &mut opt, &ro, &cfg, cfg.lr, &mut rng)?;
         times.push(start.elapsed().as_secs_f64() * 1e3);
+        let start = Instant::now();
+        ppo_update_autograd(&net, &mut autograd_opt, &ro, &cfg, cfg.lr, &mut rng)?;
+        autograd_times.push(start.elapsed().as_secs_f64() * 1e3);
     }
-    let update_ms_min = times.iter().cloned().fold(f64::INFINITY, f64::min);
+    let min = |t: &[f64]| t.iter().cloned().fold(f64::INFINITY, f64::min);
+    let update_ms_min = min(&times);
     let update_ms = median(&mut times);
+    let autograd_update_ms_min = min(&autograd_times);
+    let autograd_update_ms = median(&mut autograd_times);
 
     let x = Tensor::from_slice(
         &ro.inputs[..net.input_dim()],
@@ -168,6 +153,8 @@ pub fn run(args: &BenchUpdateArgs) -> Result<UpdateReport> {
         update_ms,
         update_ms_min,
         minibatch_step_ms: update_ms / steps as f64,
+        autograd_update_ms,
+        autograd_update_ms_min,
         forward_us: median(&mut fwd),
     })
 }

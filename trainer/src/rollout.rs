@@ -9,12 +9,14 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use gmah_env::{Action, ParallelEnv};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::core::dist::sample_row;
 use crate::core::gae::{gae, GaeInput};
 use crate::core::nn::{write_input_row, ActorCritic};
 use crate::core::normalize::RunningMeanStd;
+use crate::core::rng::rng_for;
 use crate::error::Result;
 use crate::harness::logger::EpisodeWindow;
 use crate::pool::EnvPool;
@@ -53,6 +55,36 @@ pub struct Rollout {
 }
 
 impl Rollout {
+    /// A rollout of `rows` synthetic rows: inputs in [-2, 2] (normalised observations), uniform
+    /// actions with their uniform-policy log-probs, and advantages, values and returns in [-1, 1]:
+    /// the PPO update's benchmark and tests, whose timing depends only on the shapes.
+    pub fn synthetic(rows: usize, input_dim: usize, n_actions: usize, seed: u64) -> Rollout {
+        let mut rng = rng_for(seed, 1);
+        let mut uniform = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
+            (0..n).map(|_| rng.gen_range(lo..hi)).collect()
+        };
+        let inputs = uniform(rows * input_dim, -2.0, 2.0);
+        let advantages = uniform(rows, -1.0, 1.0);
+        let values = uniform(rows, -1.0, 1.0);
+        let returns = uniform(rows, -1.0, 1.0);
+        let rewards = uniform(rows, -1.0, 1.0);
+        let mut rng = rng_for(seed, 2);
+        let actions = (0..rows)
+            .map(|_| rng.gen_range(0..n_actions as u32))
+            .collect();
+        Rollout {
+            input_dim,
+            inputs,
+            actions,
+            log_probs: vec![-(n_actions as f32).ln(); rows],
+            values,
+            rewards,
+            advantages,
+            returns,
+            logit_bias: Vec::new(),
+        }
+    }
+
     /// `rows` zeroed rows of `input_dim` inputs each, without an action mask.
     pub fn zeroed(rows: usize, input_dim: usize) -> Self {
         Rollout {

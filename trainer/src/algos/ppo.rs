@@ -25,6 +25,8 @@ use crate::error::{Result, TrainerError};
 use crate::harness::{Extra, Parts, Run, RunOpts, RunSpec, RunSummary, TrainState};
 use crate::rollout::{collect, Rollout, Timing};
 
+mod host;
+
 // ------------------------------------------------------------------------------------------
 // Config
 // ------------------------------------------------------------------------------------------
@@ -228,62 +230,75 @@ pub fn normalize_advantages(adv: &mut [f32]) {
         .for_each(|a| *a = ((*a as f64 - mean) / (std + 1e-8)) as f32);
 }
 
-/// `epochs` passes of shuffled minibatches over the rollout's rows (CleanRL's update loop).
-/// Returns the mean loss statistics of the last epoch.
-pub fn ppo_update(
-    net: &ActorCritic,
-    opt: &mut Adam,
+/// One minibatch of a rollout's rows, gathered on the host: `inputs [m, input_dim]`,
+/// `logit_bias [m, n_actions]` (empty without an action mask), the rest `[m]`, advantages
+/// already normalised when the config asks for it.
+#[derive(Debug, Default)]
+pub struct Rows {
+    pub m: usize,
+    pub inputs: Vec<f32>,
+    pub logit_bias: Vec<f32>,
+    pub actions: Vec<u32>,
+    pub old_log_probs: Vec<f32>,
+    pub advantages: Vec<f32>,
+    pub returns: Vec<f32>,
+    pub old_values: Vec<f32>,
+}
+
+impl Rows {
+    fn gather(&mut self, ro: &Rollout, chunk: &[usize], norm_adv: bool) {
+        let w = ro.input_dim;
+        self.m = chunk.len();
+        self.inputs.clear();
+        for &i in chunk {
+            self.inputs
+                .extend_from_slice(&ro.inputs[i * w..(i + 1) * w]);
+        }
+        self.logit_bias.clear();
+        if !ro.logit_bias.is_empty() {
+            let k = ro.logit_bias.len() / ro.len();
+            for &i in chunk {
+                self.logit_bias
+                    .extend_from_slice(&ro.logit_bias[i * k..(i + 1) * k]);
+            }
+        }
+        let pick = |dst: &mut Vec<f32>, v: &[f32]| {
+            dst.clear();
+            dst.extend(chunk.iter().map(|&i| v[i]));
+        };
+        self.actions.clear();
+        self.actions.extend(chunk.iter().map(|&i| ro.actions[i]));
+        pick(&mut self.old_log_probs, &ro.log_probs);
+        pick(&mut self.advantages, &ro.advantages);
+        pick(&mut self.returns, &ro.returns);
+        pick(&mut self.old_values, &ro.values);
+        if norm_adv {
+            normalize_advantages(&mut self.advantages);
+        }
+    }
+}
+
+/// CleanRL's update loop: `epochs` passes of shuffled minibatches over the rollout's rows,
+/// `step` taking one gradient step on each. Returns the mean loss statistics of the last epoch
+/// (and stops early past `target_kl`).
+fn minibatch_epochs(
     ro: &Rollout,
     cfg: &PpoConfig,
-    lr: f64,
     rng: &mut ChaCha8Rng,
+    mut step: impl FnMut(&Rows) -> Result<LossStats>,
 ) -> Result<LossStats> {
     let n = ro.len();
-    let w = ro.input_dim;
     let mb_size = (n / cfg.n_minibatches.max(1)).max(1);
     let mut idx: Vec<usize> = (0..n).collect();
     let mut last = LossStats::default();
-    let dev = Device::Cpu;
-    let mut rows = Vec::with_capacity(mb_size * w);
+    let mut rows = Rows::default();
     for _epoch in 0..cfg.epochs {
         idx.shuffle(rng);
         let mut sum = LossStats::default();
         let mut count = 0.0;
         for chunk in idx.chunks(mb_size) {
-            let m = chunk.len();
-            rows.clear();
-            for &i in chunk {
-                rows.extend_from_slice(&ro.inputs[i * w..(i + 1) * w]);
-            }
-            let pick = |v: &[f32]| chunk.iter().map(|&i| v[i]).collect::<Vec<f32>>();
-            let mut adv = pick(&ro.advantages);
-            if cfg.norm_adv {
-                normalize_advantages(&mut adv);
-            }
-            let mb = MiniBatch {
-                actions: Tensor::from_vec(
-                    chunk.iter().map(|&i| ro.actions[i]).collect::<Vec<u32>>(),
-                    m,
-                    &dev,
-                )?,
-                old_log_probs: Tensor::from_vec(pick(&ro.log_probs), m, &dev)?,
-                advantages: Tensor::from_vec(adv, m, &dev)?,
-                returns: Tensor::from_vec(pick(&ro.returns), m, &dev)?,
-                old_values: Tensor::from_vec(pick(&ro.values), m, &dev)?,
-            };
-            let x = Tensor::from_slice(&rows, (m, w), &dev)?; // [mb, input_dim]
-            let mut logits = net.logits(&x)?;
-            if !ro.logit_bias.is_empty() {
-                // The action mask the rollout was sampled under, so ratios compare like with like.
-                let k = ro.logit_bias.len() / n;
-                let mut bias = Vec::with_capacity(m * k);
-                for &i in chunk {
-                    bias.extend_from_slice(&ro.logit_bias[i * k..(i + 1) * k]);
-                }
-                logits = (logits + Tensor::from_vec(bias, (m, k), &dev)?)?;
-            }
-            let (loss, stats) = ppo_loss(&logits, &net.value(&x)?, &mb, cfg)?;
-            opt.step(&loss.backward()?, lr)?;
+            rows.gather(ro, chunk, cfg.norm_adv);
+            let stats = step(&rows)?;
             sum.policy_loss += stats.policy_loss;
             sum.value_loss += stats.value_loss;
             sum.entropy += stats.entropy;
@@ -305,6 +320,58 @@ pub fn ppo_update(
         }
     }
     Ok(last)
+}
+
+/// The PPO update every PPO-trained policy here uses: [`minibatch_epochs`] with each step
+/// on the host ([`host`]: gemm forward and backward, the loss gradient in closed form, Adam on
+/// the parameter buffers, written back to the variables once at the end). The same update as
+/// [`ppo_update_autograd`] to float rounding (tested), 3-5x faster.
+pub fn ppo_update(
+    net: &ActorCritic,
+    opt: &mut Adam,
+    ro: &Rollout,
+    cfg: &PpoConfig,
+    lr: f64,
+    rng: &mut ChaCha8Rng,
+) -> Result<LossStats> {
+    let mut learner = host::HostLearner::new(net, opt)?;
+    let stats = minibatch_epochs(ro, cfg, rng, |rows| Ok(learner.step(opt, rows, cfg, lr)))?;
+    learner.finish(opt)?;
+    Ok(stats)
+}
+
+/// The same update through candle's autograd ([`ppo_loss`] and `backward`): the reference
+/// [`ppo_update`] is tested against, and the "before" of `gmah-train bench-update`.
+pub fn ppo_update_autograd(
+    net: &ActorCritic,
+    opt: &mut Adam,
+    ro: &Rollout,
+    cfg: &PpoConfig,
+    lr: f64,
+    rng: &mut ChaCha8Rng,
+) -> Result<LossStats> {
+    let dev = Device::Cpu;
+    let w = ro.input_dim;
+    minibatch_epochs(ro, cfg, rng, |rows| {
+        let m = rows.m;
+        let mb = MiniBatch {
+            actions: Tensor::from_slice(&rows.actions, m, &dev)?,
+            old_log_probs: Tensor::from_slice(&rows.old_log_probs, m, &dev)?,
+            advantages: Tensor::from_slice(&rows.advantages, m, &dev)?,
+            returns: Tensor::from_slice(&rows.returns, m, &dev)?,
+            old_values: Tensor::from_slice(&rows.old_values, m, &dev)?,
+        };
+        let x = Tensor::from_slice(&rows.inputs, (m, w), &dev)?; // [mb, input_dim]
+        let mut logits = net.logits(&x)?;
+        if !rows.logit_bias.is_empty() {
+            // The action mask the rollout was sampled under, so ratios compare like with like.
+            let k = rows.logit_bias.len() / m;
+            logits = (logits + Tensor::from_slice(&rows.logit_bias, (m, k), &dev)?)?;
+        }
+        let (loss, stats) = ppo_loss(&logits, &net.value(&x)?, &mb, cfg)?;
+        opt.step(&loss.backward()?, lr)?;
+        Ok(stats)
+    })
 }
 
 // ------------------------------------------------------------------------------------------
@@ -484,6 +551,104 @@ mod tests {
         assert!((s.entropy - 0.627_741).abs() < 1e-5);
         assert!((s.approx_kl - 0.25).abs() < 1e-5);
         assert_eq!(s.clip_frac, 1.0);
+    }
+
+    /// The host update against candle's autograd on the same rows, minibatch order and starting
+    /// point: with and without the action mask, value clipping and advantage normalisation, the
+    /// parameters after two epochs of four minibatches agree to float rounding, and so do the
+    /// loss statistics.
+    #[test]
+    fn host_update_matches_autograd() {
+        use crate::core::nn::PolicySpec;
+        use crate::core::rng::rng_for;
+        use candle_nn::VarMap;
+        use rand::SeedableRng;
+        let spec = PolicySpec {
+            obs_dim: 9,
+            n_goals: 2,
+            n_agent_ids: 1,
+            n_actions: 5,
+            hidden: vec![16, 8],
+        };
+        for (mask, clip_vloss, norm_adv) in [
+            (false, true, true),
+            (true, false, false),
+            (true, true, true),
+        ] {
+            let cfg = PpoConfig {
+                epochs: 2,
+                n_minibatches: 4,
+                clip_vloss,
+                norm_adv,
+                ..PpoConfig::default()
+            };
+            let mut ro = Rollout::synthetic(96, 12, 5, 7);
+            if mask {
+                // Action 4 masked in every row, action 0 in every third (never the taken one).
+                ro.logit_bias = (0..96 * 5)
+                    .map(|i| {
+                        let (row, a) = (i / 5, i % 5);
+                        let masked = a == 4 || (a == 0 && row % 3 == 0);
+                        if masked {
+                            crate::envs::trash::MASKED_LOGIT
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
+                for (row, a) in ro.actions.iter_mut().enumerate() {
+                    if *a == 4 || (*a == 0 && row % 3 == 0) {
+                        *a = 2;
+                    }
+                }
+            }
+            let run = |host: bool| {
+                let varmap = VarMap::new();
+                let net = ActorCritic::new(&spec, &varmap, &mut rng_for(3, 0)).unwrap();
+                let mut opt = Adam::clipped(&varmap, cfg.max_grad_norm).unwrap();
+                let mut rng = ChaCha8Rng::seed_from_u64(11);
+                // A larger rate than training's so the parameters move well past rounding.
+                let stats = if host {
+                    ppo_update(&net, &mut opt, &ro, &cfg, 1e-2, &mut rng).unwrap()
+                } else {
+                    ppo_update_autograd(&net, &mut opt, &ro, &cfg, 1e-2, &mut rng).unwrap()
+                };
+                (opt.read_params().unwrap(), opt.param_names(), stats)
+            };
+            let (hp, names, hs) = run(true);
+            let (ap, _, as_) = run(false);
+            let start = {
+                let varmap = VarMap::new();
+                ActorCritic::new(&spec, &varmap, &mut rng_for(3, 0)).unwrap();
+                Adam::clipped(&varmap, 0.5).unwrap().read_params().unwrap()
+            };
+            let mut moved = 0.0f32;
+            for ((h, a), (s0, name)) in hp.iter().zip(&ap).zip(start.iter().zip(&names)) {
+                for ((x, y), z) in h.iter().zip(a).zip(s0) {
+                    assert!(
+                        (x - y).abs() < 2e-5,
+                        "{name} ({mask}, {clip_vloss}): {x} vs {y}"
+                    );
+                    moved = moved.max((x - z).abs());
+                }
+            }
+            assert!(
+                moved > 1e-2,
+                "the update must move the parameters ({moved})"
+            );
+            for (h, a) in [
+                (hs.policy_loss, as_.policy_loss),
+                (hs.value_loss, as_.value_loss),
+                (hs.entropy, as_.entropy),
+                (hs.approx_kl, as_.approx_kl),
+                (hs.clip_frac, as_.clip_frac),
+            ] {
+                assert!(
+                    (h - a).abs() < 1e-4 * (1.0 + a.abs()),
+                    "stats: {hs:?} vs {as_:?}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -2,6 +2,7 @@
 //! observation normalisation, the optimiser (with grad clipping and LR schedules), target-network
 //! updates and RNG state.
 
+pub mod dense;
 pub mod dist;
 pub mod gae;
 pub mod init;

@@ -95,6 +95,16 @@ impl Mlp {
     pub fn out_dim(&self) -> usize {
         self.dims[self.dims.len() - 1]
     }
+
+    /// Layer widths, input first.
+    pub fn dims(&self) -> &[usize] {
+        &self.dims
+    }
+
+    /// Full parameter names, (weight, bias) per layer.
+    pub fn param_names(&self) -> &[(String, String)] {
+        &self.names
+    }
 }
 
 fn lookup<'a>(data: &'a std::collections::HashMap<String, Var>, name: &str) -> Result<&'a Var> {

@@ -107,15 +107,54 @@ impl Adam {
     /// One step at learning rate `lr`. Variables without a gradient (not in the loss) keep their
     /// value and moments. Returns the global gradient norm before clipping.
     pub fn step(&mut self, grads: &GradStore, lr: f64) -> Result<f64> {
-        let mut gs: Vec<Option<Vec<f32>>> = Vec::with_capacity(self.slots.len());
+        let mut gs: Vec<Vec<f32>> = Vec::with_capacity(self.slots.len());
         for s in &self.slots {
             gs.push(match grads.get(s.var.as_tensor()) {
-                Some(g) => Some(g.flatten_all()?.to_vec1::<f32>()?),
-                None => None,
+                Some(g) => g.flatten_all()?.to_vec1::<f32>()?,
+                None => Vec::new(),
             });
         }
-        let present: Vec<Vec<f32>> = gs.iter().flatten().cloned().collect();
-        let norm = global_norm(&present);
+        let mut params = self.read_params()?;
+        let norm = self.step_host(&mut params, &gs, lr);
+        for (s, (p, g)) in self.slots.iter().zip(params.into_iter().zip(&gs)) {
+            if !g.is_empty() {
+                let shape = s.var.shape().clone();
+                s.var.set(&Tensor::from_vec(p, shape, s.var.device())?)?;
+            }
+        }
+        Ok(norm)
+    }
+
+    /// The parameter names, in the order of [`Adam::read_params`] and [`Adam::step_host`].
+    pub fn param_names(&self) -> Vec<String> {
+        self.slots.iter().map(|s| s.name.clone()).collect()
+    }
+
+    /// Copies of the parameters' values, one flat buffer per parameter in name order.
+    pub fn read_params(&self) -> Result<Vec<Vec<f32>>> {
+        self.slots
+            .iter()
+            .map(|s| Ok(s.var.as_tensor().flatten_all()?.to_vec1::<f32>()?))
+            .collect()
+    }
+
+    /// Sets the parameters to `params` ([`Adam::read_params`]' layout).
+    pub fn write_params(&self, params: &[Vec<f32>]) -> Result<()> {
+        for (s, p) in self.slots.iter().zip(params) {
+            let shape = s.var.shape().clone();
+            s.var.set(&Tensor::from_slice(p, shape, s.var.device())?)?;
+        }
+        Ok(())
+    }
+
+    /// [`Adam::step`] on host buffers: `params` and `grads` in [`Adam::read_params`]' layout,
+    /// an empty gradient meaning "not in the loss" (value and moments kept). The variables
+    /// themselves are not touched (see [`Adam::write_params`]), so a whole PPO update can run on
+    /// the buffers. Returns the global gradient norm before clipping. `inline(always)` so a
+    /// caller inside [`crate::core::dense::with_simd`] gets it vectorised.
+    #[inline(always)]
+    pub fn step_host(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>], lr: f64) -> f64 {
+        let norm = global_norm(grads);
         let scale = match self.params.max_grad_norm {
             Some(max) => clip_coef(norm, max) as f32,
             None => 1.0,
@@ -127,20 +166,20 @@ impl Adam {
         let bc2_sqrt = (1.0 - self.params.beta2.powi(t)).sqrt() as f32;
         let step_size = (lr / bc1) as f32;
         let eps = self.params.eps as f32;
-        for (s, g) in self.slots.iter_mut().zip(gs) {
-            let Some(g) = g else { continue };
-            let mut p = s.var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
-            for i in 0..p.len() {
-                let gi = g[i] * scale;
-                s.m[i] = b1 * s.m[i] + (1.0 - b1) * gi;
-                s.v[i] = b2 * s.v[i] + (1.0 - b2) * gi * gi;
-                let denom = s.v[i].sqrt() / bc2_sqrt + eps;
-                p[i] -= step_size * s.m[i] / denom;
+        for ((s, p), g) in self.slots.iter_mut().zip(params.iter_mut()).zip(grads) {
+            if g.is_empty() {
+                continue;
             }
-            let shape = s.var.shape().clone();
-            s.var.set(&Tensor::from_vec(p, shape, s.var.device())?)?;
+            // Zipped, so no bounds checks and the loop vectorises.
+            for (((p, m), v), &g) in p.iter_mut().zip(&mut s.m).zip(&mut s.v).zip(g) {
+                let gi = g * scale;
+                *m = b1 * *m + (1.0 - b1) * gi;
+                *v = b2 * *v + (1.0 - b2) * gi * gi;
+                let denom = v.sqrt() / bc2_sqrt + eps;
+                *p -= step_size * *m / denom;
+            }
         }
-        Ok(norm)
+        norm
     }
 
     /// The moments as named tensors (`<param>.m`, `<param>.v`) for a checkpoint.
