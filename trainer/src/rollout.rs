@@ -12,6 +12,7 @@ use gmah_env::{Action, ParallelEnv};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::core::dense::HostActorCritic;
 use crate::core::dist::sample_row;
 use crate::core::gae::{gae, GaeInput};
 use crate::core::nn::{write_input_row, ActorCritic};
@@ -195,12 +196,13 @@ pub fn collect<E: ParallelEnv>(
     let mut scratch = vec![0.0; d.max(na)];
     let mut actions: Vec<Action> = vec![0; b];
     let mut final_rows = vec![0.0; a * w];
+    let mut host = HostActorCritic::of(net)?;
     for t in 0..n_steps {
         let rows = &mut ro.inputs[t * b * w..(t + 1) * b * w];
         let obs = pool.obs.clone();
         write_rows(pool, &obs, norm, true, agent_ids, rows, &mut scratch);
         let t0 = Instant::now();
-        let (logits, values) = forward_host(net, rows, b)?;
+        let (logits, values) = host.forward(rows, b);
         timing.forward += t0.elapsed().as_secs_f64();
         for k in 0..b {
             let (act, lp) = sample_row(&logits[k * na..(k + 1) * na], &mut scratch[..na], rng);
@@ -234,7 +236,7 @@ pub fn collect<E: ParallelEnv>(
                     &mut final_rows,
                     &mut scratch,
                 );
-                let v = values_host(net, &final_rows, a)?;
+                let v = host.values(&final_rows, a);
                 for ag in 0..a {
                     next_values[t * b + e * a + ag] = v[ag];
                 }
@@ -254,7 +256,7 @@ pub fn collect<E: ParallelEnv>(
         &mut last_rows,
         &mut scratch,
     );
-    let last_values = values_host(net, &last_rows, b)?;
+    let last_values = host.values(&last_rows, b).to_vec();
     for t in 0..n_steps {
         for (k, &last) in last_values.iter().enumerate() {
             let i = t * b + k;

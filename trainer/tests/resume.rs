@@ -104,10 +104,24 @@ struct Case {
     stop: u64,
     full: Option<u64>,
     fixture: &'static str,
+    /// How closely the format-0 fixture continues to the fresh run (see [`FIXTURE_ROUNDING`]).
+    fixture_tol: f32,
 }
 
-/// Every file of two finished folders holds the same state.
-fn assert_same_run(name: &str, a: &Path, b: &Path) {
+/// The fixtures' first updates of the PPO-trained policies (PPO, A2C's rollouts, both levels of
+/// both GMAHs) ran on candle's autograd and candle forwards; since issue 18 the same arithmetic
+/// runs on the host (`algos::ppo::host`, `core::dense`) and rounds differently in the last bits,
+/// so those folders continue to the fresh run's end to float rounding, not bit for bit. The
+/// others still match exactly.
+const FIXTURE_ROUNDING: f32 = 1e-4;
+
+/// Every file of two finished folders holds the same state: bit for bit with `tol` 0, else
+/// the tensors and the logged figures within `tol` (relative to 1 + |value|) and the rest (the
+/// episodes, counters, RNG, normaliser) still exactly.
+fn assert_same_run(name: &str, a: &Path, b: &Path, tol: f32) {
+    let close = |x: f64, y: f64| {
+        (x - y).abs() <= tol as f64 * (1.0 + y.abs()) || (x.is_nan() && y.is_nan())
+    };
     for f in [MODEL_FILE, OPTIM_FILE] {
         let (ta, _) = load_tensors(&a.join(f)).unwrap();
         let (tb, _) = load_tensors(&b.join(f)).unwrap();
@@ -117,14 +131,31 @@ fn assert_same_run(name: &str, a: &Path, b: &Path) {
         for k in names {
             let x = ta[k].flatten_all().unwrap().to_vec1::<f32>().unwrap();
             let y = tb[k].flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            assert_eq!(x, y, "{name}: {f}: tensor {k} differs after resume");
+            if tol == 0.0 {
+                assert_eq!(x, y, "{name}: {f}: tensor {k} differs after resume");
+            } else {
+                assert_eq!(x.len(), y.len(), "{name}: {f}: tensor {k}");
+                for (u, v) in x.iter().zip(&y) {
+                    assert!(
+                        close(*u as f64, *v as f64),
+                        "{name}: {f}: tensor {k}: {u} vs {v}"
+                    );
+                }
+            }
         }
     }
-    assert_eq!(
-        common::learning_columns(a),
-        common::learning_columns(b),
-        "{name}: metrics.csv"
-    );
+    let (ca, cb) = (common::learning_columns(a), common::learning_columns(b));
+    if tol == 0.0 {
+        assert_eq!(ca, cb, "{name}: metrics.csv");
+    } else {
+        assert_eq!(ca.len(), cb.len(), "{name}: metrics.csv rows");
+        for (ra, rb) in ca.iter().zip(&cb).skip(1) {
+            for (u, v) in ra.split(',').zip(rb.split(',')) {
+                let (u, v) = (u.parse::<f64>().unwrap(), v.parse::<f64>().unwrap());
+                assert!(close(u, v), "{name}: metrics.csv: {ra} vs {rb}");
+            }
+        }
+    }
     if a.join(TEAM_FILE).is_file() {
         let team = |d: &Path| std::fs::read_to_string(d.join(TEAM_FILE)).unwrap();
         assert_eq!(team(a), team(b), "{name}: team.csv");
@@ -186,6 +217,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
             stop: 3,
             full: None,
             fixture: "ppo",
+            fixture_tol: FIXTURE_ROUNDING,
         },
         Case {
             name: "a2c",
@@ -203,6 +235,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
             stop: 7,
             full: None,
             fixture: "a2c",
+            fixture_tol: FIXTURE_ROUNDING,
         },
         Case {
             name: "gmah-low (DoorKey)",
@@ -212,6 +245,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
             stop: 2,
             full: None,
             fixture: "gmah-low",
+            fixture_tol: FIXTURE_ROUNDING,
         },
         Case {
             name: "gmah-high (DoorKey)",
@@ -221,6 +255,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
             stop: 4,
             full: None,
             fixture: "gmah-high",
+            fixture_tol: FIXTURE_ROUNDING,
         },
         Case {
             name: "gmah-trash-low",
@@ -230,6 +265,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
             stop: 1,
             full: None,
             fixture: "trash-low",
+            fixture_tol: FIXTURE_ROUNDING,
         },
         Case {
             name: "gmah-trash-high",
@@ -240,6 +276,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
             stop: 1,
             full: None,
             fixture: "trash-high",
+            fixture_tol: FIXTURE_ROUNDING,
         },
         Case {
             name: "mappo",
@@ -249,6 +286,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
             stop: 3,
             full: None,
             fixture: "mappo",
+            fixture_tol: 0.0,
         },
         Case {
             name: "ippo",
@@ -263,6 +301,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
             stop: 2,
             full: None,
             fixture: "ippo",
+            fixture_tol: 0.0,
         },
         Case {
             name: "coma",
@@ -272,6 +311,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
             stop: 3,
             full: None,
             fixture: "coma",
+            fixture_tol: 0.0,
         },
         Case {
             name: "qmix",
@@ -281,6 +321,7 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
             stop: 3,
             full: None,
             fixture: "qmix",
+            fixture_tol: 0.0,
         },
     ]
 }
@@ -303,13 +344,18 @@ fn every_trainer_resumes_exactly_also_from_old_folders() {
         assert_eq!(mb.update, case.stop, "{}: stopped", case.name);
         assert!(!mb.finished, "{}", case.name);
         (case.train)(&b, case.full);
-        assert_same_run(case.name, &a, &b);
+        assert_same_run(case.name, &a, &b, 0.0);
         // The format-0 folder, stopped at the same update, continues to the same end.
         copy_dir(&fixture(case.fixture), &c);
         let old = RunDir::open(&c).unwrap().meta().unwrap();
         assert_eq!(old.update, case.stop, "{}: fixture", case.name);
         (case.train)(&c, case.full);
-        assert_same_run(&format!("{} (format-0 folder)", case.name), &a, &c);
+        assert_same_run(
+            &format!("{} (format-0 folder)", case.name),
+            &a,
+            &c,
+            case.fixture_tol,
+        );
         for d in [a, b, c] {
             let _ = std::fs::remove_dir_all(d);
         }

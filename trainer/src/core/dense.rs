@@ -16,6 +16,7 @@
 
 use gemm::Parallelism;
 
+use crate::core::nn::{ActorCritic, Mlp};
 use crate::error::{Result, TrainerError};
 
 /// `dst[m, n] (+)= a · b`, all row-major with the given row strides, where `a` is `[m, k]` or,
@@ -270,6 +271,58 @@ impl DenseMlp {
     }
 }
 
+/// A host snapshot of an [`ActorCritic`] for the batched forwards of one rollout (the
+/// parameters do not change while it is collected): one copy of the weights, then gemm forwards
+/// with no tensor allocated per step.
+pub struct HostActorCritic {
+    params: Vec<Vec<f32>>,
+    actor: DenseMlp,
+    critic: DenseMlp,
+    actor_tape: Tape,
+    critic_tape: Tape,
+}
+
+impl HostActorCritic {
+    /// Copies `net`'s current parameters.
+    pub fn of(net: &ActorCritic) -> Result<Self> {
+        let mut names = Vec::new();
+        let mut params = Vec::new();
+        for mlp in [&net.actor, &net.critic] {
+            let (n, p) = mlp.host_params()?;
+            names.extend(n);
+            params.extend(p);
+        }
+        let bind = |mlp: &Mlp| DenseMlp::bind(mlp.dims(), mlp.param_names(), &names, &params);
+        Ok(HostActorCritic {
+            actor: bind(&net.actor)?,
+            critic: bind(&net.critic)?,
+            params,
+            actor_tape: Tape::default(),
+            critic_tape: Tape::default(),
+        })
+    }
+
+    /// `(logits [m * n_actions], values [m])` of `m` input rows.
+    pub fn forward(&mut self, rows: &[f32], m: usize) -> (&[f32], &[f32]) {
+        with_simd(|| {
+            self.actor
+                .forward(&self.params, rows, m, &mut self.actor_tape);
+            self.critic
+                .forward(&self.params, rows, m, &mut self.critic_tape);
+        });
+        (&self.actor_tape.out, &self.critic_tape.out)
+    }
+
+    /// The values alone of `m` input rows.
+    pub fn values(&mut self, rows: &[f32], m: usize) -> &[f32] {
+        with_simd(|| {
+            self.critic
+                .forward(&self.params, rows, m, &mut self.critic_tape)
+        });
+        &self.critic_tape.out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -363,6 +416,43 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn host_actor_critic_matches_candle() {
+        use crate::core::nn::PolicySpec;
+        use candle_core::{Device, Tensor};
+        use rand::SeedableRng;
+        let spec = PolicySpec {
+            obs_dim: 7,
+            n_goals: 2,
+            n_agent_ids: 3,
+            n_actions: 4,
+            hidden: vec![16, 16],
+        };
+        let varmap = candle_nn::VarMap::new();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let net = ActorCritic::new(&spec, &varmap, &mut rng).unwrap();
+        let m = 5;
+        let rows: Vec<f32> = (0..m * 12).map(|i| (i as f32 * 0.7).sin() * 3.0).collect();
+        let x = Tensor::from_slice(&rows, (m, 12), &Device::Cpu).unwrap();
+        let want_l = net
+            .logits(&x)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let want_v = net.value(&x).unwrap().to_vec1::<f32>().unwrap();
+        let mut host = HostActorCritic::of(&net).unwrap();
+        let (l, v) = host.forward(&rows, m);
+        let v_copy = v.to_vec();
+        for (a, b) in l.iter().zip(&want_l).chain(v.iter().zip(&want_v)) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
+        assert_eq!((l.len(), v.len()), (m * 4, m));
+        let values = host.values(&rows, m).to_vec();
+        assert_eq!(values, v_copy);
     }
 
     #[test]

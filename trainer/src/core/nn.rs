@@ -105,6 +105,23 @@ impl Mlp {
     pub fn param_names(&self) -> &[(String, String)] {
         &self.names
     }
+
+    /// Host copies of the parameters, `[weight 0, bias 0, weight 1, ...]` (weights `[out, in]`
+    /// row-major), named as [`Mlp::param_names`] in that order.
+    pub fn host_params(&self) -> Result<(Vec<String>, Vec<Vec<f32>>)> {
+        let mut names = Vec::new();
+        let mut values = Vec::new();
+        for (layer, (w, b)) in self.layers.iter().zip(&self.names) {
+            names.push(w.clone());
+            values.push(layer.weight().flatten_all()?.to_vec1::<f32>()?);
+            names.push(b.clone());
+            let bias = layer
+                .bias()
+                .ok_or_else(|| TrainerError::Config(format!("layer `{b}` has no bias")))?;
+            values.push(bias.to_vec1::<f32>()?);
+        }
+        Ok((names, values))
+    }
 }
 
 fn lookup<'a>(data: &'a std::collections::HashMap<String, Var>, name: &str) -> Result<&'a Var> {

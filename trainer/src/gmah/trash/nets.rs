@@ -16,6 +16,7 @@ use std::path::Path;
 use candle_core::Tensor;
 use candle_nn::VarMap;
 
+use crate::core::dense::HostActorCritic;
 use crate::core::nn::{write_input_row, ActorCritic, PolicySpec};
 use crate::core::normalize::RunningMeanStd;
 use crate::core::optim::Adam;
@@ -196,31 +197,19 @@ impl AgentNets {
         write_input_row(row, src, goal, self.spec.n_goals, id, ids);
     }
 
-    /// Forward of rows whose agents are `agents` (one per row): `(logits, values)` in row order.
-    pub fn forward(&self, rows: &[f32], agents: &[usize]) -> Result<(Vec<f32>, Vec<f32>)> {
-        let w = self.input_dim();
-        let na = self.spec.n_actions;
-        if self.spec.shared {
-            return crate::rollout::forward_host(&self.nets[0], rows, agents.len());
-        }
-        let mut logits = vec![0.0; agents.len() * na];
-        let mut values = vec![0.0; agents.len()];
-        for (k, net) in self.nets.iter().enumerate() {
-            let idx: Vec<usize> = (0..agents.len()).filter(|&i| agents[i] == k).collect();
-            if idx.is_empty() {
-                continue;
-            }
-            let mut sub = Vec::with_capacity(idx.len() * w);
-            for &i in &idx {
-                sub.extend_from_slice(&rows[i * w..(i + 1) * w]);
-            }
-            let (l, v) = crate::rollout::forward_host(net, &sub, idx.len())?;
-            for (j, &i) in idx.iter().enumerate() {
-                logits[i * na..(i + 1) * na].copy_from_slice(&l[j * na..(j + 1) * na]);
-                values[i] = v[j];
-            }
-        }
-        Ok((logits, values))
+    /// Host snapshots of the networks for the forwards of one rollout or team episode batch
+    /// ([`HostNets::forward`]: candle's outputs to float rounding, without a tensor per call).
+    pub fn host(&self) -> Result<HostNets> {
+        Ok(HostNets {
+            nets: self
+                .nets
+                .iter()
+                .map(HostActorCritic::of)
+                .collect::<Result<_>>()?,
+            shared: self.spec.shared,
+            input_dim: self.input_dim(),
+            n_actions: self.spec.n_actions,
+        })
     }
 
     /// One Adam per network.
@@ -337,5 +326,43 @@ impl AgentNets {
             norm: self.norm.clone(),
             ..c
         })
+    }
+}
+
+/// Host copies of an [`AgentNets`]' networks, valid while their parameters do not change (one
+/// rollout); see [`AgentNets::host`].
+pub struct HostNets {
+    nets: Vec<HostActorCritic>,
+    shared: bool,
+    input_dim: usize,
+    n_actions: usize,
+}
+
+impl HostNets {
+    /// Forward of rows whose agents are `agents` (one per row): `(logits, values)` in row order.
+    pub fn forward(&mut self, rows: &[f32], agents: &[usize]) -> (Vec<f32>, Vec<f32>) {
+        let (w, na) = (self.input_dim, self.n_actions);
+        if self.shared {
+            let (l, v) = self.nets[0].forward(rows, agents.len());
+            return (l.to_vec(), v.to_vec());
+        }
+        let mut logits = vec![0.0; agents.len() * na];
+        let mut values = vec![0.0; agents.len()];
+        for (k, net) in self.nets.iter_mut().enumerate() {
+            let idx: Vec<usize> = (0..agents.len()).filter(|&i| agents[i] == k).collect();
+            if idx.is_empty() {
+                continue;
+            }
+            let mut sub = Vec::with_capacity(idx.len() * w);
+            for &i in &idx {
+                sub.extend_from_slice(&rows[i * w..(i + 1) * w]);
+            }
+            let (l, v) = net.forward(&sub, idx.len());
+            for (j, &i) in idx.iter().enumerate() {
+                logits[i * na..(i + 1) * na].copy_from_slice(&l[j * na..(j + 1) * na]);
+                values[i] = v[j];
+            }
+        }
+        (logits, values)
     }
 }

@@ -178,6 +178,8 @@ impl Team<'_> {
         let mut infos = vec![Default::default(); na];
         let mut actions: Vec<Action> = vec![0; na];
         let agents_all: Vec<usize> = (0..n_envs * na).map(|k| k % na).collect();
+        // The networks do not change during a run: host copies for every forward.
+        let (mut high, mut low) = (self.high.host()?, self.low.host()?);
         // High-level rows, outputs and trigger features of the current observations.
         let mut cur_rows = vec![0.0f32; n_envs * na * wh];
         let fd = self.low.spec.obs_dim;
@@ -211,7 +213,7 @@ impl Team<'_> {
             &mut row,
         );
         let t0 = Instant::now();
-        let (mut cur_logits, mut cur_values) = self.high.forward(&cur_rows, &agents_all)?;
+        let (mut cur_logits, mut cur_values) = high.forward(&cur_rows, &agents_all);
         let mut cur_phi = match self.trigger {
             Some(ae) if self.sched.adaptive => ae.encode_host(&cur_norm, n_envs * na)?,
             _ => Vec::new(),
@@ -262,7 +264,7 @@ impl Team<'_> {
                 la.push(ag);
             }
             let t0 = Instant::now();
-            let (ll, _) = self.low.forward(&lr, &la)?;
+            let (ll, _) = low.forward(&lr, &la);
             timing.forward += t0.elapsed().as_secs_f64();
             let mut acts = vec![0 as Action; n_envs * na];
             let mut lg = vec![0.0f32; n_act];
@@ -324,7 +326,7 @@ impl Team<'_> {
                 &mut row,
             );
             let t0 = Instant::now();
-            let (nl, nv) = self.high.forward(&cur_rows, &agents_all)?;
+            let (nl, nv) = high.forward(&cur_rows, &agents_all);
             cur_logits = nl;
             cur_values = nv;
             if let (Some(ae), true) = (self.trigger, self.sched.adaptive) {

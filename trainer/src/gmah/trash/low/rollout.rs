@@ -124,6 +124,7 @@ pub fn collect(
     let mut idle: Vec<bool> = drawn.iter().map(|x| x.1).collect();
     let mut skip: Vec<bool> = Vec::new();
     let mut rows = Rows::default();
+    let mut host = nets.host()?;
     let mut streams: Vec<Vec<usize>> = vec![Vec::new(); n_streams];
     let mut seg: Vec<Vec<usize>> = vec![Vec::new(); n_streams];
     let mut seg_bits: Vec<Vec<u8>> = vec![Vec::new(); n_streams];
@@ -183,7 +184,7 @@ pub fn collect(
             }
         }
         let t0 = Instant::now();
-        let (logits, values) = nets.forward(&step_rows, &step_agents)?;
+        let (logits, values) = host.forward(&step_rows, &step_agents);
         timing.forward += t0.elapsed().as_secs_f64();
         let mut bootstrap: Vec<(usize, usize, Vec<f32>)> = Vec::new(); // (row, agent, input)
         let mut j = 0;
@@ -307,7 +308,7 @@ pub fn collect(
                 br.extend_from_slice(r);
                 ba.push(*ag);
             }
-            let (_, v) = nets.forward(&br, &ba)?;
+            let (_, v) = host.forward(&br, &ba);
             for (k, (i, _, _)) in bootstrap.iter().enumerate() {
                 rows.next_values[*i] = v[k];
             }
@@ -383,7 +384,7 @@ pub fn collect(
     }
     let m = h.actions.len();
     if m > 0 {
-        let (logits, values) = nets.forward(&h.inputs, &h.agent)?;
+        let (logits, values) = host.forward(&h.inputs, &h.agent);
         let mut lsm = vec![0.0; n_act];
         let mut lg = vec![0.0; n_act];
         h.log_probs = (0..m)
