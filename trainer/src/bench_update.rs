@@ -4,7 +4,9 @@
 //! The update is the real [`ppo_update`] with [`PpoConfig::default`] (DoorKey's PPO: 16 envs x
 //! 128 steps = 2048 rows, 4 epochs of 4 minibatches of 512, Adam eps 1e-5, grad-norm clip 0.5,
 //! separate actor and critic ReLU MLPs of `hidden`) on a synthetic rollout of DoorKey's input
-//! width: timing does not depend on the values, only on the shapes. The forward is the actor's
+//! width: timing does not depend on the values, only on the shapes. The same update through
+//! candle's autograd ([`ppo_update_autograd`], the path before the host update) is timed
+//! alternately with it, on its own copy of the optimiser state. The forward is the actor's
 //! logits for one input row (a robot's per-step decision shape). One thread
 //! (`RAYON_NUM_THREADS=1`, which `gmah-train` sets unless told otherwise). Prints one JSON object.
 
