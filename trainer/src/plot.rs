@@ -1,6 +1,6 @@
 //! Minimal PNG charts drawn pixel by pixel with the `png` crate and a built-in 5x7 bitmap font,
 //! so plotting needs no system fonts and nothing is downloaded at build time: line charts (mean
-//! curve with a shaded 95% band), grid heatmaps (visitation counts) and labelled image sheets
+//! curve with a shaded 95% band), interval charts (rliable's interval estimates), grid heatmaps (visitation counts) and labelled image sheets
 //! (frames of an episode).
 
 use std::path::Path;
@@ -122,6 +122,8 @@ fn glyph(c: char) -> [u8; 7] {
         '-' => [0, 0, 0, 31, 0, 0, 0],
         '=' => [0, 0, 31, 0, 31, 0, 0],
         '(' => [2, 4, 8, 8, 8, 4, 2],
+        '>' => [16, 8, 4, 2, 4, 8, 16],
+        '<' => [1, 2, 4, 8, 4, 2, 1],
         ')' => [8, 4, 2, 2, 2, 4, 8],
         '%' => [24, 25, 2, 4, 8, 19, 3],
         '/' => [0, 1, 2, 4, 8, 16, 0],
@@ -225,8 +227,15 @@ pub fn line_chart(
         .iter()
         .flat_map(|s| s.x.iter().copied())
         .fold(1.0f64, f64::max);
+    // The x axis starts at 0 unless a series reaches below it (e.g. a performance profile over
+    // normalised scores).
+    let x_min = series
+        .iter()
+        .flat_map(|s| s.x.iter().copied())
+        .filter(|x| x.is_finite())
+        .fold(0.0f64, f64::min);
     let (pw, ph) = ((W - L - R) as f64, (H - T - B) as f64);
-    let sx = |x: f64| L as f64 + x / x_max * pw;
+    let sx = |x: f64| L as f64 + (x - x_min) / (x_max - x_min) * pw;
     let sy = |y: f64| T as f64 + (1.0 - (y.clamp(y_min, y_max) - y_min) / (y_max - y_min)) * ph;
     let grey = [200, 200, 200];
     let black = [0, 0, 0];
@@ -234,7 +243,7 @@ pub fn line_chart(
         let y = y_min + (y_max - y_min) * k as f64 / 5.0;
         cv.line(L as f64, sy(y), (W - R) as f64, sy(y), grey, 1);
         cv.text(8, sy(y) as i64 - 7, &fmt_tick(y), black, 2);
-        let x = x_max * k as f64 / 5.0;
+        let x = x_min + (x_max - x_min) * k as f64 / 5.0;
         cv.line(sx(x), T as f64, sx(x), (H - B) as f64, grey, 1);
         cv.text(
             sx(x) as i64 - 12,
@@ -301,6 +310,74 @@ pub fn line_chart(
         );
         cv.text(x + 30, y, &s.name, black, 2);
     }
+    cv.save(path)
+}
+
+/// One row of an [`interval_chart`]: a point estimate and its interval.
+#[derive(Debug, Clone)]
+pub struct IntervalRow {
+    pub label: String,
+    pub color: [u8; 3],
+    pub point: f64,
+    pub lower: f64,
+    pub upper: f64,
+}
+
+/// rliable-style interval estimates: one row per entry, its interval as a shaded bar and its
+/// point estimate as a dark tick, on a shared x axis `[x_min, x_max]` (a dashed vertical line at
+/// `reference`, e.g. 0.5 for probabilities of improvement).
+pub fn interval_chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    rows: &[IntervalRow],
+    (x_min, x_max): (f64, f64),
+    reference: Option<f64>,
+) -> Result<()> {
+    const LABEL_W: usize = 200;
+    const ROW_H: usize = 34;
+    let h = T + B + ROW_H * rows.len().max(1);
+    let mut cv = Canvas::new(W, h);
+    let (x0, x1) = (LABEL_W as f64, (W - R) as f64);
+    let sx = |x: f64| x0 + (x.clamp(x_min, x_max) - x_min) / (x_max - x_min) * (x1 - x0);
+    let grey = [200, 200, 200];
+    let black = [0, 0, 0];
+    for k in 0..=5 {
+        let x = x_min + (x_max - x_min) * k as f64 / 5.0;
+        cv.line(sx(x), T as f64, sx(x), (h - B) as f64, grey, 1);
+        cv.text(
+            sx(x) as i64 - 12,
+            (h - B + 8) as i64,
+            &fmt_tick(x),
+            black,
+            2,
+        );
+    }
+    if let Some(r) = reference {
+        let mut y = T as f64;
+        while y < (h - B) as f64 {
+            cv.line(sx(r), y, sx(r), (y + 6.0).min((h - B) as f64), black, 1);
+            y += 12.0;
+        }
+    }
+    for (i, row) in rows.iter().enumerate() {
+        let y = (T + ROW_H * i + 6) as i64;
+        cv.text(8, y + 4, &row.label, black, 2);
+        if !(row.lower.is_finite() && row.upper.is_finite() && row.point.is_finite()) {
+            continue;
+        }
+        let (a, b) = (sx(row.lower).round() as i64, sx(row.upper).round() as i64);
+        for x in a..=b.max(a + 1) {
+            for yy in y..y + (ROW_H as i64 - 12) {
+                cv.blend(x, yy, row.color, 0.45);
+            }
+        }
+        let p = sx(row.point);
+        cv.line(p, y as f64, p, (y + ROW_H as i64 - 13) as f64, black, 3);
+    }
+    cv.line(x0, (h - B) as f64, x1, (h - B) as f64, black, 2);
+    cv.text(L as i64, 8, title, black, 2);
+    cv.text((W / 2) as i64 - 40, (h - 20) as i64, x_label, black, 2);
     cv.save(path)
 }
 

@@ -162,6 +162,37 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
             "{run}"
         );
     }
+    // rliable's statistics: every trained row, scores normalised by the two references, and
+    // P(GMAH > Y) for the five others.
+    for f in ["iqm.png", "profiles.png", "improvement.png"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let st = &s["statistics"];
+    let sm = st["methods"].as_array().unwrap();
+    assert_eq!(sm.len(), 6, "{st}");
+    let (lo, hi) = (
+        st["random_return"].as_f64().unwrap(),
+        st["scripted_return"].as_f64().unwrap(),
+    );
+    assert_eq!(lo, methods[7]["team_return"]["mean"].as_f64().unwrap());
+    assert_eq!(hi, methods[6]["team_return"]["mean"].as_f64().unwrap());
+    for (m, row) in sm.iter().zip(methods) {
+        assert_eq!(m["method"], row["method"]);
+        for (k, score) in m["scores"].as_array().unwrap().iter().enumerate() {
+            let r = row["per_seed"][k]["eval"]["team_return"].as_f64().unwrap();
+            assert!((score.as_f64().unwrap() - (r - lo) / (hi - lo)).abs() < 1e-12);
+        }
+        let iqm = &m["aggregates"]["iqm"];
+        assert!(iqm["lower"].as_f64() <= iqm["point"].as_f64(), "{m}");
+        assert!(iqm["point"].as_f64() <= iqm["upper"].as_f64(), "{m}");
+    }
+    let poi = st["probability_of_improvement"].as_array().unwrap();
+    assert_eq!(poi.len(), 5);
+    assert!(poi.iter().all(|p| p["x"] == "gmah" && p["y"] != "gmah"));
+    assert!(std::fs::read_to_string(out.join("summary.md"))
+        .unwrap()
+        .contains("## Statistics (rliable)"));
+
     // curves.csv: the 100-point grid for each trained method.
     let csv = std::fs::read_to_string(out.join("curves.csv")).unwrap();
     assert!(csv.starts_with("method,global_step,mean,ci95_lo,ci95_hi,n_seeds\n"));

@@ -78,6 +78,21 @@ pub struct PpoConfig {
     pub log_window: usize,
     /// Run seed (network init, env layouts, sampling).
     pub seed: u64,
+    /// Which implementation of [`ppo_update`] runs (ours; see [`UpdatePath`]).
+    pub update: UpdatePath,
+}
+
+/// The two implementations of the same PPO update.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum UpdatePath {
+    /// On the host ([`host`]; issue 18): 2-3x faster than `autograd`.
+    #[default]
+    Host,
+    /// Through candle's autograd ([`ppo_update_autograd`]): the same update to float rounding,
+    /// and bit for bit the update of runs made before the host one (e.g. the committed
+    /// `checkpoints/gmah_trash`, which `"update": "autograd"` in both levels' `ppo` reproduces).
+    Autograd,
 }
 
 impl Default for PpoConfig {
@@ -104,6 +119,7 @@ impl Default for PpoConfig {
             checkpoint_every: 25,
             log_window: 100,
             seed: 1,
+            update: UpdatePath::Host,
         }
     }
 }
@@ -334,6 +350,9 @@ pub fn ppo_update(
     lr: f64,
     rng: &mut ChaCha8Rng,
 ) -> Result<LossStats> {
+    if cfg.update == UpdatePath::Autograd {
+        return ppo_update_autograd(net, opt, ro, cfg, lr, rng);
+    }
     let mut learner = host::HostLearner::new(net, opt)?;
     let stats = minibatch_epochs(ro, cfg, rng, |rows| Ok(learner.step(opt, rows, cfg, lr)))?;
     learner.finish(opt)?;
@@ -617,6 +636,27 @@ mod tests {
             };
             let (hp, names, hs) = run(true);
             let (ap, _, as_) = run(false);
+            // `update: autograd` selects the autograd path itself, bit for bit.
+            let via_config = {
+                let varmap = VarMap::new();
+                let net = ActorCritic::new(&spec, &varmap, &mut rng_for(3, 0)).unwrap();
+                let mut opt = Adam::clipped(&varmap, cfg.max_grad_norm).unwrap();
+                let c = PpoConfig {
+                    update: UpdatePath::Autograd,
+                    ..cfg.clone()
+                };
+                ppo_update(
+                    &net,
+                    &mut opt,
+                    &ro,
+                    &c,
+                    1e-2,
+                    &mut ChaCha8Rng::seed_from_u64(11),
+                )
+                .unwrap();
+                opt.read_params().unwrap()
+            };
+            assert_eq!(via_config, ap);
             let start = {
                 let varmap = VarMap::new();
                 ActorCritic::new(&spec, &varmap, &mut rng_for(3, 0)).unwrap();

@@ -7,6 +7,7 @@
 //! | `curves.csv` | `method,global_step,mean,ci95_lo,ci95_hi,n_seeds`: the training team return (the runs' `charts/episodic_return` window) vs joint env steps, each seed linearly interpolated onto 100 grid points up to N, then mean and 95% interval over the seeds that have a value there |
 //! | `curves.png` | those curves (mean with a 95% band), `scripted` and `random` as horizontal lines at their evaluation return |
 //! | `summary.json` / `summary.md` | per method, mean and 95% interval over seeds of the evaluation's team return, trash delivered, share of full clears, collisions and episode length; the final training window return; training steps, wall time and steps/s; the low-level (and trigger) pre-training separately; the exact command line |
+//! | `summary.json` `statistics`, `iqm.png`, `profiles.png`, `improvement.png` | rliable's statistics of the trained rows ([`statistics`]): scripted-normalised scores per seed, IQM, mean, median and optimality gap with stratified-bootstrap 95% intervals, P(GMAH > Y) for every other row, performance profiles with bands |
 //! | `heatmap_<method>_agent<i>.png` | `gmah` and `mappo`: cells each agent occupied (every state s_0..s_T of an episode), summed over the evaluation episodes of all seeds |
 //! | `gmah_episode.png`, `gmah_episode/step_NNN.png` | GMAH's first evaluation episode of seed 1, every step as a PNG frame and a sheet of up to 16 evenly spaced frames |
 //! | `experiment.json`, `gmah_config.json` | the resolved experiment settings and the GMAH pipeline config every seed trains with |
@@ -113,6 +114,10 @@ pub struct TrashExperimentArgs {
     /// Comma-separated subset of: gmah, gmah-nomix, mappo, qmix, coma, ippo, scripted, random.
     #[arg(long, value_delimiter = ',')]
     pub methods: Option<Vec<String>>,
+    /// Bootstrap replications of the statistics' intervals (rliable's
+    /// `get_interval_estimates` default).
+    #[arg(long, default_value_t = 50_000)]
+    pub bootstrap_reps: usize,
     /// No progress lines.
     #[arg(long)]
     pub quiet: bool,
@@ -134,6 +139,8 @@ pub struct TrashExperimentConfig {
     pub jobs: usize,
     /// The selected rows, in [`METHODS`] order.
     pub methods: Vec<String>,
+    /// Bootstrap replications of the statistics (`statistics` in `summary.json`).
+    pub bootstrap_reps: usize,
     /// The command line that ran the experiment.
     pub command: String,
 }
@@ -155,6 +162,9 @@ impl TrashExperimentConfig {
         }
         if args.jobs == 0 {
             bail!("--jobs must be at least 1");
+        }
+        if args.bootstrap_reps == 0 {
+            bail!("--bootstrap-reps must be at least 1");
         }
         if low_steps == 0 || mix_steps == 0 {
             bail!("--low-steps and --mix-steps must be at least 1");
@@ -180,6 +190,7 @@ impl TrashExperimentConfig {
             eval_seed: EVAL_SEED,
             jobs: args.jobs,
             methods,
+            bootstrap_reps: args.bootstrap_reps,
             command,
         })
     }
@@ -231,11 +242,13 @@ mod curves;
 mod evaluate;
 mod jobs;
 mod report;
+mod statistics;
 
 pub use curves::*;
 pub use evaluate::*;
 pub use jobs::*;
 pub use report::*;
+pub use statistics::*;
 
 // ---------------------------------------------------------------------------------------------
 // The experiment.
@@ -470,8 +483,33 @@ pub fn run(
         ));
     }
 
+    // rliable's statistics over the trained rows, scores normalised by the two references
+    // (evaluated here if they are not rows of their own).
+    let reference = |m: &str| -> anyhow::Result<f64> {
+        Ok(match refs.iter().find(|(r, _)| r == m) {
+            Some((_, v)) => *v,
+            None if m == "scripted" => eval_scripted(&env_cfg, e, EVAL_SEED)?.team_return,
+            None => eval_random(&env_cfg, e, EVAL_SEED)?.team_return,
+        })
+    };
+    let statistics = if rows
+        .iter()
+        .any(|r| r.per_seed.iter().all(|s| s.seed.is_some()))
+    {
+        let bs = crate::rliable::Bootstrap {
+            reps: cfg.bootstrap_reps,
+            ..Default::default()
+        };
+        let st = statistics(&rows, reference("random")?, reference("scripted")?, &bs)?;
+        plot_statistics(out, &st, &color)?;
+        Some(st)
+    } else {
+        None
+    };
+
     let summary = TrashSummary {
         config: cfg.clone(),
+        statistics,
         methods: rows,
         gmah_pretraining: if cfg.has_gmah() {
             Some(pretraining(cfg, out)?)
@@ -530,6 +568,7 @@ mod tests {
             eval_episodes: 5,
             jobs: 1,
             methods: methods.map(|m| m.split(',').map(String::from).collect()),
+            bootstrap_reps: 1000,
             quiet: true,
             out: PathBuf::from("x"),
         };

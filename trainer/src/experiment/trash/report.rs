@@ -45,6 +45,8 @@ pub struct Pretraining {
 #[derive(Debug, Clone, Serialize)]
 pub struct TrashSummary {
     pub config: TrashExperimentConfig,
+    /// rliable's statistics of the trained rows ([`super::statistics`]); none without one.
+    pub statistics: Option<Statistics>,
     pub methods: Vec<MethodRow>,
     pub gmah_pretraining: Option<Pretraining>,
     /// How the heatmaps were counted.
@@ -169,10 +171,51 @@ pub fn summary_md(s: &TrashSummary) -> String {
             fmt_ci(&p.trigger_wall_time_s, 1),
         ));
     }
+    if let Some(st) = &s.statistics {
+        md.push_str(&statistics_md(st));
+    }
     md.push_str(&format!("\nHeatmaps: {}.\n", s.heatmaps));
     if let Some(e) = &s.rendered_episode {
         md.push_str(&format!("Rendered episode: {e}.\n"));
     }
     md.push_str(&format!("\nCommand: `{}`\n", c.command));
+    md
+}
+
+/// The statistics table of `summary.md`.
+fn statistics_md(st: &Statistics) -> String {
+    let iv =
+        |e: &crate::rliable::Estimate| format!("{:.3} [{:.3}, {:.3}]", e.point, e.lower, e.upper);
+    let mut md = format!(
+        "\n## Statistics (rliable)\n\nScores: each seed's evaluation team return, normalised \
+         so that the random team ({:.3}) is 0 and the scripted team ({:.3}) is 1. Point \
+         estimates with stratified-bootstrap 95% percentile intervals ({} replications); \
+         P(GMAH > Y) is the probability that a GMAH seed scores above a seed of Y (ties count \
+         half).\n\n| method | seeds | IQM | mean | median | optimality gap | P(GMAH > method) |\n\
+         |---|---|---|---|---|---|---|\n",
+        st.random_return, st.scripted_return, st.bootstrap.reps
+    );
+    for m in &st.methods {
+        let poi = st
+            .probability_of_improvement
+            .iter()
+            .find(|p| p.y == m.method)
+            .map_or("–".into(), |p| iv(&p.probability));
+        let a = &m.aggregates;
+        md.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} |\n",
+            m.method,
+            m.scores.len(),
+            iv(&a.iqm),
+            iv(&a.mean),
+            iv(&a.median),
+            iv(&a.optimality_gap),
+            poi
+        ));
+    }
+    md.push_str(
+        "\nPlots: `iqm.png` (IQM and mean with intervals), `profiles.png` (performance \
+         profiles with bands), `improvement.png` (P(GMAH > Y) with intervals).\n",
+    );
     md
 }
