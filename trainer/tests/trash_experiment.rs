@@ -104,10 +104,14 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
         [
             "gmah",
             "gmah-nomix",
+            "gmah-notrigger",
+            "gmah-noher",
             "mappo",
             "qmix",
             "coma",
             "ippo",
+            "mappo-epymarl",
+            "qmix-epymarl",
             "scripted",
             "random"
         ]
@@ -148,7 +152,7 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
         .unwrap()
         .contains("--steps 3000"));
     // The figures are `gmah-train eval`'s.
-    for (run, idx) in [("seed2/gmah", 0), ("seed2/gmah/high", 1), ("seed2/coma", 4)] {
+    for (run, idx) in [("seed2/gmah", 0), ("seed2/gmah/high", 1), ("seed2/coma", 6)] {
         let e = Command::new(exe())
             .args(["eval", "--run"])
             .arg(out.join(run))
@@ -169,13 +173,13 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
     }
     let st = &s["statistics"];
     let sm = st["methods"].as_array().unwrap();
-    assert_eq!(sm.len(), 6, "{st}");
+    assert_eq!(sm.len(), 10, "{st}");
     let (lo, hi) = (
         st["random_return"].as_f64().unwrap(),
         st["scripted_return"].as_f64().unwrap(),
     );
-    assert_eq!(lo, methods[7]["team_return"]["mean"].as_f64().unwrap());
-    assert_eq!(hi, methods[6]["team_return"]["mean"].as_f64().unwrap());
+    assert_eq!(lo, methods[11]["team_return"]["mean"].as_f64().unwrap());
+    assert_eq!(hi, methods[10]["team_return"]["mean"].as_f64().unwrap());
     for (m, row) in sm.iter().zip(methods) {
         assert_eq!(m["method"], row["method"]);
         for (k, score) in m["scores"].as_array().unwrap().iter().enumerate() {
@@ -187,7 +191,7 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
         assert!(iqm["point"].as_f64() <= iqm["upper"].as_f64(), "{m}");
     }
     let poi = st["probability_of_improvement"].as_array().unwrap();
-    assert_eq!(poi.len(), 5);
+    assert_eq!(poi.len(), 9);
     assert!(poi.iter().all(|p| p["x"] == "gmah" && p["y"] != "gmah"));
     assert!(std::fs::read_to_string(out.join("summary.md"))
         .unwrap()
@@ -196,7 +200,26 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
     // curves.csv: the 100-point grid for each trained method.
     let csv = std::fs::read_to_string(out.join("curves.csv")).unwrap();
     assert!(csv.starts_with("method,global_step,mean,ci95_lo,ci95_hi,n_seeds\n"));
-    assert_eq!(csv.lines().count(), 1 + 6 * 100);
+    assert_eq!(csv.lines().count(), 1 + 10 * 100);
+
+    // The ablations train with their one change, the EPyMARL rows with EPyMARL's settings.
+    let config = |run: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(out.join(run).join("config.json")).unwrap())
+            .unwrap()
+    };
+    assert_eq!(
+        config("seed1/gmah-notrigger/high")["scheduler"]["adaptive"],
+        false
+    );
+    assert_eq!(config("seed1/gmah/high")["scheduler"]["adaptive"], true);
+    assert_eq!(config("seed1/gmah-noher/low")["her"], false);
+    assert_eq!(config("seed1/gmah/low")["her"], true);
+    assert_eq!(config("seed1/qmix-epymarl")["epsilon_anneal_steps"], 50_000);
+    assert_eq!(config("seed1/qmix")["epsilon_anneal_steps"], 200_000);
+    assert_eq!(
+        config("seed1/mappo-epymarl")["ent_coef"].as_f64(),
+        Some(0.01)
+    );
     let last_mappo = csv.lines().rfind(|l| l.starts_with("mappo,")).unwrap();
     assert!(
         last_mappo.starts_with("mappo,3000,") && last_mappo.ends_with(",2"),
@@ -209,7 +232,7 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
     let o = experiment(&out, &[]);
     assert!(o.status.success(), "{}", text(&o));
     let t = text(&o);
-    assert_eq!(t.matches("(complete)").count(), 10, "{t}");
+    assert_eq!(t.matches("(complete)").count(), 18, "{t}");
     assert!(!t.contains("start "), "{t}");
     assert_eq!(metas(&out), before);
     assert!(out.join("summary.json").is_file());

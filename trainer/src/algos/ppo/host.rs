@@ -211,3 +211,86 @@ pub fn loss_gradient(
         clip_frac: clipped as f64 / n,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algos::ppo::{ppo_loss, MiniBatch};
+    use candle_core::{Device, Tensor, Var};
+
+    /// The closed-form gradient against candle's autograd of [`ppo_loss`], row by row: ratios
+    /// inside and outside the clip on both sides, both advantage signs, a masked action, value
+    /// clipping on both sides.
+    #[test]
+    fn loss_gradient_matches_autograd() {
+        let (m, k) = (8, 4);
+        let logits: Vec<f32> = (0..m * k)
+            .map(|i| ((i * 37 % 11) as f32 - 5.0) * 0.3)
+            .collect();
+        let mut biased = logits.clone();
+        biased[3] += crate::envs::trash::MASKED_LOGIT; // row 0, action 3 masked
+        let actions: Vec<u32> = (0..m as u32).map(|i| i % 3).collect();
+        // log-prob offsets: ratios e^{-0.5} .. e^{0.5}, some inside [0.8, 1.2], some outside.
+        let offsets = [-0.5f32, -0.1, 0.0, 0.05, 0.1, 0.3, -0.3, 0.5];
+        let mut old_lp = Vec::new();
+        for i in 0..m {
+            let z = &biased[i * k..(i + 1) * k];
+            let max = z.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let lse = max + z.iter().map(|v| (v - max).exp()).sum::<f32>().ln();
+            old_lp.push(z[actions[i] as usize] - lse + offsets[i]);
+        }
+        let adv = vec![1.0f32, -1.0, 0.5, -0.7, 2.0, -2.0, 1.5, -0.2];
+        let values = vec![0.5f32, -0.3, 1.0, 0.0, 0.2, -1.0, 0.9, 0.1];
+        let old_v = vec![0.0f32, 0.0, 0.9, 0.5, 0.25, -0.5, 0.0, 0.4];
+        let ret = vec![1.0f32, 1.0, 0.0, 0.3, -0.5, 0.0, 2.0, 0.1];
+        for clip_vloss in [true, false] {
+            let cfg = PpoConfig {
+                clip_vloss,
+                ..PpoConfig::default()
+            };
+            let dev = Device::Cpu;
+            let lv = Var::from_slice(&logits, (m, k), &dev).unwrap();
+            let vv = Var::from_slice(&values, m, &dev).unwrap();
+            let bias: Vec<f32> = biased.iter().zip(&logits).map(|(b, l)| b - l).collect();
+            let z = (lv.as_tensor() + Tensor::from_slice(&bias, (m, k), &dev).unwrap()).unwrap();
+            let mb = MiniBatch {
+                actions: Tensor::from_slice(&actions, m, &dev).unwrap(),
+                old_log_probs: Tensor::from_slice(&old_lp, m, &dev).unwrap(),
+                advantages: Tensor::from_slice(&adv, m, &dev).unwrap(),
+                returns: Tensor::from_slice(&ret, m, &dev).unwrap(),
+                old_values: Tensor::from_slice(&old_v, m, &dev).unwrap(),
+            };
+            let (loss, want) = ppo_loss(&z, vv.as_tensor(), &mb, &cfg).unwrap();
+            let g = loss.backward().unwrap();
+            let gl = g.get(lv.as_tensor()).unwrap().flatten_all().unwrap();
+            let gl = gl.to_vec1::<f32>().unwrap();
+            let gv = g.get(vv.as_tensor()).unwrap().to_vec1::<f32>().unwrap();
+            let rows = Rows {
+                m,
+                actions: actions.clone(),
+                old_log_probs: old_lp.clone(),
+                advantages: adv.clone(),
+                returns: ret.clone(),
+                old_values: old_v.clone(),
+                ..Rows::default()
+            };
+            let (mut dl, mut dv) = (Vec::new(), Vec::new());
+            let got = loss_gradient(&biased, &values, &rows, &cfg, &mut dl, &mut dv);
+            for (i, (a, b)) in dl.iter().zip(&gl).enumerate() {
+                assert!(
+                    (a - b).abs() < 1e-6,
+                    "d logit {i} ({clip_vloss}): {a} vs {b}"
+                );
+            }
+            for (i, (a, b)) in dv.iter().zip(&gv).enumerate() {
+                assert!(
+                    (a - b).abs() < 1e-6,
+                    "d value {i} ({clip_vloss}): {a} vs {b}"
+                );
+            }
+            assert!((got.policy_loss - want.policy_loss).abs() < 1e-6);
+            assert!((got.value_loss - want.value_loss).abs() < 1e-6);
+            assert!((got.entropy - want.entropy).abs() < 1e-6);
+        }
+    }
+}

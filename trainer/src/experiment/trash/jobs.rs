@@ -26,6 +26,12 @@ pub(super) fn seed_dir(out: &Path, seed: u64) -> PathBuf {
     out.join(format!("seed{seed}"))
 }
 
+/// The `--config` file of a GMAH pipeline folder or of a baseline row with overrides:
+/// `<out>/<name>_config.json` (`gmah_config.json` for the main pipeline).
+pub(super) fn config_path(out: &Path, name: &str) -> PathBuf {
+    out.join(format!("{name}_config.json"))
+}
+
 /// Steps still to train in the run folder `dir` for a budget of `budget`.
 pub(super) fn remaining(dir: &Path, budget: u64) -> u64 {
     let done = RunDir::open(dir)
@@ -54,14 +60,14 @@ pub(super) fn seconds(what: &str, steps: u64) -> f64 {
 /// The runs the selected methods need, the longest (estimated) first so parallel jobs end
 /// together, and the labels of those already complete.
 pub(super) fn plan(cfg: &TrashExperimentConfig, out: &Path) -> (Vec<Job>, Vec<String>) {
-    let gmah_cfg = out.join("gmah_config.json");
     let mut jobs: Vec<(f64, Job)> = Vec::new();
     let mut done = Vec::new();
+    let steps = cfg.baseline_steps();
     for seed in 1..=cfg.seeds {
         let sd = seed_dir(out, seed);
         let mut runs: Vec<(String, PathBuf, f64, Vec<OsString>)> = Vec::new();
-        if cfg.has_gmah() {
-            let dir = sd.join(GMAH_DIR);
+        for pipeline in cfg.pipelines() {
+            let dir = sd.join(pipeline);
             let est = [
                 (LOW_DIR, "low", cfg.low_steps),
                 (HIGH_DIR, "high", cfg.high_steps),
@@ -73,26 +79,33 @@ pub(super) fn plan(cfg: &TrashExperimentConfig, out: &Path) -> (Vec<Job>, Vec<St
             let args = ["trash", "all", "--config"]
                 .map(OsString::from)
                 .into_iter()
-                .chain([gmah_cfg.clone().into()])
+                .chain([config_path(out, pipeline).into()])
                 .collect();
-            runs.push(("gmah".into(), dir, est, args));
+            runs.push((pipeline.into(), dir, est, args));
         }
-        for algo in BASELINES.into_iter().filter(|a| cfg.has(a)) {
-            let dir = sd.join(algo);
-            let est = seconds(algo, remaining(&dir, cfg.steps));
-            let args = ["trash", algo, "--steps", &cfg.steps.to_string()]
+        for method in &cfg.methods {
+            let Some((algo, preset)) = baseline_row(method) else {
+                continue;
+            };
+            let dir = sd.join(method);
+            let est = seconds(algo, remaining(&dir, steps));
+            let mut args: Vec<OsString> = ["trash", algo, "--steps", &steps.to_string()]
                 .map(OsString::from)
                 .into();
-            runs.push((algo.into(), dir, est, args));
+            if preset.is_some() {
+                args.push("--config".into());
+                args.push(config_path(out, method).into());
+            }
+            runs.push((method.clone(), dir, est, args));
         }
         for (name, dir, est, mut args) in runs {
             let label = format!("seed {seed} {name}");
-            let complete = if name == "gmah" {
+            let complete = if cfg.pipelines().contains(&name.as_str()) {
                 finished_at(&dir.join(LOW_DIR), cfg.low_steps)
                     && finished_at(&dir.join(HIGH_DIR), cfg.high_steps)
                     && finished_at(&dir.join(MIX_DIR), cfg.mix_steps)
             } else {
-                finished_at(&dir, cfg.steps)
+                finished_at(&dir, steps)
             };
             if complete {
                 done.push(label);

@@ -13,16 +13,24 @@
 //! | `experiment.json`, `gmah_config.json` | the resolved experiment settings and the GMAH pipeline config every seed trains with |
 //!
 //! Rows: `gmah` (the pipeline after mixer fine-tuning, `mix/`), `gmah-nomix` (the same pipeline's
-//! `high/`, before fine-tuning), `mappo`, `qmix`, `coma`, `ippo`, and the untrained references
-//! `scripted` ([`gmah_env::trash_grid::ScriptedTeam`]) and `random` (one evaluation each).
+//! `high/`, before fine-tuning), the ablations `gmah-notrigger` (a pipeline of its own with the
+//! adaptive trigger off: GMAH-no) and `gmah-noher` (one without HER in the low level), `mappo`,
+//! `qmix`, `coma`, `ippo` at our tuned defaults, `mappo-epymarl` and `qmix-epymarl` (the same
+//! algorithms with EPyMARL's settings where ours differ, [`baseline_row`]), and the untrained
+//! references `scripted` ([`gmah_env::trash_grid::ScriptedTeam`]) and `random` (one evaluation
+//! each).
 //!
 //! Budgets: GMAH's high stage gets N minus the mix budget (default [`MixConfig`]'s 100k), so its
 //! high + mix steps equal N; its low level (`--low-steps`, default [`LowConfig`]'s 3M) and the
-//! trigger's autoencoder are pre-training, counted and reported apart and not in N.
+//! trigger's autoencoder are pre-training, counted and reported apart and not in N. With
+//! `--budget equal` every baseline trains for GMAH's whole experience instead (low + high + mix
+//! steps).
 //!
 //! Layout: `<out>/seed<k>/gmah/` is a pipeline folder (`low/`, `high/`, `mix/`, as
-//! `gmah-train trash all` makes it with `TrashConfig::default()`, seed k and these budgets);
-//! `<out>/seed<k>/{mappo,qmix,coma,ippo}/` are run folders of `gmah-train trash <algo>`. Each
+//! `gmah-train trash all` makes it with `<out>/gmah_config.json`: `TrashConfig::default()` with
+//! these budgets, and seed k), likewise `gmah-notrigger/` and `gmah-noher/` with their own
+//! `<dir>_config.json`; `<out>/seed<k>/<row>/` for every baseline row is a run folder of
+//! `gmah-train trash <algo>` (with `<out>/<row>_config.json` for the EPyMARL rows). Each
 //! training run is a child process of this binary (`RAYON_NUM_THREADS=1`, output appended to
 //! `<run>/train.log`), up to `--jobs` at a time. A run whose `meta.json` says it finished its
 //! budget is skipped, so re-running the command only trains what is missing; an unfinished run
@@ -65,18 +73,75 @@ use crate::plot::{heatmap, image_sheet, line_chart, nice_range, Legend, Series, 
 use crate::stats::{column, interp_curve, mean_ci, MeanCi};
 
 /// Every row of the comparison, in table and plotting order.
-pub const METHODS: [&str; 8] = [
+pub const METHODS: [&str; 12] = [
     "gmah",
     "gmah-nomix",
+    "gmah-notrigger",
+    "gmah-noher",
     "mappo",
     "qmix",
     "coma",
     "ippo",
+    "mappo-epymarl",
+    "qmix-epymarl",
     "scripted",
     "random",
 ];
 /// The MARL baselines, each trained by `gmah-train trash <name>`.
 pub const BASELINES: [&str; 4] = ["mappo", "qmix", "coma", "ippo"];
+
+/// A GMAH row: which pipeline folder of a seed it reads, and whether after the mixer
+/// fine-tuning (`mix/`) or before it (`high/`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GmahRow {
+    /// The pipeline folder in a seed folder, also the stem of its `<dir>_config.json`.
+    pub dir: &'static str,
+    pub after_mix: bool,
+}
+
+/// The GMAH rows and ablations (issue 14). `gmah-nomix` is `gmah`'s own pipeline before the
+/// fine-tuning; the two others are pipelines of their own, trained on the same seeds with one
+/// change each (see [`TrashExperimentConfig::pipeline_config`]).
+pub fn gmah_row(method: &str) -> Option<GmahRow> {
+    let (dir, after_mix) = match method {
+        "gmah" => ("gmah", true),
+        "gmah-nomix" => ("gmah", false),
+        "gmah-notrigger" => ("gmah-notrigger", true),
+        "gmah-noher" => ("gmah-noher", true),
+        _ => return None,
+    };
+    Some(GmahRow { dir, after_mix })
+}
+
+/// A baseline row: its algorithm (`gmah-train trash <algo>`) and, for the EPyMARL rows, the
+/// `--config` overrides that put back EPyMARL's settings where our tuned defaults differ.
+pub fn baseline_row(method: &str) -> Option<(&'static str, Option<serde_json::Value>)> {
+    use serde_json::json;
+    match method {
+        "mappo" => Some(("mappo", None)),
+        "qmix" => Some(("qmix", None)),
+        "coma" => Some(("coma", None)),
+        "ippo" => Some(("ippo", None)),
+        // EPyMARL `mappo.yaml`: 10 parallel envs, lr 5e-4, entropy 0.01, 4 epochs, no return
+        // standardisation; grad clip 10 (`default.yaml`). Kept ours: the MLP actor (EPyMARL's
+        // is a GRU) and GAE (EPyMARL: 5-step returns).
+        "mappo-epymarl" => Some((
+            "mappo",
+            Some(
+                json!({"n_envs": 10, "lr": 5e-4, "ent_coef": 0.01, "epochs": 4,
+                "value_norm": false, "max_grad_norm": 10.0}),
+            ),
+        )),
+        // EPyMARL `qmix.yaml`: epsilon annealed over 50k steps, target copy every 200
+        // episodes (the episode runner's one gradient step per episode is already ours).
+        "qmix-epymarl" => Some((
+            "qmix",
+            Some(json!({"epsilon_anneal_steps": 50_000, "target_update_episodes": 200})),
+        )),
+        _ => None,
+    }
+}
+
 /// Layout seed of the evaluation episodes (`gmah-train eval`'s default `--seed`).
 pub const EVAL_SEED: u64 = 12345;
 /// Points of the common curve grid.
@@ -111,13 +176,18 @@ pub struct TrashExperimentArgs {
     /// Training runs at a time (child processes, one thread each).
     #[arg(long, default_value_t = 1)]
     pub jobs: usize,
-    /// Comma-separated subset of: gmah, gmah-nomix, mappo, qmix, coma, ippo, scripted, random.
+    /// Comma-separated subset of the rows (default: all): gmah, gmah-nomix, gmah-notrigger,
+    /// gmah-noher, mappo, qmix, coma, ippo, mappo-epymarl, qmix-epymarl, scripted, random.
     #[arg(long, value_delimiter = ',')]
     pub methods: Option<Vec<String>>,
     /// Bootstrap replications of the statistics' intervals (rliable's
     /// `get_interval_estimates` default).
     #[arg(long, default_value_t = 50_000)]
     pub bootstrap_reps: usize,
+    /// The baselines' budget: `paper` (--steps each) or `equal` (GMAH's whole experience:
+    /// --low-steps + --steps).
+    #[arg(long, value_enum, default_value_t = Budget::Paper)]
+    pub budget: Budget,
     /// No progress lines.
     #[arg(long)]
     pub quiet: bool,
@@ -141,6 +211,7 @@ pub struct TrashExperimentConfig {
     pub methods: Vec<String>,
     /// Bootstrap replications of the statistics (`statistics` in `summary.json`).
     pub bootstrap_reps: usize,
+    pub budget: Budget,
     /// The command line that ran the experiment.
     pub command: String,
 }
@@ -191,16 +262,20 @@ impl TrashExperimentConfig {
             jobs: args.jobs,
             methods,
             bootstrap_reps: args.bootstrap_reps,
+            budget: args.budget,
             command,
         })
     }
 
-    fn has(&self, method: &str) -> bool {
-        self.methods.iter().any(|m| m == method)
-    }
-
-    fn has_gmah(&self) -> bool {
-        self.has("gmah") || self.has("gmah-nomix")
+    /// The GMAH pipelines the selected rows need (folder names, deduplicated, in row order).
+    pub fn pipelines(&self) -> Vec<&'static str> {
+        let mut dirs = Vec::new();
+        for r in self.methods.iter().filter_map(|m| gmah_row(m)) {
+            if !dirs.contains(&r.dir) {
+                dirs.push(r.dir);
+            }
+        }
+        dirs
     }
 
     /// The GMAH pipeline config of every seed (the seed itself is applied by `--seed`).
@@ -211,6 +286,38 @@ impl TrashExperimentConfig {
         c.mix.total_frames = self.mix_steps;
         c
     }
+
+    /// The config of pipeline folder `dir` ([`GmahRow::dir`]): [`Self::gmah_config`], with the
+    /// adaptive trigger off (`gmah-notrigger`: the subgoal switches when achieved or after C
+    /// steps, GMAH-no) or without HER relabelling in the low level (`gmah-noher`).
+    pub fn pipeline_config(&self, dir: &str) -> TrashConfig {
+        let mut c = self.gmah_config();
+        match dir {
+            "gmah-notrigger" => c.high.scheduler.adaptive = false,
+            "gmah-noher" => c.low.her = false,
+            _ => {}
+        }
+        c
+    }
+
+    /// Joint env steps of every baseline run: `steps` (the paper's budget), or with
+    /// `--budget equal` GMAH's whole experience (low-level pre-training + high + mix).
+    pub fn baseline_steps(&self) -> u64 {
+        match self.budget {
+            Budget::Paper => self.steps,
+            Budget::Equal => self.low_steps + self.high_steps + self.mix_steps,
+        }
+    }
+}
+
+/// How much experience the baselines get.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Budget {
+    /// `--steps` each, GMAH's pre-training reported apart (the paper's).
+    Paper,
+    /// GMAH's whole experience each: pre-training + high + mix.
+    Equal,
 }
 
 /// Checks `--methods` names and puts them in [`METHODS`] order (duplicates dropped).
@@ -263,7 +370,14 @@ pub fn run(
 ) -> anyhow::Result<TrashSummary> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     write_json(&out.join("experiment.json"), cfg)?;
-    write_json(&out.join("gmah_config.json"), &cfg.gmah_config())?;
+    for pipeline in cfg.pipelines() {
+        write_json(&config_path(out, pipeline), &cfg.pipeline_config(pipeline))?;
+    }
+    for method in &cfg.methods {
+        if let Some((_, Some(preset))) = baseline_row(method) {
+            write_json(&config_path(out, method), &preset)?;
+        }
+    }
     let (jobs, done) = plan(cfg, out);
     if !quiet {
         for d in &done {
@@ -313,17 +427,18 @@ pub fn run(
         }
         for seed in 1..=cfg.seeds {
             let sd = seed_dir(out, seed);
-            let (eval, curve, steps, wall) = match m {
-                "gmah" | "gmah-nomix" => {
-                    let dir = sd.join(GMAH_DIR);
+            let (eval, curve, steps, wall) = match gmah_row(m) {
+                Some(g) => {
+                    let dir = sd.join(g.dir);
                     let (hd, xd) = (dir.join(HIGH_DIR), dir.join(MIX_DIR));
                     let hm = meta_of(&hd)?;
                     let high = read_curve(&hd)?;
-                    if m == "gmah" {
+                    if g.after_mix {
                         let xm = meta_of(&xd)?;
-                        let f = if seed == 1 { Some(&mut frames) } else { None };
+                        let render = m == "gmah" && seed == 1;
+                        let f = if render { Some(&mut frames) } else { None };
                         let (rep, eps) = eval_gmah(&xd, e, visits.as_mut(), f)?;
-                        if seed == 1 {
+                        if render {
                             rendered_ep = eps.first().copied();
                         }
                         let c = stitch(&high, &read_curve(&xd)?, hm.global_step as f64);
@@ -338,8 +453,8 @@ pub fn run(
                         (rep, high, hm.global_step, hm.wall_time_s)
                     }
                 }
-                algo => {
-                    let dir = sd.join(algo);
+                None => {
+                    let dir = sd.join(m);
                     let meta = meta_of(&dir)?;
                     let rep = eval_marl(&dir, e, visits.as_mut())?;
                     (rep, read_curve(&dir)?, meta.global_step, meta.wall_time_s)
@@ -369,7 +484,7 @@ pub fn run(
     }
 
     // Curves on the common grid.
-    let xs = grid(cfg.steps);
+    let xs = grid(cfg.steps.max(cfg.baseline_steps()));
     let mut csv = String::from("method,global_step,mean,ci95_lo,ci95_hi,n_seeds\n");
     let mut series = Vec::new();
     let color =
@@ -511,7 +626,7 @@ pub fn run(
         config: cfg.clone(),
         statistics,
         methods: rows,
-        gmah_pretraining: if cfg.has_gmah() {
+        gmah_pretraining: if cfg.pipelines().contains(&GMAH_DIR) {
             Some(pretraining(cfg, out)?)
         } else {
             None
@@ -569,6 +684,7 @@ mod tests {
             jobs: 1,
             methods: methods.map(|m| m.split(',').map(String::from).collect()),
             bootstrap_reps: 1000,
+            budget: Budget::Paper,
             quiet: true,
             out: PathBuf::from("x"),
         };
@@ -580,6 +696,20 @@ mod tests {
         );
         let g = c.gmah_config();
         assert_eq!(g.high.ppo.total_frames + g.mix.total_frames, 1_000_000);
+        assert_eq!(c.baseline_steps(), 1_000_000);
+        assert_eq!(
+            c.pipelines(),
+            vec!["gmah", "gmah-notrigger", "gmah-noher"],
+            "gmah-nomix reads gmah's folder"
+        );
+        let equal = TrashExperimentConfig {
+            budget: Budget::Equal,
+            ..c.clone()
+        };
+        assert_eq!(equal.baseline_steps(), 4_000_000);
+        assert!(!c.pipeline_config("gmah-notrigger").high.scheduler.adaptive);
+        assert!(!c.pipeline_config("gmah-noher").low.her);
+        assert_eq!(c.pipeline_config("gmah"), c.gmah_config());
         let c = TrashExperimentConfig::resolve(
             &args(5000, Some(1000), Some("random,gmah,gmah")),
             "c".into(),

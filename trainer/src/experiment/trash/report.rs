@@ -149,10 +149,20 @@ pub fn summary_md(s: &TrashSummary) -> String {
         "\nMean ± 95% interval (Student t) over seeds of each seed's evaluation: {} episodes, \
          layouts seeded `derive({}, [k])` for every method (the `gmah-train eval` defaults). \
          GMAH's steps are its high stage ({}) plus the mixer fine-tuning ({}); `gmah-nomix` is \
-         the same pipeline's high stage alone. `scripted` and `random` are untrained (one \
+         the same pipeline's high stage alone; `gmah-notrigger` and `gmah-noher` are pipelines \
+         of their own without the adaptive trigger and without HER. Budget `{}`: every baseline \
+         row trained {} joint env steps. `scripted` and `random` are untrained (one \
          evaluation each). Final training return = the last logged window of training episodes \
          (exploration on).\n",
-        c.eval_episodes, c.eval_seed, c.high_steps, c.mix_steps
+        c.eval_episodes,
+        c.eval_seed,
+        c.high_steps,
+        c.mix_steps,
+        serde_json::to_value(c.budget)
+            .ok()
+            .and_then(|v| v.as_str().map(String::from))
+            .unwrap_or_default(),
+        c.baseline_steps()
     ));
     if let Some(p) = &s.gmah_pretraining {
         let goals: Vec<String> = p
