@@ -16,7 +16,7 @@
 //! does the same; at the clip boundaries themselves (a measure-zero set) either side is taken.
 
 use crate::algos::ppo::{LossStats, PpoConfig, Rows};
-use crate::core::dense::{with_simd, DenseMlp, Tape};
+use crate::core::dense::{DenseMlp, Tape};
 use crate::core::nn::ActorCritic;
 use crate::core::optim::Adam;
 use crate::error::Result;
@@ -72,9 +72,35 @@ impl HostLearner {
         })
     }
 
-    /// One gradient step on the minibatch `rows` at learning rate `lr`.
+    /// One gradient step on the minibatch `rows` at learning rate `lr`: compiled for AVX2 and
+    /// FMA where the CPU has them (the elementwise loops, ReLU masks and Adam's square roots and
+    /// divisions, vectorise 8 wide; the same operations in the same order, so the same bits),
+    /// else for the baseline.
     pub fn step(&mut self, opt: &mut Adam, rows: &Rows, cfg: &PpoConfig, lr: f64) -> LossStats {
-        with_simd(|| self.step_inlined(opt, rows, cfg, lr))
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                // SAFETY: the CPU has both features (checked just above).
+                return unsafe { self.step_avx2(opt, rows, cfg, lr) };
+            }
+        }
+        self.step_inlined(opt, rows, cfg, lr)
+    }
+
+    /// [`HostLearner::step`]'s body with AVX2 and FMA enabled. A target-feature function, not a
+    /// closure passed to one: a closure's body is compiled on its own, without the features.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn step_avx2(
+        &mut self,
+        opt: &mut Adam,
+        rows: &Rows,
+        cfg: &PpoConfig,
+        lr: f64,
+    ) -> LossStats {
+        self.step_inlined(opt, rows, cfg, lr)
     }
 
     #[inline(always)]
