@@ -233,6 +233,9 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
     assert!(o.status.success(), "{}", text(&o));
     let t = text(&o);
     assert_eq!(t.matches("(complete)").count(), 18, "{t}");
+    let d = experiment(&out, &["--dry-run"]);
+    assert!(d.status.success(), "{}", text(&d));
+    assert!(text(&d).contains("0 runs, ~0 min"), "{}", text(&d));
     assert!(!t.contains("start "), "{t}");
     assert_eq!(metas(&out), before);
     assert!(out.join("summary.json").is_file());

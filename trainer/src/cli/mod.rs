@@ -266,6 +266,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             use crate::experiment::trash as te;
             let command = command_line();
             let cfg = te::TrashExperimentConfig::resolve(&args, command)?;
+            if args.dry_run {
+                print!("{}", te::dry_run(&cfg, &args.out));
+                return Ok(());
+            }
             let exe = std::env::current_exe().context("locating the gmah-train binary")?;
             let s = te::run(&cfg, &args.out, &exe, args.quiet)
                 .with_context(|| format!("experiment into {}", args.out.display()))?;

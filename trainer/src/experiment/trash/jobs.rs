@@ -10,9 +10,25 @@ use super::*;
 /// One training run to do.
 #[derive(Debug, Clone)]
 pub(super) struct Job {
-    label: String,
+    pub(super) label: String,
     dir: PathBuf,
     args: Vec<OsString>,
+    /// Estimated single-thread seconds ([`SPEED`]).
+    pub(super) estimate_s: f64,
+}
+
+/// The wall time `jobs` (longest first) take on `parallel` workers, each job going to the
+/// worker that frees first (what [`run_jobs`] does), from their estimates.
+pub(super) fn estimated_wall_s(jobs: &[Job], parallel: usize) -> f64 {
+    let mut workers = vec![0.0f64; parallel.max(1)];
+    for j in jobs {
+        let w = workers
+            .iter_mut()
+            .min_by(|a, b| a.total_cmp(b))
+            .expect("at least one worker");
+        *w += j.estimate_s;
+    }
+    workers.into_iter().fold(0.0, f64::max)
 }
 
 /// Whether the run folder `dir` finished a budget of at least `budget` steps.
@@ -40,16 +56,17 @@ pub(super) fn remaining(dir: &Path, budget: u64) -> u64 {
     budget.saturating_sub(done)
 }
 
-/// Rough single-thread training speeds (joint env steps/s) from the smoke run in
-/// `trainer/RESULTS.md` (2 jobs on 2 shared cores), only to start the longest runs first.
+/// Single-thread training speeds (joint env steps/s) measured on this machine (issue 18's
+/// figures: `trainer/README.md`), to start the longest runs first and for `--dry-run`'s
+/// estimates.
 pub(super) const SPEED: [(&str, f64); 7] = [
-    ("low", 2300.0),
-    ("high", 15000.0),
-    ("mix", 1250.0),
-    ("qmix", 1670.0),
-    ("coma", 1670.0),
-    ("ippo", 3600.0),
-    ("mappo", 5000.0),
+    ("low", 16_000.0),
+    ("high", 38_000.0),
+    ("mix", 3_400.0),
+    ("qmix", 1_670.0),
+    ("coma", 2_500.0),
+    ("ippo", 11_000.0),
+    ("mappo", 13_500.0),
 ];
 
 pub(super) fn seconds(what: &str, steps: u64) -> f64 {
@@ -114,12 +131,44 @@ pub(super) fn plan(cfg: &TrashExperimentConfig, out: &Path) -> (Vec<Job>, Vec<St
             let seed_arg = seed.to_string();
             args.extend(["--seed", &seed_arg, "--quiet", "--out"].map(OsString::from));
             args.push(dir.clone().into());
-            jobs.push((est, Job { label, dir, args }));
+            jobs.push((
+                est,
+                Job {
+                    label,
+                    dir,
+                    args,
+                    estimate_s: est,
+                },
+            ));
         }
     }
     // Stable: equal estimates keep seed order.
     jobs.sort_by(|a, b| b.0.total_cmp(&a.0));
     (jobs.into_iter().map(|j| j.1).collect(), done)
+}
+
+/// What `--dry-run` prints: every run still to train with its estimate, the complete ones, and
+/// the estimated wall time on `--jobs` workers.
+pub fn dry_run(cfg: &TrashExperimentConfig, out: &Path) -> String {
+    let (jobs, done) = plan(cfg, out);
+    let mut s = String::new();
+    for j in &jobs {
+        s.push_str(&format!("train {:<28} ~{:>6.0} s\n", j.label, j.estimate_s));
+    }
+    for d in &done {
+        s.push_str(&format!("skip  {d} (complete)\n"));
+    }
+    // A fold from +0: an empty float `sum` is -0.0, printed "-0".
+    let total = jobs.iter().fold(0.0, |t, j| t + j.estimate_s);
+    s.push_str(&format!(
+        "{} runs, ~{:.0} min of single-thread training, ~{:.0} min on {} job(s); evaluation \
+         comes after\n",
+        jobs.len(),
+        total / 60.0,
+        estimated_wall_s(&jobs, cfg.jobs) / 60.0,
+        cfg.jobs
+    ));
+    s
 }
 
 pub(super) fn spawn(exe: &Path, job: &Job) -> anyhow::Result<Child> {
@@ -228,4 +277,25 @@ pub(super) fn run_jobs(
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wall_estimate_follows_the_workers_that_free_first() {
+        let job = |s: f64| Job {
+            label: String::new(),
+            dir: PathBuf::new(),
+            args: Vec::new(),
+            estimate_s: s,
+        };
+        // Longest first on 2 workers: 5 | 3, then 3 -> the second (6), 2 -> the first (7).
+        let jobs: Vec<Job> = [5.0, 3.0, 3.0, 2.0].map(job).into();
+        assert_eq!(estimated_wall_s(&jobs, 2), 7.0);
+        assert_eq!(estimated_wall_s(&jobs, 1), 13.0);
+        assert_eq!(estimated_wall_s(&jobs, 8), 5.0);
+        assert_eq!(estimated_wall_s(&[], 2), 0.0);
+    }
 }

@@ -191,6 +191,9 @@ pub struct TrashExperimentArgs {
     /// No progress lines.
     #[arg(long)]
     pub quiet: bool,
+    /// Print the training runs still to do, with estimated times, and stop.
+    #[arg(long)]
+    pub dry_run: bool,
     #[arg(long)]
     pub out: PathBuf,
 }
@@ -383,6 +386,13 @@ pub fn run(
         for d in &done {
             eprintln!("skip  {d} (complete)");
         }
+        eprintln!(
+            "{} runs to train, about {:.0} min on {} job(s) (estimated from the speeds measured \
+             on a 2-core machine)",
+            jobs.len(),
+            estimated_wall_s(&jobs, cfg.jobs) / 60.0,
+            cfg.jobs
+        );
     }
     run_jobs(exe, jobs, cfg.jobs, quiet)?;
     if !quiet {
@@ -686,6 +696,7 @@ mod tests {
             bootstrap_reps: 1000,
             budget: Budget::Paper,
             quiet: true,
+            dry_run: false,
             out: PathBuf::from("x"),
         };
         let c = TrashExperimentConfig::resolve(&args(1_000_000, None, None), "cmd".into()).unwrap();
