@@ -30,8 +30,8 @@ use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::marl::{
-    episode_counters, mask_tensor, write_actor_row, write_state_row, Actor, Dims, MarlRun,
-    MarlSummary, Opened, Parts, TeamEnvs, UpdateStats,
+    episode_counters, mask_tensor, write_actor_row, write_state_row, Actor, Dims, Encoding,
+    MarlRun, MarlSummary, ObsEncoder, Opened, Parts, TeamEnvs, UpdateStats,
 };
 use crate::core::dist::log_prob_and_entropy;
 use crate::core::gae::{gae, GaeInput};
@@ -190,7 +190,13 @@ pub fn train(cfg: &ComaConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
     let actor_vm = VarMap::new();
     let critic_vm = VarMap::new();
     let target_vm = VarMap::new();
-    let actor = Actor::new(d, &cfg.actor_hidden, &actor_vm, &mut rng)?;
+    let actor = Actor::new(
+        d,
+        ObsEncoder::new(Encoding::Raw, &cfg.env, d),
+        &cfg.actor_hidden,
+        &actor_vm,
+        &mut rng,
+    )?;
     let critic = ComaCritic::new(d, &cfg.critic_hidden, &critic_vm, &mut rng)?;
     let target = ComaCritic::new(d, &cfg.critic_hidden, &target_vm, &mut rng)?;
     let (critic_vars, target_vars) = (named_vars(&critic_vm), named_vars(&target_vm));
@@ -201,7 +207,7 @@ pub fn train(cfg: &ComaConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
     };
     let mut actor_opt = Adam::new(&actor_vm, params)?;
     let mut critic_opt = Adam::new(&critic_vm, params)?;
-    let (aw, cw) = (d.actor_in(), critic_in(d));
+    let (aw, cw) = (actor.in_dim(), critic_in(d));
     let t_max = cfg.env.max_steps as usize;
     let mut episodes_done = 0u64;
     let mut last_target_update = 0u64;

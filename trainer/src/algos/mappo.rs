@@ -27,7 +27,7 @@ use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::marl::{
-    mask_tensor, write_actor_row, write_state_row, Actor, MarlRun, MarlSummary, Opened, Parts,
+    mask_tensor, write_state_row, Actor, Encoding, MarlRun, MarlSummary, ObsEncoder, Opened, Parts,
     TeamEnvs, UpdateStats,
 };
 use crate::core::dist::log_prob_and_entropy;
@@ -108,6 +108,9 @@ pub struct MappoConfig {
     pub critic: CriticInput,
     /// Reward each value learns (MAPPO: team).
     pub reward: RewardMode,
+    /// How actor and local critic see an observation (ours: `raw`, the baselines' own input;
+    /// `features`: GMAH's low-level features, issue 14's second encoding).
+    pub encoding: Encoding,
     /// Checkpoint every this many updates (and at the end).
     pub save_every: u64,
 }
@@ -136,6 +139,7 @@ impl Default for MappoConfig {
             value_norm: true,
             critic: CriticInput::Global,
             reward: RewardMode::Team,
+            encoding: Encoding::Raw,
             save_every: 50,
         }
     }
@@ -158,7 +162,9 @@ impl Critic {
         let vb = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu);
         let width = match cfg.critic {
             CriticInput::Global => dims.state_dim,
-            CriticInput::Local => dims.actor_in(),
+            CriticInput::Local => {
+                ObsEncoder::new(cfg.encoding, &cfg.env, dims).width() + dims.n_agents
+            }
         };
         let mut sizes = vec![width];
         sizes.extend(&cfg.hidden);
@@ -238,7 +244,8 @@ pub fn train_with(
     let (n_envs, n_agents, na) = (cfg.n_envs, dims.n_agents, dims.n_actions);
     let actor_vm = VarMap::new();
     let critic_vm = VarMap::new();
-    let actor = Actor::new(dims, &cfg.hidden, &actor_vm, &mut rng)?;
+    let encoder = ObsEncoder::new(cfg.encoding, &cfg.env, dims);
+    let actor = Actor::new(dims, encoder.clone(), &cfg.hidden, &actor_vm, &mut rng)?;
     let critic = Critic::new(cfg, dims, &critic_vm, &mut rng)?;
     let params = AdamParams {
         max_grad_norm: Some(cfg.max_grad_norm),
@@ -268,7 +275,7 @@ pub fn train_with(
         CriticInput::Local => n_agents,
     };
     let units = n_envs * per_env;
-    let (aw, sw) = (dims.actor_in(), dims.state_dim);
+    let (aw, sw) = (actor.in_dim(), dims.state_dim);
     let cw = critic.net.in_dim();
     let samples = cfg.n_steps * n_envs * n_agents;
     let steps_per_update = (cfg.n_steps * n_envs) as u64;
@@ -307,11 +314,10 @@ pub fn train_with(
         CriticInput::Local => {
             let d = dims.obs_dim;
             for r in 0..n_envs * n_agents {
-                write_actor_row(
+                encoder.write_row(
                     &mut out[r * cw..(r + 1) * cw],
                     &obs[r * d..(r + 1) * d],
                     r % n_agents,
-                    n_agents,
                 );
             }
         }

@@ -100,42 +100,148 @@ pub fn mask_logits(logits: &mut [f32], avail: &[bool]) {
     }
 }
 
-/// The shared decentralised actor of MAPPO, IPPO and COMA: an MLP on `[obs / 9 | agent one-hot]`
-/// under `actor.*` (orthogonal init, gain sqrt 2 hidden and 0.01 output, as the MAPPO code).
+/// How a baseline's networks see an agent's observation (issue 14: every baseline runs with
+/// both, as separate rows, so that the effect of the encoding and of the method can be told
+/// apart).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Encoding {
+    /// The raw observation (SPEC §2.1 layout) times [`OBS_SCALE`]: the baselines' own input.
+    #[default]
+    Raw,
+    /// GMAH's low-level features of the same observation: egocentric, trash sorted uncontested
+    /// and nearest first, with the "who is nearer" values
+    /// ([`crate::envs::trash::features::egocentric_with`] with the default
+    /// [`Contest`](crate::envs::trash::features::Contest) at the env's capacity), times
+    /// [`OBS_SCALE`]. GMAH also normalises them by running statistics; the baselines keep their
+    /// fixed scale (nothing to checkpoint), so the encoding is the only change.
+    Features,
+}
+
+/// Writes one agent's encoded observation ([`Encoding`]).
+#[derive(Debug, Clone)]
+pub struct ObsEncoder {
+    pub encoding: Encoding,
+    raw_dim: usize,
+    n_agents: usize,
+    n_trash: usize,
+    width: usize,
+    kinds: crate::envs::trash::features::SlotKinds,
+    contest: crate::envs::trash::features::Contest,
+}
+
+impl ObsEncoder {
+    /// The encoder for observations of environments configured as `env`. The features read the
+    /// trash kinds of a seeded layout ([`crate::envs::trash::features::SlotKinds::seeded`]),
+    /// exact for every layout the baselines train and are evaluated on.
+    pub fn new(encoding: Encoding, env: &TrashGridConfig, dims: Dims) -> Self {
+        use crate::envs::trash::features::{egocentric_dim_with, Contest, SlotKinds};
+        let contest = Contest {
+            capacity: env.capacity,
+            free_first: true,
+        };
+        let n_trash = env.n_trash();
+        let width = match encoding {
+            Encoding::Raw => dims.obs_dim,
+            Encoding::Features => egocentric_dim_with(
+                dims.n_agents,
+                n_trash,
+                env.n_station_cells(),
+                Some(&contest),
+            ),
+        };
+        ObsEncoder {
+            encoding,
+            raw_dim: dims.obs_dim,
+            n_agents: dims.n_agents,
+            n_trash,
+            width,
+            kinds: SlotKinds::seeded(n_trash, usize::from(env.n_small)),
+            contest,
+        }
+    }
+
+    /// Width of an encoded observation.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Encodes the raw observation `raw` (`obs_dim` long) into `out` (`width` long).
+    pub fn write(&self, raw: &[f32], out: &mut [f32]) {
+        let out = &mut out[..self.width];
+        match self.encoding {
+            Encoding::Raw => {
+                for (o, &x) in out.iter_mut().zip(&raw[..self.raw_dim]) {
+                    *o = x * OBS_SCALE;
+                }
+            }
+            Encoding::Features => {
+                crate::envs::trash::features::egocentric_with(
+                    &raw[..self.raw_dim],
+                    self.n_agents,
+                    self.n_trash,
+                    &self.kinds,
+                    Some(&self.contest),
+                    out,
+                );
+                out.iter_mut().for_each(|x| *x *= OBS_SCALE);
+            }
+        }
+    }
+
+    /// Writes `[encoded obs | one_hot(agent)]` into `row` (`width + n_agents` long): the input
+    /// row of the shared actor and of IPPO's local critic.
+    pub fn write_row(&self, row: &mut [f32], raw: &[f32], agent: usize) {
+        self.write(raw, row);
+        let ids = &mut row[self.width..self.width + self.n_agents];
+        ids.iter_mut().for_each(|x| *x = 0.0);
+        ids[agent] = 1.0;
+    }
+}
+
+/// The shared decentralised actor of MAPPO, IPPO and COMA: an MLP on
+/// `[encoded obs | agent one-hot]` ([`ObsEncoder`]; the raw encoding is `obs / 9`) under
+/// `actor.*` (orthogonal init, gain sqrt 2 hidden and 0.01 output, as the MAPPO code).
 #[derive(Debug, Clone)]
 pub struct Actor {
     pub net: Mlp,
     pub dims: Dims,
+    pub encoder: ObsEncoder,
 }
 
 impl Actor {
     pub fn new(
         dims: Dims,
+        encoder: ObsEncoder,
         hidden: &[usize],
         varmap: &VarMap,
         rng: &mut ChaCha8Rng,
     ) -> Result<Self> {
         let vb = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu);
-        let mut sizes = vec![dims.actor_in()];
+        let mut sizes = vec![encoder.width() + dims.n_agents];
         sizes.extend(hidden);
         sizes.push(dims.n_actions);
         let net = Mlp::new(vb.pp("actor"), &sizes)?;
         net.init_orthogonal(varmap, 2f64.sqrt(), 0.01, rng)?;
-        Ok(Actor { net, dims })
+        Ok(Actor { net, dims, encoder })
     }
 
-    /// Actor input rows `[n_envs * n_agents, actor_in]` for raw observations `[env][agent][obs]`.
+    /// Width of an input row.
+    pub fn in_dim(&self) -> usize {
+        self.encoder.width() + self.dims.n_agents
+    }
+
+    /// Actor input rows `[n_envs * n_agents, in_dim]` for raw observations `[env][agent][obs]`.
     pub fn rows(&self, raw_obs: &[f32], out: &mut Vec<f32>) {
         let d = self.dims;
-        let w = d.actor_in();
+        let w = self.in_dim();
         let n = raw_obs.len() / d.obs_dim;
         out.resize(n * w, 0.0);
         for r in 0..n {
-            write_actor_row(
+            self.encoder.write_row(
                 &mut out[r * w..(r + 1) * w],
                 &raw_obs[r * d.obs_dim..(r + 1) * d.obs_dim],
                 r % d.n_agents,
-                d.n_agents,
             );
         }
     }
@@ -153,7 +259,7 @@ impl Actor {
         actions: &mut [Action],
         logps: &mut [f32],
     ) -> Result<()> {
-        let (w, na) = (self.dims.actor_in(), self.dims.n_actions);
+        let (w, na) = (self.in_dim(), self.dims.n_actions);
         let n = rows.len() / w;
         let x = Tensor::from_slice(rows, (n, w), &Device::Cpu)?;
         let mut logits = self.net.forward(&x)?.flatten_all()?.to_vec1::<f32>()?;
@@ -239,6 +345,47 @@ mod tests {
         let mut row = vec![9.0; 5];
         write_actor_row(&mut row, &[9.0, -4.5], 1, 3);
         assert_eq!(row, vec![1.0, -0.5, 0.0, 1.0, 0.0]);
+    }
+
+    /// The raw encoding is `write_actor_row`'s; the features are GMAH's (the low level's
+    /// `egocentric_with` with the contest values at the env's capacity) scaled by 1/9.
+    #[test]
+    fn encoder_rows_are_the_raw_or_gmahs_features() {
+        use crate::envs::trash::features::{egocentric_with, Contest, SlotKinds};
+        use gmah_env::ParallelEnv;
+        let cfg = TrashGridConfig::default();
+        let mut env = crate::envs::trash::make_env(&cfg).unwrap();
+        env.reset_in_place(4);
+        let dims = Dims::of(&env);
+        let mut raw = vec![0.0; dims.obs_dim];
+        env.write_observation(1, &mut raw);
+        let enc = ObsEncoder::new(Encoding::Raw, &cfg, dims);
+        let mut row = vec![0.0; enc.width() + 3];
+        enc.write_row(&mut row, &raw, 1);
+        let mut want = vec![0.0; dims.obs_dim + 3];
+        write_actor_row(&mut want, &raw, 1, 3);
+        assert_eq!(row, want);
+
+        let enc = ObsEncoder::new(Encoding::Features, &cfg, dims);
+        let contest = Contest {
+            capacity: cfg.capacity,
+            free_first: true,
+        };
+        let kinds = SlotKinds::seeded(cfg.n_trash(), usize::from(cfg.n_small));
+        let mut f = vec![0.0; enc.width()];
+        egocentric_with(&raw, 3, cfg.n_trash(), &kinds, Some(&contest), &mut f);
+        assert_ne!(enc.width(), dims.obs_dim);
+        let mut row = vec![7.0; enc.width() + 3];
+        enc.write_row(&mut row, &raw, 2);
+        for (a, b) in row.iter().zip(&f) {
+            assert_eq!(*a, b * OBS_SCALE);
+        }
+        assert_eq!(&row[enc.width()..], &[0.0, 0.0, 1.0]);
+        // Both encodings give every baseline actor a network of the matching width.
+        let vm = VarMap::new();
+        let mut rng = crate::core::rng::rng_for(0, 0);
+        let actor = Actor::new(dims, enc, &[8], &vm, &mut rng).unwrap();
+        assert_eq!(actor.net.in_dim(), actor.in_dim());
     }
 
     #[test]

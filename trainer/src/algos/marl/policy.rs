@@ -13,7 +13,7 @@ use gmah_env::{Action, ParallelEnv};
 
 use crate::algos::coma::ComaConfig;
 use crate::algos::mappo::MappoConfig;
-use crate::algos::marl::{Actor, Dims};
+use crate::algos::marl::{Actor, Dims, Encoding, ObsEncoder};
 use crate::algos::qmix::{self, QmixConfig, RnnAgent};
 use crate::core::rng::{derive, rng_for};
 use crate::envs::trash::eval::{play, report, TrashReport};
@@ -86,13 +86,15 @@ impl TeamPolicy {
         let mut rng = rng_for(seed, 0);
         // MAPPO, IPPO and COMA act with the same shared actor; only its config key differs.
         let actor_policy = |env: &gmah_env::trash_grid::TrashGridConfig,
+                            encoding: Encoding,
                             hidden: &[usize],
                             use_mask: bool,
                             rng: &mut rand_chacha::ChaCha8Rng|
          -> anyhow::Result<TeamPolicy> {
             let dims = Dims::of(&crate::envs::trash::make_env(env)?);
+            let encoder = ObsEncoder::new(encoding, env, dims);
             Ok(TeamPolicy::Actor {
-                actor: Actor::new(dims, hidden, &vm, rng)?,
+                actor: Actor::new(dims, encoder, hidden, &vm, rng)?,
                 use_mask,
                 greedy,
                 rng: rng_for(seed, 99),
@@ -101,11 +103,17 @@ impl TeamPolicy {
         let policy = match algo {
             MarlAlgo::Mappo | MarlAlgo::Ippo => {
                 let c: MappoConfig = read_json(&cfg_path)?;
-                actor_policy(&c.env, &c.hidden, c.use_action_mask, &mut rng)?
+                actor_policy(&c.env, c.encoding, &c.hidden, c.use_action_mask, &mut rng)?
             }
             MarlAlgo::Coma => {
                 let c: ComaConfig = read_json(&cfg_path)?;
-                actor_policy(&c.env, &c.actor_hidden, c.use_action_mask, &mut rng)?
+                actor_policy(
+                    &c.env,
+                    Encoding::Raw,
+                    &c.actor_hidden,
+                    c.use_action_mask,
+                    &mut rng,
+                )?
             }
             MarlAlgo::Qmix => {
                 let c: QmixConfig = read_json(&cfg_path)?;

@@ -30,11 +30,6 @@ impl Dims {
             n_actions: s.n_actions,
         }
     }
-
-    /// Width of the shared actor's input, `[obs | agent one-hot]`.
-    pub fn actor_in(&self) -> usize {
-        self.obs_dim + self.n_agents
-    }
 }
 
 /// Many Trash-Grid copies stepped together, keeping raw observations, the global state and the

@@ -15,8 +15,10 @@
 //! Rows: `gmah` (the pipeline after mixer fine-tuning, `mix/`), `gmah-nomix` (the same pipeline's
 //! `high/`, before fine-tuning), the ablations `gmah-notrigger` (a pipeline of its own with the
 //! adaptive trigger off: GMAH-no) and `gmah-noher` (one without HER in the low level), `mappo`,
-//! `qmix`, `coma`, `ippo` at our tuned defaults, `mappo-epymarl` and `qmix-epymarl` (the same
-//! algorithms with EPyMARL's settings where ours differ, [`baseline_row`]), and the untrained
+//! `qmix`, `coma`, `ippo` at our tuned defaults, `mappo-features` and `ippo-features` (the same
+//! on GMAH's low-level features instead of the raw observation; COMA and QMIX on the features are
+//! not rows yet), `mappo-epymarl` and `qmix-epymarl` (the same algorithms with EPyMARL's
+//! settings where ours differ, [`baseline_row`]), and the untrained
 //! references `scripted` ([`gmah_env::trash_grid::ScriptedTeam`]) and `random` (one evaluation
 //! each).
 //!
@@ -73,7 +75,7 @@ use crate::plot::{heatmap, image_sheet, line_chart, nice_range, Legend, Series, 
 use crate::stats::{column, interp_curve, mean_ci, MeanCi};
 
 /// Every row of the comparison, in table and plotting order.
-pub const METHODS: [&str; 12] = [
+pub const METHODS: [&str; 14] = [
     "gmah",
     "gmah-nomix",
     "gmah-notrigger",
@@ -82,6 +84,8 @@ pub const METHODS: [&str; 12] = [
     "qmix",
     "coma",
     "ippo",
+    "mappo-features",
+    "ippo-features",
     "mappo-epymarl",
     "qmix-epymarl",
     "scripted",
@@ -113,8 +117,9 @@ pub fn gmah_row(method: &str) -> Option<GmahRow> {
     Some(GmahRow { dir, after_mix })
 }
 
-/// A baseline row: its algorithm (`gmah-train trash <algo>`) and, for the EPyMARL rows, the
-/// `--config` overrides that put back EPyMARL's settings where our tuned defaults differ.
+/// A baseline row: its algorithm (`gmah-train trash <algo>`) and its `--config` overrides: GMAH's
+/// features as the observation encoding (`-features`), or EPyMARL's settings where our tuned
+/// defaults differ (`-epymarl`).
 pub fn baseline_row(method: &str) -> Option<(&'static str, Option<serde_json::Value>)> {
     use serde_json::json;
     match method {
@@ -122,6 +127,10 @@ pub fn baseline_row(method: &str) -> Option<(&'static str, Option<serde_json::Va
         "qmix" => Some(("qmix", None)),
         "coma" => Some(("coma", None)),
         "ippo" => Some(("ippo", None)),
+        // The same algorithms on GMAH's low-level features instead of the raw observation
+        // ([`crate::algos::marl::Encoding::Features`]).
+        "mappo-features" => Some(("mappo", Some(json!({"encoding": "features"})))),
+        "ippo-features" => Some(("ippo", Some(json!({"encoding": "features"})))),
         // EPyMARL `mappo.yaml`: 10 parallel envs, lr 5e-4, entropy 0.01, 4 epochs, no return
         // standardisation; grad clip 10 (`default.yaml`). Kept ours: the MLP actor (EPyMARL's
         // is a GRU) and GAE (EPyMARL: 5-step returns).
@@ -177,7 +186,8 @@ pub struct TrashExperimentArgs {
     #[arg(long, default_value_t = 1)]
     pub jobs: usize,
     /// Comma-separated subset of the rows (default: all): gmah, gmah-nomix, gmah-notrigger,
-    /// gmah-noher, mappo, qmix, coma, ippo, mappo-epymarl, qmix-epymarl, scripted, random.
+    /// gmah-noher, mappo, qmix, coma, ippo, mappo-features, ippo-features, mappo-epymarl,
+    /// qmix-epymarl, scripted, random.
     #[arg(long, value_delimiter = ',')]
     pub methods: Option<Vec<String>>,
     /// Bootstrap replications of the statistics' intervals (rliable's
