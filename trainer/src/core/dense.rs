@@ -23,7 +23,7 @@ use crate::error::{Result, TrainerError};
 /// with `a_t`, stored as `[k, m]` (so `a` is read transposed), and likewise `b` (`[k, n]`, or
 /// `[n, k]` with `b_t`). `accumulate` adds to `dst` instead of overwriting it.
 #[allow(clippy::too_many_arguments)]
-fn matmul(
+pub fn matmul(
     m: usize,
     n: usize,
     k: usize,

@@ -19,6 +19,7 @@
 //! EPyMARL's: with EPyMARL's settings the team learns only "turn in place, never collide"; the
 //! measurements are in `trainer/results/marl_tuning.md`.
 
+mod host;
 mod replay;
 
 use std::path::Path;
@@ -31,9 +32,11 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::marl::{
-    episode_counters, write_state_row, Dims, MarlRun, MarlSummary, Opened, Parts, TeamEnvs,
+    episode_counters, Dims, MarlRun, MarlSummary, Opened, Parts, TeamEnvs,
     UpdateStats, REPLAY_FILE,
 };
+#[cfg(test)]
+use crate::algos::marl::write_state_row;
 use crate::core::optim::{hard_update, named_vars, Adam};
 use crate::core::rng::rng_for;
 use crate::error::{Result, TrainerError};
@@ -148,8 +151,11 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
     let (vm, tvm) = (VarMap::new(), VarMap::new());
     let agent = RnnAgent::new(d, cfg.hidden, &vm, &mut rng)?;
     let mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &vm, &mut rng)?;
-    let t_agent = RnnAgent::new(d, cfg.hidden, &tvm, &mut rng)?;
-    let t_mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &tvm, &mut rng)?;
+    // The target networks' variables live in `tvm` (the host step reads them from there); the
+    // modules themselves are only built to declare them, drawing their init from `rng` as
+    // before so that runs stay the same.
+    let _t_agent = RnnAgent::new(d, cfg.hidden, &tvm, &mut rng)?;
+    let _t_mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &tvm, &mut rng)?;
     let (vars, tvars) = (named_vars(&vm), named_vars(&tvm));
     hard_update(&tvars, &vars)?;
     let mut opt = Adam::clipped(&vm, cfg.max_grad_norm)?;
@@ -282,14 +288,17 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
         };
         if replay.eps.len() >= cfg.batch_size {
             let mut loss_sum = 0.0;
+            // The iteration's gradient steps run on host copies of the parameters, written
+            // back once (the next collection reads them from the variables).
+            let mut learner = host::HostQmix::new(&agent, &mixer, &opt, &tvm, d)?;
             for _ in 0..cfg.train_steps {
                 let idx: Vec<usize> = (0..cfg.batch_size)
                     .map(|_| rng.gen_range(0..replay.eps.len()))
                     .collect();
-                loss_sum += train_step(
-                    cfg, d, &agent, &mixer, &t_agent, &t_mixer, &replay, &idx, &mut opt,
-                )?;
+                let eps: Vec<&StoredEpisode> = idx.iter().map(|&i| &replay.eps[i]).collect();
+                loss_sum += learner.step(cfg, &eps, &mut opt);
             }
+            learner.write_back(&opt)?;
             stats.value_loss = loss_sum / cfg.train_steps.max(1) as f64;
         }
         if episodes_done - last_target_update >= cfg.target_update_episodes {
@@ -303,9 +312,11 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
     run.finish(parts!())
 }
 
-/// One gradient step on the episodes `idx` of the buffer; returns the TD loss.
+/// One gradient step on the episodes `idx` of the buffer through candle's autograd; returns
+/// the TD loss. The reference the host step ([`host::HostQmix`]) is tested against.
+#[cfg(test)]
 #[allow(clippy::too_many_arguments)]
-fn train_step(
+fn train_step_autograd(
     cfg: &QmixConfig,
     d: Dims,
     agent: &RnnAgent,
@@ -437,6 +448,108 @@ mod tests {
             obs_dim: 58,
             state_dim: 106,
             n_actions: 6,
+        }
+    }
+
+    /// A replay of `k` random episodes of lengths 2..=12 (some terminated), the env's value
+    /// ranges.
+    fn random_replay(d: Dims, k: usize, rng: &mut ChaCha8Rng) -> Replay {
+        let mut r = Replay {
+            eps: Vec::new(),
+            cap: k,
+            next: 0,
+        };
+        for _ in 0..k {
+            let len = rng.gen_range(2..=12);
+            let (n, na) = (d.n_agents, d.n_actions);
+            let mut avail: Vec<bool> = (0..(len + 1) * n * na).map(|_| rng.gen_bool(0.7)).collect();
+            for row in avail.chunks_mut(na) {
+                row[0] = true;
+            }
+            r.push(StoredEpisode {
+                len,
+                obs: (0..(len + 1) * n * d.obs_dim)
+                    .map(|_| rng.gen_range(-2..10))
+                    .collect(),
+                state: (0..(len + 1) * d.state_dim)
+                    .map(|_| rng.gen_range(-2..10))
+                    .collect(),
+                avail,
+                actions: (0..len * n).map(|_| rng.gen_range(0..na) as Action).collect(),
+                reward: (0..len).map(|_| rng.gen_range(-1.0..3.0)).collect(),
+                terminated: rng.gen_bool(0.5),
+            });
+        }
+        r
+    }
+
+    /// The host step against candle's autograd: the same start (online and target nets
+    /// initialised independently), the same batches; after 4 Adam steps every parameter agrees
+    /// to float rounding, and so do the losses.
+    #[test]
+    fn host_update_matches_autograd() {
+        let d = dims();
+        for double_q in [true, false] {
+            let cfg = QmixConfig {
+                double_q,
+                batch_size: 5,
+                lr: 1e-3,
+                ..QmixConfig::default()
+            };
+            let mut data_rng = ChaCha8Rng::seed_from_u64(11);
+            let replay = random_replay(d, 8, &mut data_rng);
+            let batches: Vec<Vec<usize>> = (0..4)
+                .map(|_| (0..cfg.batch_size).map(|_| data_rng.gen_range(0..8)).collect())
+                .collect();
+            let build = || {
+                let mut rng = ChaCha8Rng::seed_from_u64(3);
+                let (vm, tvm) = (VarMap::new(), VarMap::new());
+                let agent = RnnAgent::new(d, cfg.hidden, &vm, &mut rng).unwrap();
+                let mixer = Mixer::new(d, 32, 64, &vm, &mut rng).unwrap();
+                let t_agent = RnnAgent::new(d, cfg.hidden, &tvm, &mut rng).unwrap();
+                let t_mixer = Mixer::new(d, 32, 64, &tvm, &mut rng).unwrap();
+                let opt = Adam::clipped(&vm, cfg.max_grad_norm).unwrap();
+                (vm, tvm, agent, mixer, t_agent, t_mixer, opt)
+            };
+            let (vm_a, _tvm_a, agent_a, mixer_a, ta_a, tm_a, mut opt_a) = build();
+            let (vm_b, tvm_b, agent_b, mixer_b, _ta_b, _tm_b, mut opt_b) = build();
+            let mut learner = host::HostQmix::new(&agent_b, &mixer_b, &opt_b, &tvm_b, d).unwrap();
+            for idx in &batches {
+                let la = train_step_autograd(
+                    &cfg, d, &agent_a, &mixer_a, &ta_a, &tm_a, &replay, idx, &mut opt_a,
+                )
+                .unwrap();
+                let eps: Vec<&StoredEpisode> = idx.iter().map(|&i| &replay.eps[i]).collect();
+                let lb = learner.step(&cfg, &eps, &mut opt_b);
+                assert!(
+                    (la - lb).abs() <= 1e-5 * (1.0 + la.abs()),
+                    "double_q {double_q}: loss {la} vs {lb}"
+                );
+            }
+            learner.write_back(&opt_b).unwrap();
+            let (va, vb) = (named_vars(&vm_a), named_vars(&vm_b));
+            let mut worst = 0.0f32;
+            for ((name, a), (_, b)) in va.iter().zip(&vb) {
+                let a = a.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                let b = b.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                for (x, y) in a.iter().zip(&b) {
+                    worst = worst.max((x - y).abs());
+                    assert!((x - y).abs() <= 2e-5, "double_q {double_q}: {name}: {x} vs {y}");
+                }
+            }
+            // The steps moved the parameters by far more than the tolerance.
+            let start = build().0;
+            let moved = named_vars(&start)
+                .iter()
+                .zip(&va)
+                .map(|((_, s), (_, a))| {
+                    let s = s.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                    let a = a.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                    s.iter().zip(&a).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max)
+                })
+                .fold(0.0f32, f32::max);
+            assert!(moved > 1e-3, "double_q {double_q}: parameters moved only {moved}");
+            eprintln!("double_q {double_q}: worst difference {worst}, largest move {moved}");
         }
     }
 

@@ -38,9 +38,9 @@ pub fn write_agent_row(
 
 /// The recurrent agent network (`agent.fc1`, `agent.gru`, `agent.fc2`).
 pub struct RnnAgent {
-    fc1: Mlp,
+    pub(super) fc1: Mlp,
     gru: GRU,
-    fc2: Mlp,
+    pub(super) fc2: Mlp,
     pub hidden: usize,
 }
 
@@ -96,12 +96,12 @@ impl RnnAgent {
 
 /// The monotonic mixing network with hypernetworks on the state (`mixer.*`).
 pub struct Mixer {
-    hyper_w1: Mlp,
-    hyper_b1: Mlp,
-    hyper_w2: Mlp,
-    hyper_v: Mlp,
+    pub(super) hyper_w1: Mlp,
+    pub(super) hyper_b1: Mlp,
+    pub(super) hyper_w2: Mlp,
+    pub(super) hyper_v: Mlp,
     n_agents: usize,
-    embed: usize,
+    pub(super) embed: usize,
 }
 
 impl Mixer {

@@ -1,0 +1,594 @@
+//! QMIX's gradient step on the host ([`super`]): the GRU agent unrolled over whole episodes and
+//! its backpropagation through time, the hypernetwork mixer forward and backward, the TD loss
+//! gradient in closed form, and [`Adam::step_host`] on the parameter buffers, all on plain
+//! `f32` buffers and the `gemm` kernels of [`crate::core::dense`].
+//!
+//! Why: the candle path (`train_step_autograd`, kept as the reference the tests compare with)
+//! builds ~40 small tensors per agent step and time step, 129 steps x 2 networks per gradient
+//! step, and walks that graph back; most of its time went to allocation, elementwise maps and
+//! the graph walk, not to the multiply-adds. Here the non-recurrent layers (`fc1`, the GRU's
+//! input projection, `fc2`) run as one gemm over every time step at once; only the hidden
+//! projection `h W_hh^T` and its transpose in the backward are per time step.
+//!
+//! The function is the same as the candle path's:
+//! - agent: `e = relu(x W1^T + b1)`, `gi = e W_ih^T + b_ih`, `gh = h W_hh^T + b_hh`, gates in
+//!   candle_nn's order `(r, z, n)`: `r = sigmoid(gi_r + gh_r)`, `z = sigmoid(gi_z + gh_z)`,
+//!   `n = tanh(gi_n + r gh_n)`, `h' = z h - (z - 1) n`, `q = h' W2^T + b2`; sigmoid as
+//!   candle computes it (`1 / (exp(-x) + 1)`, libm's `expf`), tanh libm's `tanhf`;
+//! - mixer: `Q_tot = elu(q . |W1(s)| + b1(s)) . |W2(s)| + V(s)`;
+//! - loss: `sum_k mask_k (Q_tot_k - y_k)^2 / n_valid`, so `dL/dQ_tot_k = 2 mask_k (Q_tot_k - y_k)
+//!   / n_valid`.
+//!
+//! And so are the gradients, candle's conventions included: `d|x|/dx = 1` at `x >= 0`, else -1;
+//! `d elu(x)/dx = 1` at `x > 0`, else `elu(x) + 1`; sigmoid' `= (1 - s) s`, tanh' `= 1 - t^2`.
+//! ReLU passes the gradient where its output is positive (candle: where its input is `>= 0`;
+//! they differ only at an input of exactly 0). Sums run in a different order than candle's, so
+//! results agree to float rounding (`tests::host_update_matches_autograd`).
+
+use crate::algos::marl::{write_state_row, Dims};
+use crate::core::dense::{matmul, with_simd, DenseMlp, Tape};
+use crate::core::optim::{named_vars, Adam};
+use crate::error::{Result, TrainerError};
+use candle_nn::VarMap;
+
+use super::replay::StoredEpisode;
+use super::{agent_in, next_agent_values, td_target, write_agent_row, Mixer, QmixConfig, RnnAgent};
+
+/// Indices of the agent's parameters in the optimiser's list.
+#[derive(Debug, Clone, Copy)]
+struct AgentIx {
+    fc1_w: usize,
+    fc1_b: usize,
+    w_ih: usize,
+    w_hh: usize,
+    b_ih: usize,
+    b_hh: usize,
+    fc2_w: usize,
+    fc2_b: usize,
+}
+
+/// One unroll of the agent over `t1` time steps of `rows` rows (row index `t * rows + r`), and
+/// what its backward needs.
+#[derive(Debug, Default)]
+struct AgentTape {
+    /// Post-ReLU `fc1` outputs `[t1 * rows, h]`.
+    e: Vec<f32>,
+    /// Input projections `[t1 * rows, 3h]`.
+    gi: Vec<f32>,
+    /// Hidden states `[(t1 + 1) * rows, h]`, `hs[0] = 0`.
+    hs: Vec<f32>,
+    /// Gates `r`, `z`, `n` and the hidden projection's `n` block, `[t1 * rows, h]` each.
+    r: Vec<f32>,
+    z: Vec<f32>,
+    n: Vec<f32>,
+    ghn: Vec<f32>,
+    /// Q values `[t1 * rows, n_actions]`.
+    q: Vec<f32>,
+    /// Scratch: one step's hidden projection `[rows, 3h]`.
+    gh: Vec<f32>,
+}
+
+/// The mixer's forward on `m` rows and what its backward needs.
+#[derive(Debug, Default)]
+struct MixerTape {
+    w1: Tape,
+    b1: Tape,
+    w2: Tape,
+    v: Tape,
+    /// `q . |W1| + b1` and its elu, `[m, embed]`.
+    pre: Vec<f32>,
+    hid: Vec<f32>,
+    q_tot: Vec<f32>,
+}
+
+/// A sampled batch laid out for the host step.
+#[derive(Debug, Default)]
+struct Batch {
+    /// Agent inputs `[(l_max + 1) * rows, agent_in]`.
+    x: Vec<f32>,
+    /// States at t and t + 1, `[l_max * bsz, state_dim]` (row `t * bsz + b`).
+    s_now: Vec<f32>,
+    s_next: Vec<f32>,
+    taken: Vec<usize>,
+    rew: Vec<f32>,
+    term: Vec<bool>,
+    valid: Vec<f32>,
+}
+
+/// The online and target QMIX parameters as host buffers for one iteration's gradient steps.
+pub(super) struct HostQmix {
+    params: Vec<Vec<f32>>,
+    target: Vec<Vec<f32>>,
+    grads: Vec<Vec<f32>>,
+    ix: AgentIx,
+    /// `hyper_w1`, `hyper_b1`, `hyper_w2`, `hyper_v`.
+    hyper: [DenseMlp; 4],
+    d: Dims,
+    hidden: usize,
+    embed: usize,
+    online: AgentTape,
+    tgt: AgentTape,
+    mix: MixerTape,
+    tmix: MixerTape,
+    batch: Batch,
+    /// Backward scratch.
+    d_q: Vec<f32>,
+    d_hq: Vec<f32>,
+    dh: Vec<f32>,
+    dgi: Vec<f32>,
+    dgh: Vec<f32>,
+    de: Vec<f32>,
+    d_hyper: [Vec<f32>; 4],
+    d_chosen: Vec<f32>,
+}
+
+impl HostQmix {
+    /// Reads the online parameters from `opt` and the target ones from `target_vm` (the same
+    /// names, so the same order); `agent` and `mixer` name the layers.
+    pub(super) fn new(
+        agent: &RnnAgent,
+        mixer: &Mixer,
+        opt: &Adam,
+        target_vm: &VarMap,
+        d: Dims,
+    ) -> Result<Self> {
+        let names = opt.param_names();
+        let params = opt.read_params()?;
+        let tvars = named_vars(target_vm);
+        if tvars.len() != names.len() || tvars.iter().zip(&names).any(|((n, _), m)| n != m) {
+            return Err(TrainerError::Config(
+                "the QMIX target networks' parameters are not the online ones'".into(),
+            ));
+        }
+        let target = tvars
+            .iter()
+            .map(|(_, v)| Ok(v.as_tensor().flatten_all()?.to_vec1::<f32>()?))
+            .collect::<Result<Vec<_>>>()?;
+        let h = agent.hidden;
+        let find = |name: &str, len: usize| -> Result<usize> {
+            let i = names.iter().position(|n| n == name).ok_or_else(|| {
+                TrainerError::Config(format!("parameter `{name}` is not in the optimiser"))
+            })?;
+            if params[i].len() != len {
+                return Err(TrainerError::Config(format!(
+                    "parameter `{name}` has {} values, expected {len}",
+                    params[i].len()
+                )));
+            }
+            Ok(i)
+        };
+        let (fc1, fc2) = (agent.fc1.param_names(), agent.fc2.param_names());
+        let (aw, na) = (agent_in(d), d.n_actions);
+        let ix = AgentIx {
+            fc1_w: find(&fc1[0].0, h * aw)?,
+            fc1_b: find(&fc1[0].1, h)?,
+            w_ih: find("agent.gru.weight_ih_l0", 3 * h * h)?,
+            w_hh: find("agent.gru.weight_hh_l0", 3 * h * h)?,
+            b_ih: find("agent.gru.bias_ih_l0", 3 * h)?,
+            b_hh: find("agent.gru.bias_hh_l0", 3 * h)?,
+            fc2_w: find(&fc2[0].0, na * h)?,
+            fc2_b: find(&fc2[0].1, na)?,
+        };
+        if agent.fc1.dims() != [aw, h] || agent.fc2.dims() != [h, na] {
+            return Err(TrainerError::Config(
+                "the QMIX agent's fc1 and fc2 must be single layers".into(),
+            ));
+        }
+        let bind = |m: &crate::core::nn::Mlp| DenseMlp::bind(m.dims(), m.param_names(), &names, &params);
+        let hyper = [
+            bind(&mixer.hyper_w1)?,
+            bind(&mixer.hyper_b1)?,
+            bind(&mixer.hyper_w2)?,
+            bind(&mixer.hyper_v)?,
+        ];
+        let grads = params.iter().map(|p| vec![0.0; p.len()]).collect();
+        Ok(HostQmix {
+            params,
+            target,
+            grads,
+            ix,
+            hyper,
+            d,
+            hidden: h,
+            embed: mixer.embed,
+            online: AgentTape::default(),
+            tgt: AgentTape::default(),
+            mix: MixerTape::default(),
+            tmix: MixerTape::default(),
+            batch: Batch::default(),
+            d_q: Vec::new(),
+            d_hq: Vec::new(),
+            dh: Vec::new(),
+            dgi: Vec::new(),
+            dgh: Vec::new(),
+            de: Vec::new(),
+            d_hyper: Default::default(),
+            d_chosen: Vec::new(),
+        })
+    }
+
+    /// Writes the (updated) online parameters back into the optimiser's variables.
+    pub(super) fn write_back(&self, opt: &Adam) -> Result<()> {
+        opt.write_params(&self.params)
+    }
+
+    /// One gradient step on the episodes `eps`; returns the TD loss.
+    pub(super) fn step(&mut self, cfg: &QmixConfig, eps: &[&StoredEpisode], opt: &mut Adam) -> f64 {
+        self.fill_batch(cfg, eps);
+        with_simd(|| self.step_inlined(cfg, eps, opt))
+    }
+
+    /// The batch's inputs in the candle path's layout (see `train_step_autograd`).
+    fn fill_batch(&mut self, _cfg: &QmixConfig, eps: &[&StoredEpisode]) {
+        let d = self.d;
+        let (n, aw) = (d.n_agents, agent_in(d));
+        let bsz = eps.len();
+        let l_max = eps.iter().map(|e| e.len).max().unwrap_or(0);
+        let rows = bsz * n;
+        let bt = &mut self.batch;
+        bt.x.clear();
+        bt.x.resize((l_max + 1) * rows * aw, 0.0);
+        let mut obs_f = vec![0.0f32; d.obs_dim];
+        for t in 0..=l_max {
+            for (b, e) in eps.iter().enumerate() {
+                for a in 0..n {
+                    let r = t * rows + b * n + a;
+                    let row = &mut bt.x[r * aw..(r + 1) * aw];
+                    if t <= e.len {
+                        let o = (t * n + a) * d.obs_dim;
+                        for (f, &v) in obs_f.iter_mut().zip(&e.obs[o..o + d.obs_dim]) {
+                            *f = v as f32;
+                        }
+                        let last = (t > 0).then(|| e.actions[(t - 1) * n + a]);
+                        write_agent_row(row, d, &obs_f, last, a);
+                    }
+                }
+            }
+        }
+        let m = l_max * bsz;
+        for v in [&mut bt.s_now, &mut bt.s_next] {
+            v.clear();
+            v.resize(m * d.state_dim, 0.0);
+        }
+        bt.taken.clear();
+        bt.taken.resize(l_max * rows, 0);
+        bt.rew.clear();
+        bt.rew.resize(m, 0.0);
+        bt.term.clear();
+        bt.term.resize(m, true);
+        bt.valid.clear();
+        bt.valid.resize(m, 0.0);
+        let mut st_f = vec![0.0f32; d.state_dim];
+        for t in 0..l_max {
+            for (b, e) in eps.iter().enumerate() {
+                if t >= e.len {
+                    continue;
+                }
+                let k = t * bsz + b;
+                bt.valid[k] = 1.0;
+                bt.rew[k] = e.reward[t];
+                bt.term[k] = e.terminated && t + 1 == e.len;
+                for (tt, dst) in [(t, &mut bt.s_now), (t + 1, &mut bt.s_next)] {
+                    let s = &e.state[tt * d.state_dim..(tt + 1) * d.state_dim];
+                    for (f, &v) in st_f.iter_mut().zip(s) {
+                        *f = v as f32;
+                    }
+                    write_state_row(&mut dst[k * d.state_dim..(k + 1) * d.state_dim], &st_f);
+                }
+                for a in 0..n {
+                    bt.taken[t * rows + b * n + a] = e.actions[t * n + a] as usize;
+                }
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn step_inlined(&mut self, cfg: &QmixConfig, eps: &[&StoredEpisode], opt: &mut Adam) -> f64 {
+        let d = self.d;
+        let (n, na) = (d.n_agents, d.n_actions);
+        let bsz = eps.len();
+        let l_max = eps.iter().map(|e| e.len).max().unwrap_or(0);
+        let rows = bsz * n;
+        let t1 = l_max + 1;
+        let m = l_max * bsz;
+        agent_forward(&self.params, self.ix, self.hidden, d, &self.batch.x, t1, rows, &mut self.online);
+        agent_forward(&self.target, self.ix, self.hidden, d, &self.batch.x, t1, rows, &mut self.tgt);
+        // Chosen Q_i(tau_t, u_t) and the target mixer's per-agent inputs, [m, n] (row t*bsz+b).
+        let mut chosen = vec![0.0f32; m * n];
+        let mut next_q = vec![0.0f32; m * n];
+        let all = vec![true; na];
+        for t in 0..l_max {
+            for (b, e) in eps.iter().enumerate() {
+                let k = t * bsz + b;
+                for a in 0..n {
+                    let r = t * rows + b * n + a;
+                    chosen[k * n + a] = self.online.q[r * na + self.batch.taken[r]];
+                    if t >= e.len {
+                        continue;
+                    }
+                    let mo = ((t + 1) * n + a) * na;
+                    let av = if cfg.use_action_mask {
+                        &e.avail[mo..mo + na]
+                    } else {
+                        &all[..]
+                    };
+                    let r1 = (t + 1) * rows + b * n + a;
+                    next_q[k * n + a] = next_agent_values(
+                        &self.online.q[r1 * na..(r1 + 1) * na],
+                        &self.tgt.q[r1 * na..(r1 + 1) * na],
+                        av,
+                        cfg.double_q,
+                    );
+                }
+            }
+        }
+        let (n_agents, embed) = (n, self.embed);
+        mixer_forward(&self.hyper, &self.params, n_agents, embed, &chosen, &self.batch.s_now, m, &mut self.mix);
+        mixer_forward(&self.hyper, &self.target, n_agents, embed, &next_q, &self.batch.s_next, m, &mut self.tmix);
+        let bt = &self.batch;
+        let n_valid = bt.valid.iter().sum::<f32>().max(1.0);
+        let mut loss = 0.0f64;
+        let mut d_qtot = vec![0.0f32; m];
+        for k in 0..m {
+            let y = td_target(bt.rew[k], cfg.gamma, bt.term[k], self.tmix.q_tot[k]);
+            let diff = self.mix.q_tot[k] - y;
+            loss += (diff * diff * bt.valid[k]) as f64;
+            d_qtot[k] = 2.0 * diff * bt.valid[k] / n_valid;
+        }
+        loss /= n_valid as f64;
+
+        for g in &mut self.grads {
+            g.iter_mut().for_each(|v| *v = 0.0);
+        }
+        self.mixer_backward(&d_qtot, &chosen, m);
+        let bt = &self.batch;
+        // Scatter dQ_tot/dq_i into the agent's Q rows.
+        self.d_q.clear();
+        self.d_q.resize(t1 * rows * na, 0.0);
+        for t in 0..l_max {
+            for b in 0..bsz {
+                let k = t * bsz + b;
+                for a in 0..n {
+                    let r = t * rows + b * n + a;
+                    self.d_q[r * na + bt.taken[r]] += self.d_chosen[k * n + a];
+                }
+            }
+        }
+        self.agent_backward(t1, rows);
+        opt.step_host(&mut self.params, &self.grads, cfg.lr);
+        loss
+    }
+
+    /// Gradients of the mixer's hypernetworks into `grads`, and `dL/dq` into `d_chosen`.
+    #[inline(always)]
+    fn mixer_backward(&mut self, d_qtot: &[f32], q: &[f32], m: usize) {
+        let (n, e) = (self.d.n_agents, self.embed);
+        let t = &self.mix;
+        let [dw1, db1, dw2, dv] = &mut self.d_hyper;
+        dw1.clear();
+        dw1.resize(m * n * e, 0.0);
+        db1.clear();
+        db1.resize(m * e, 0.0);
+        dw2.clear();
+        dw2.resize(m * e, 0.0);
+        dv.clear();
+        dv.resize(m, 0.0);
+        self.d_chosen.clear();
+        self.d_chosen.resize(m * n, 0.0);
+        for k in 0..m {
+            let g = d_qtot[k];
+            dv[k] = g;
+            let w1 = &t.w1.out[k * n * e..(k + 1) * n * e];
+            let w2 = &t.w2.out[k * e..(k + 1) * e];
+            for j in 0..e {
+                let hid = t.hid[k * e + j];
+                dw2[k * e + j] = g * hid * abs_grad(w2[j]);
+                let dhid = g * w2[j].abs();
+                let dpre = dhid * if t.pre[k * e + j] > 0.0 { 1.0 } else { hid + 1.0 };
+                db1[k * e + j] = dpre;
+                for i in 0..n {
+                    dw1[k * n * e + i * e + j] = dpre * q[k * n + i] * abs_grad(w1[i * e + j]);
+                    self.d_chosen[k * n + i] += dpre * w1[i * e + j].abs();
+                }
+            }
+        }
+        let s = &self.batch.s_now;
+        let tapes = [&mut self.mix.w1, &mut self.mix.b1, &mut self.mix.w2, &mut self.mix.v];
+        for ((mlp, tape), dout) in self.hyper.iter().zip(tapes).zip(&self.d_hyper) {
+            mlp.backward(&self.params, s, tape, dout, &mut self.grads);
+        }
+    }
+
+    /// Backpropagation through time of `d_q` into the agent's gradients.
+    #[inline(always)]
+    fn agent_backward(&mut self, t1: usize, rows: usize) {
+        let (h, h3, na, aw) = (self.hidden, 3 * self.hidden, self.d.n_actions, agent_in(self.d));
+        let ix = self.ix;
+        let tp = &self.online;
+        let p = &self.params;
+        let mt = t1 * rows;
+        let hs1 = &tp.hs[rows * h..];
+        // fc2: dW2 = dQ^T h', db2 = sum dQ, dh' = dQ W2.
+        matmul(na, h, mt, &mut self.grads[ix.fc2_w], true, &self.d_q, true, hs1, false);
+        col_sum(&mut self.grads[ix.fc2_b], &self.d_q, na);
+        self.d_hq.resize(mt * h, 0.0);
+        matmul(mt, h, na, &mut self.d_hq, false, &self.d_q, false, &p[ix.fc2_w], false);
+        self.dgi.resize(mt * h3, 0.0);
+        self.dgh.resize(mt * h3, 0.0);
+        self.dh.clear();
+        self.dh.resize(rows * h, 0.0);
+        for t in (0..t1).rev() {
+            let o = t * rows * h;
+            for (dh, g) in self.dh.iter_mut().zip(&self.d_hq[o..o + rows * h]) {
+                *dh += g;
+            }
+            let hp = &tp.hs[o..o + rows * h];
+            for r in 0..rows {
+                let go = (t * rows + r) * h3;
+                let dgi = &mut self.dgi[go..go + h3];
+                let dgh = &mut self.dgh[go..go + h3];
+                for j in 0..h {
+                    let u = r * h + j;
+                    let ui = o + u;
+                    let (rg, z, nn, ghn) = (tp.r[ui], tp.z[ui], tp.n[ui], tp.ghn[ui]);
+                    let g = self.dh[u];
+                    let dz = g * hp[u] - g * nn;
+                    let dn = -(g * (z - 1.0));
+                    self.dh[u] = g * z;
+                    let dpn = dn * (1.0 - nn * nn);
+                    let dpr = dpn * ghn * ((1.0 - rg) * rg);
+                    let dpz = dz * ((1.0 - z) * z);
+                    dgi[j] = dpr;
+                    dgi[h + j] = dpz;
+                    dgi[2 * h + j] = dpn;
+                    dgh[j] = dpr;
+                    dgh[h + j] = dpz;
+                    dgh[2 * h + j] = dpn * rg;
+                }
+            }
+            // dh_{t-1} += dgh W_hh.
+            let go = t * rows * h3;
+            matmul(rows, h, h3, &mut self.dh, true, &self.dgh[go..go + rows * h3], false, &p[ix.w_hh], false);
+        }
+        // Weight gradients over every time step at once.
+        matmul(h3, h, mt, &mut self.grads[ix.w_hh], true, &self.dgh, true, &tp.hs[..mt * h], false);
+        col_sum(&mut self.grads[ix.b_hh], &self.dgh, h3);
+        matmul(h3, h, mt, &mut self.grads[ix.w_ih], true, &self.dgi, true, &tp.e, false);
+        col_sum(&mut self.grads[ix.b_ih], &self.dgi, h3);
+        self.de.resize(mt * h, 0.0);
+        matmul(mt, h, h3, &mut self.de, false, &self.dgi, false, &p[ix.w_ih], false);
+        for (d, e) in self.de.iter_mut().zip(&tp.e) {
+            *d = if *e > 0.0 { *d } else { 0.0 };
+        }
+        matmul(h, aw, mt, &mut self.grads[ix.fc1_w], true, &self.de, true, &self.batch.x, false);
+        col_sum(&mut self.grads[ix.fc1_b], &self.de, h);
+    }
+}
+
+/// candle's `d|x|/dx`: 1 at `x >= 0`, else -1.
+#[inline(always)]
+fn abs_grad(x: f32) -> f32 {
+    if x >= 0.0 {
+        1.0
+    } else {
+        -1.0
+    }
+}
+
+/// candle_nn's sigmoid, `1 / (exp(-x) + 1)`.
+#[inline(always)]
+fn sigmoid(x: f32) -> f32 {
+    1.0 / ((-x).exp() + 1.0)
+}
+
+/// `dst[j] += sum_rows src[row, j]` for a `[_, width]` matrix.
+#[inline(always)]
+fn col_sum(dst: &mut [f32], src: &[f32], width: usize) {
+    for row in src.chunks_exact(width) {
+        for (g, d) in dst.iter_mut().zip(row) {
+            *g += d;
+        }
+    }
+}
+
+/// `y[m, width] = bias` broadcast over the rows.
+#[inline(always)]
+fn fill_bias(y: &mut Vec<f32>, m: usize, bias: &[f32]) {
+    y.resize(m * bias.len(), 0.0);
+    for row in y.chunks_exact_mut(bias.len()) {
+        row.copy_from_slice(bias);
+    }
+}
+
+/// The agent unrolled over `t1` steps of `rows` rows from a zero hidden state.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn agent_forward(
+    p: &[Vec<f32>],
+    ix: AgentIx,
+    h: usize,
+    d: Dims,
+    x: &[f32],
+    t1: usize,
+    rows: usize,
+    tp: &mut AgentTape,
+) {
+    let (h3, na, aw) = (3 * h, d.n_actions, agent_in(d));
+    let mt = t1 * rows;
+    fill_bias(&mut tp.e, mt, &p[ix.fc1_b]);
+    matmul(mt, h, aw, &mut tp.e, true, x, false, &p[ix.fc1_w], true);
+    tp.e.iter_mut().for_each(|v| *v = v.max(0.0));
+    fill_bias(&mut tp.gi, mt, &p[ix.b_ih]);
+    matmul(mt, h3, h, &mut tp.gi, true, &tp.e, false, &p[ix.w_ih], true);
+    tp.hs.clear();
+    tp.hs.resize((t1 + 1) * rows * h, 0.0);
+    for v in [&mut tp.r, &mut tp.z, &mut tp.n, &mut tp.ghn] {
+        v.resize(mt * h, 0.0);
+    }
+    for t in 0..t1 {
+        fill_bias(&mut tp.gh, rows, &p[ix.b_hh]);
+        let (prev, next) = tp.hs.split_at_mut((t + 1) * rows * h);
+        let hp = &prev[t * rows * h..];
+        matmul(rows, h3, h, &mut tp.gh, true, hp, false, &p[ix.w_hh], true);
+        for r in 0..rows {
+            let gi = &tp.gi[(t * rows + r) * h3..(t * rows + r + 1) * h3];
+            let gh = &tp.gh[r * h3..(r + 1) * h3];
+            let o = (t * rows + r) * h;
+            for j in 0..h {
+                let rg = sigmoid(gi[j] + gh[j]);
+                let z = sigmoid(gi[h + j] + gh[h + j]);
+                let nn = (gi[2 * h + j] + rg * gh[2 * h + j]).tanh();
+                let hprev = hp[r * h + j];
+                next[r * h + j] = z * hprev - (z - 1.0) * nn;
+                tp.r[o + j] = rg;
+                tp.z[o + j] = z;
+                tp.n[o + j] = nn;
+                tp.ghn[o + j] = gh[2 * h + j];
+            }
+        }
+    }
+    fill_bias(&mut tp.q, mt, &p[ix.fc2_b]);
+    matmul(mt, na, h, &mut tp.q, true, &tp.hs[rows * h..], false, &p[ix.fc2_w], true);
+}
+
+/// The mixer on `m` rows of per-agent values `q [m, n]` and states `s [m, state_dim]`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn mixer_forward(
+    hyper: &[DenseMlp; 4],
+    p: &[Vec<f32>],
+    n: usize,
+    e: usize,
+    q: &[f32],
+    s: &[f32],
+    m: usize,
+    t: &mut MixerTape,
+) {
+    hyper[0].forward(p, s, m, &mut t.w1);
+    hyper[1].forward(p, s, m, &mut t.b1);
+    hyper[2].forward(p, s, m, &mut t.w2);
+    hyper[3].forward(p, s, m, &mut t.v);
+    t.pre.resize(m * e, 0.0);
+    t.hid.resize(m * e, 0.0);
+    t.q_tot.resize(m, 0.0);
+    for k in 0..m {
+        let w1 = &t.w1.out[k * n * e..(k + 1) * n * e];
+        let mut out = 0.0f32;
+        for j in 0..e {
+            let mut pre = 0.0f32;
+            for i in 0..n {
+                pre += q[k * n + i] * w1[i * e + j].abs();
+            }
+            pre += t.b1.out[k * e + j];
+            let hid = if pre.is_sign_positive() {
+                pre
+            } else {
+                pre.exp() - 1.0
+            };
+            t.pre[k * e + j] = pre;
+            t.hid[k * e + j] = hid;
+            out += hid * t.w2.out[k * e + j].abs();
+        }
+        t.q_tot[k] = out + t.v.out[k];
+    }
+}
