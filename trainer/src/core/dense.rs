@@ -101,6 +101,52 @@ pub fn with_simd<R>(f: impl FnOnce() -> R) -> R {
     f()
 }
 
+/// `exp(x)` for `f32` without a libm call, so that loops of it vectorise (inside
+/// [`with_simd`], 8 wide): Cephes' `expf` (range reduction by `ln 2` in two parts, a degree-5
+/// polynomial, the exponent set by bits). Within 2 ulp of libm's `expf` on `[-87, 88]` (tested);
+/// the input is clamped to that range, where `expf` neither overflows nor goes subnormal.
+#[inline(always)]
+pub fn exp_f32(x: f32) -> f32 {
+    let x = x.clamp(-87.0, 88.0);
+    let k = (x * std::f32::consts::LOG2_E + 0.5).floor();
+    let r = x - k * 0.693_359_4 - k * -2.121_944_4e-4;
+    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 5e-1;
+    let y = p * r * r + r + 1.0;
+    // 2^k by the exponent bits; k is in [-126, 127] on the clamped range.
+    y * f32::from_bits((((k as i32) + 127) as u32) << 23)
+}
+
+/// The logistic sigmoid as candle_nn computes it, `1 / (exp(-x) + 1)`, with [`exp_f32`].
+#[inline(always)]
+pub fn sigmoid_f32(x: f32) -> f32 {
+    1.0 / (exp_f32(-x) + 1.0)
+}
+
+/// `tanh(x)` without a libm call (see [`exp_f32`]): Cephes' `tanhf`, an odd polynomial for
+/// `|x| < 0.625` and `1 - 2 / (exp(2|x|) + 1)` with the sign of `x` above, both computed and
+/// one selected so the loop vectorises. Within 2e-7 of libm's `tanhf` absolutely and 4 ulp
+/// relatively (tested).
+#[inline(always)]
+pub fn tanh_f32(x: f32) -> f32 {
+    let a = x.abs();
+    let z = x * x;
+    let small =
+        ((((-5.704_988_7e-3 * z + 2.063_908_9e-2) * z - 5.373_971_6e-2) * z + 1.333_144_2e-1) * z
+            - 3.333_328_2e-1)
+            * z
+            * x
+            + x;
+    let big = (1.0 - 2.0 / (exp_f32(2.0 * a) + 1.0)).copysign(x);
+    if a < 0.625 {
+        small
+    } else {
+        big
+    }
+}
+
 /// A ReLU MLP (Linear, ReLU, ..., Linear) whose parameters are buffers `weight[l]` and
 /// `bias[l]` of a parameter list.
 #[derive(Debug, Clone)]
@@ -345,6 +391,46 @@ mod tests {
             }
         }
         t
+    }
+
+    /// Distance in units in the last place between two finite f32 of the same sign.
+    fn ulps(a: f32, b: f32) -> u32 {
+        (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs() as u32
+    }
+
+    #[test]
+    fn fast_exp_tanh_sigmoid_match_libm() {
+        let n = 2_000_000;
+        let (mut worst_exp, mut worst_tanh_ulp, mut worst_tanh_abs, mut worst_sig) =
+            (0u32, 0u32, 0.0f32, 0.0f32);
+        for i in 0..=n {
+            let x = -87.0 + 175.0 * i as f32 / n as f32;
+            worst_exp = worst_exp.max(ulps(exp_f32(x), x.exp()));
+            let y = x / 8.0;
+            let (t, want) = (tanh_f32(y), y.tanh());
+            worst_tanh_abs = worst_tanh_abs.max((t - want).abs());
+            if want != 0.0 {
+                worst_tanh_ulp = worst_tanh_ulp.max(ulps(t, want));
+            }
+            let want = 1.0 / ((-y).exp() + 1.0);
+            worst_sig = worst_sig.max((sigmoid_f32(y) - want).abs());
+        }
+        // Small arguments, where tanh's polynomial branch and its relative accuracy matter.
+        for i in 1..=100_000 {
+            let y = i as f32 * 1e-5;
+            worst_tanh_ulp = worst_tanh_ulp.max(ulps(tanh_f32(y), y.tanh()));
+            worst_tanh_ulp = worst_tanh_ulp.max(ulps(tanh_f32(-y), (-y).tanh()));
+        }
+        assert!(worst_exp <= 2, "exp: {worst_exp} ulp");
+        assert!(
+            worst_tanh_ulp <= 4 && worst_tanh_abs <= 2e-7,
+            "tanh: {worst_tanh_ulp} ulp, {worst_tanh_abs}"
+        );
+        assert!(worst_sig <= 2e-7, "sigmoid: {worst_sig}");
+        assert_eq!(tanh_f32(0.0), 0.0);
+        assert_eq!((tanh_f32(30.0), tanh_f32(-30.0)), (1.0, -1.0));
+        assert!(exp_f32(-200.0) > 0.0 && exp_f32(200.0).is_finite());
+        eprintln!("exp {worst_exp} ulp, tanh {worst_tanh_ulp} ulp / {worst_tanh_abs}, sigmoid {worst_sig}");
     }
 
     #[test]

@@ -26,7 +26,7 @@
 //! results agree to float rounding (`tests::host_update_matches_autograd`).
 
 use crate::algos::marl::{write_state_row, Dims};
-use crate::core::dense::{matmul, with_simd, DenseMlp, Tape};
+use crate::core::dense::{exp_f32, matmul, sigmoid_f32, tanh_f32, with_simd, DenseMlp, Tape};
 use crate::core::optim::{named_vars, Adam};
 use crate::error::{Result, TrainerError};
 use candle_nn::VarMap;
@@ -174,7 +174,8 @@ impl HostQmix {
                 "the QMIX agent's fc1 and fc2 must be single layers".into(),
             ));
         }
-        let bind = |m: &crate::core::nn::Mlp| DenseMlp::bind(m.dims(), m.param_names(), &names, &params);
+        let bind =
+            |m: &crate::core::nn::Mlp| DenseMlp::bind(m.dims(), m.param_names(), &names, &params);
         let hyper = [
             bind(&mixer.hyper_w1)?,
             bind(&mixer.hyper_b1)?,
@@ -291,8 +292,26 @@ impl HostQmix {
         let rows = bsz * n;
         let t1 = l_max + 1;
         let m = l_max * bsz;
-        agent_forward(&self.params, self.ix, self.hidden, d, &self.batch.x, t1, rows, &mut self.online);
-        agent_forward(&self.target, self.ix, self.hidden, d, &self.batch.x, t1, rows, &mut self.tgt);
+        agent_forward(
+            &self.params,
+            self.ix,
+            self.hidden,
+            d,
+            &self.batch.x,
+            t1,
+            rows,
+            &mut self.online,
+        );
+        agent_forward(
+            &self.target,
+            self.ix,
+            self.hidden,
+            d,
+            &self.batch.x,
+            t1,
+            rows,
+            &mut self.tgt,
+        );
         // Chosen Q_i(tau_t, u_t) and the target mixer's per-agent inputs, [m, n] (row t*bsz+b).
         let mut chosen = vec![0.0f32; m * n];
         let mut next_q = vec![0.0f32; m * n];
@@ -323,8 +342,26 @@ impl HostQmix {
             }
         }
         let (n_agents, embed) = (n, self.embed);
-        mixer_forward(&self.hyper, &self.params, n_agents, embed, &chosen, &self.batch.s_now, m, &mut self.mix);
-        mixer_forward(&self.hyper, &self.target, n_agents, embed, &next_q, &self.batch.s_next, m, &mut self.tmix);
+        mixer_forward(
+            &self.hyper,
+            &self.params,
+            n_agents,
+            embed,
+            &chosen,
+            &self.batch.s_now,
+            m,
+            &mut self.mix,
+        );
+        mixer_forward(
+            &self.hyper,
+            &self.target,
+            n_agents,
+            embed,
+            &next_q,
+            &self.batch.s_next,
+            m,
+            &mut self.tmix,
+        );
         let bt = &self.batch;
         let n_valid = bt.valid.iter().sum::<f32>().max(1.0);
         let mut loss = 0.0f64;
@@ -384,7 +421,12 @@ impl HostQmix {
                 let hid = t.hid[k * e + j];
                 dw2[k * e + j] = g * hid * abs_grad(w2[j]);
                 let dhid = g * w2[j].abs();
-                let dpre = dhid * if t.pre[k * e + j] > 0.0 { 1.0 } else { hid + 1.0 };
+                let dpre = dhid
+                    * if t.pre[k * e + j] > 0.0 {
+                        1.0
+                    } else {
+                        hid + 1.0
+                    };
                 db1[k * e + j] = dpre;
                 for i in 0..n {
                     dw1[k * n * e + i * e + j] = dpre * q[k * n + i] * abs_grad(w1[i * e + j]);
@@ -393,7 +435,12 @@ impl HostQmix {
             }
         }
         let s = &self.batch.s_now;
-        let tapes = [&mut self.mix.w1, &mut self.mix.b1, &mut self.mix.w2, &mut self.mix.v];
+        let tapes = [
+            &mut self.mix.w1,
+            &mut self.mix.b1,
+            &mut self.mix.w2,
+            &mut self.mix.v,
+        ];
         for ((mlp, tape), dout) in self.hyper.iter().zip(tapes).zip(&self.d_hyper) {
             mlp.backward(&self.params, s, tape, dout, &mut self.grads);
         }
@@ -402,17 +449,42 @@ impl HostQmix {
     /// Backpropagation through time of `d_q` into the agent's gradients.
     #[inline(always)]
     fn agent_backward(&mut self, t1: usize, rows: usize) {
-        let (h, h3, na, aw) = (self.hidden, 3 * self.hidden, self.d.n_actions, agent_in(self.d));
+        let (h, h3, na, aw) = (
+            self.hidden,
+            3 * self.hidden,
+            self.d.n_actions,
+            agent_in(self.d),
+        );
         let ix = self.ix;
         let tp = &self.online;
         let p = &self.params;
         let mt = t1 * rows;
         let hs1 = &tp.hs[rows * h..];
         // fc2: dW2 = dQ^T h', db2 = sum dQ, dh' = dQ W2.
-        matmul(na, h, mt, &mut self.grads[ix.fc2_w], true, &self.d_q, true, hs1, false);
+        matmul(
+            na,
+            h,
+            mt,
+            &mut self.grads[ix.fc2_w],
+            true,
+            &self.d_q,
+            true,
+            hs1,
+            false,
+        );
         col_sum(&mut self.grads[ix.fc2_b], &self.d_q, na);
         self.d_hq.resize(mt * h, 0.0);
-        matmul(mt, h, na, &mut self.d_hq, false, &self.d_q, false, &p[ix.fc2_w], false);
+        matmul(
+            mt,
+            h,
+            na,
+            &mut self.d_hq,
+            false,
+            &self.d_q,
+            false,
+            &p[ix.fc2_w],
+            false,
+        );
         self.dgi.resize(mt * h3, 0.0);
         self.dgh.resize(mt * h3, 0.0);
         self.dh.clear();
@@ -425,42 +497,100 @@ impl HostQmix {
             let hp = &tp.hs[o..o + rows * h];
             for r in 0..rows {
                 let go = (t * rows + r) * h3;
-                let dgi = &mut self.dgi[go..go + h3];
-                let dgh = &mut self.dgh[go..go + h3];
+                let (dgi_r, rest) = self.dgi[go..go + h3].split_at_mut(h);
+                let (dgi_z, dgi_n) = rest.split_at_mut(h);
+                let (dgh_r, rest) = self.dgh[go..go + h3].split_at_mut(h);
+                let (dgh_z, dgh_n) = rest.split_at_mut(h);
+                let u = o + r * h;
+                let (rg, z, nn, ghn) = (
+                    &tp.r[u..u + h],
+                    &tp.z[u..u + h],
+                    &tp.n[u..u + h],
+                    &tp.ghn[u..u + h],
+                );
+                let hp = &hp[r * h..(r + 1) * h];
+                let dh = &mut self.dh[r * h..(r + 1) * h];
                 for j in 0..h {
-                    let u = r * h + j;
-                    let ui = o + u;
-                    let (rg, z, nn, ghn) = (tp.r[ui], tp.z[ui], tp.n[ui], tp.ghn[ui]);
-                    let g = self.dh[u];
-                    let dz = g * hp[u] - g * nn;
-                    let dn = -(g * (z - 1.0));
-                    self.dh[u] = g * z;
-                    let dpn = dn * (1.0 - nn * nn);
-                    let dpr = dpn * ghn * ((1.0 - rg) * rg);
-                    let dpz = dz * ((1.0 - z) * z);
-                    dgi[j] = dpr;
-                    dgi[h + j] = dpz;
-                    dgi[2 * h + j] = dpn;
-                    dgh[j] = dpr;
-                    dgh[h + j] = dpz;
-                    dgh[2 * h + j] = dpn * rg;
+                    let g = dh[j];
+                    let dz = g * hp[j] - g * nn[j];
+                    let dn = -(g * (z[j] - 1.0));
+                    dh[j] = g * z[j];
+                    let dpn = dn * (1.0 - nn[j] * nn[j]);
+                    let dpr = dpn * ghn[j] * ((1.0 - rg[j]) * rg[j]);
+                    let dpz = dz * ((1.0 - z[j]) * z[j]);
+                    dgi_r[j] = dpr;
+                    dgi_z[j] = dpz;
+                    dgi_n[j] = dpn;
+                    dgh_r[j] = dpr;
+                    dgh_z[j] = dpz;
+                    dgh_n[j] = dpn * rg[j];
                 }
             }
             // dh_{t-1} += dgh W_hh.
             let go = t * rows * h3;
-            matmul(rows, h, h3, &mut self.dh, true, &self.dgh[go..go + rows * h3], false, &p[ix.w_hh], false);
+            matmul(
+                rows,
+                h,
+                h3,
+                &mut self.dh,
+                true,
+                &self.dgh[go..go + rows * h3],
+                false,
+                &p[ix.w_hh],
+                false,
+            );
         }
         // Weight gradients over every time step at once.
-        matmul(h3, h, mt, &mut self.grads[ix.w_hh], true, &self.dgh, true, &tp.hs[..mt * h], false);
+        matmul(
+            h3,
+            h,
+            mt,
+            &mut self.grads[ix.w_hh],
+            true,
+            &self.dgh,
+            true,
+            &tp.hs[..mt * h],
+            false,
+        );
         col_sum(&mut self.grads[ix.b_hh], &self.dgh, h3);
-        matmul(h3, h, mt, &mut self.grads[ix.w_ih], true, &self.dgi, true, &tp.e, false);
+        matmul(
+            h3,
+            h,
+            mt,
+            &mut self.grads[ix.w_ih],
+            true,
+            &self.dgi,
+            true,
+            &tp.e,
+            false,
+        );
         col_sum(&mut self.grads[ix.b_ih], &self.dgi, h3);
         self.de.resize(mt * h, 0.0);
-        matmul(mt, h, h3, &mut self.de, false, &self.dgi, false, &p[ix.w_ih], false);
+        matmul(
+            mt,
+            h,
+            h3,
+            &mut self.de,
+            false,
+            &self.dgi,
+            false,
+            &p[ix.w_ih],
+            false,
+        );
         for (d, e) in self.de.iter_mut().zip(&tp.e) {
             *d = if *e > 0.0 { *d } else { 0.0 };
         }
-        matmul(h, aw, mt, &mut self.grads[ix.fc1_w], true, &self.de, true, &self.batch.x, false);
+        matmul(
+            h,
+            aw,
+            mt,
+            &mut self.grads[ix.fc1_w],
+            true,
+            &self.de,
+            true,
+            &self.batch.x,
+            false,
+        );
         col_sum(&mut self.grads[ix.fc1_b], &self.de, h);
     }
 }
@@ -473,12 +603,6 @@ fn abs_grad(x: f32) -> f32 {
     } else {
         -1.0
     }
-}
-
-/// candle_nn's sigmoid, `1 / (exp(-x) + 1)`.
-#[inline(always)]
-fn sigmoid(x: f32) -> f32 {
-    1.0 / ((-x).exp() + 1.0)
 }
 
 /// `dst[j] += sum_rows src[row, j]` for a `[_, width]` matrix.
@@ -531,24 +655,46 @@ fn agent_forward(
         let hp = &prev[t * rows * h..];
         matmul(rows, h3, h, &mut tp.gh, true, hp, false, &p[ix.w_hh], true);
         for r in 0..rows {
-            let gi = &tp.gi[(t * rows + r) * h3..(t * rows + r + 1) * h3];
+            let go = (t * rows + r) * h3;
+            let (gi_r, gi_z, gi_n) = (
+                &tp.gi[go..go + h],
+                &tp.gi[go + h..go + 2 * h],
+                &tp.gi[go + 2 * h..go + h3],
+            );
             let gh = &tp.gh[r * h3..(r + 1) * h3];
+            let (gh_r, gh_z, gh_n) = (&gh[..h], &gh[h..2 * h], &gh[2 * h..h3]);
             let o = (t * rows + r) * h;
+            let hprev = &hp[r * h..(r + 1) * h];
+            let hnext = &mut next[r * h..(r + 1) * h];
+            let out_r = &mut tp.r[o..o + h];
+            let out_z = &mut tp.z[o..o + h];
+            let out_n = &mut tp.n[o..o + h];
+            let out_ghn = &mut tp.ghn[o..o + h];
+            // Every slice is h long, so the bounds checks go and the loop vectorises.
             for j in 0..h {
-                let rg = sigmoid(gi[j] + gh[j]);
-                let z = sigmoid(gi[h + j] + gh[h + j]);
-                let nn = (gi[2 * h + j] + rg * gh[2 * h + j]).tanh();
-                let hprev = hp[r * h + j];
-                next[r * h + j] = z * hprev - (z - 1.0) * nn;
-                tp.r[o + j] = rg;
-                tp.z[o + j] = z;
-                tp.n[o + j] = nn;
-                tp.ghn[o + j] = gh[2 * h + j];
+                let rg = sigmoid_f32(gi_r[j] + gh_r[j]);
+                let z = sigmoid_f32(gi_z[j] + gh_z[j]);
+                let nn = tanh_f32(gi_n[j] + rg * gh_n[j]);
+                hnext[j] = z * hprev[j] - (z - 1.0) * nn;
+                out_r[j] = rg;
+                out_z[j] = z;
+                out_n[j] = nn;
+                out_ghn[j] = gh_n[j];
             }
         }
     }
     fill_bias(&mut tp.q, mt, &p[ix.fc2_b]);
-    matmul(mt, na, h, &mut tp.q, true, &tp.hs[rows * h..], false, &p[ix.fc2_w], true);
+    matmul(
+        mt,
+        na,
+        h,
+        &mut tp.q,
+        true,
+        &tp.hs[rows * h..],
+        false,
+        &p[ix.fc2_w],
+        true,
+    );
 }
 
 /// The mixer on `m` rows of per-agent values `q [m, n]` and states `s [m, state_dim]`.
@@ -583,7 +729,7 @@ fn mixer_forward(
             let hid = if pre.is_sign_positive() {
                 pre
             } else {
-                pre.exp() - 1.0
+                exp_f32(pre) - 1.0
             };
             t.pre[k * e + j] = pre;
             t.hid[k * e + j] = hid;

@@ -31,12 +31,11 @@ use gmah_env::Action;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::algos::marl::{
-    episode_counters, Dims, MarlRun, MarlSummary, Opened, Parts, TeamEnvs,
-    UpdateStats, REPLAY_FILE,
-};
 #[cfg(test)]
 use crate::algos::marl::write_state_row;
+use crate::algos::marl::{
+    episode_counters, Dims, MarlRun, MarlSummary, Opened, Parts, TeamEnvs, UpdateStats, REPLAY_FILE,
+};
 use crate::core::optim::{hard_update, named_vars, Adam};
 use crate::core::rng::rng_for;
 use crate::error::{Result, TrainerError};
@@ -475,7 +474,9 @@ mod tests {
                     .map(|_| rng.gen_range(-2..10))
                     .collect(),
                 avail,
-                actions: (0..len * n).map(|_| rng.gen_range(0..na) as Action).collect(),
+                actions: (0..len * n)
+                    .map(|_| rng.gen_range(0..na) as Action)
+                    .collect(),
                 reward: (0..len).map(|_| rng.gen_range(-1.0..3.0)).collect(),
                 terminated: rng.gen_bool(0.5),
             });
@@ -499,7 +500,11 @@ mod tests {
             let mut data_rng = ChaCha8Rng::seed_from_u64(11);
             let replay = random_replay(d, 8, &mut data_rng);
             let batches: Vec<Vec<usize>> = (0..4)
-                .map(|_| (0..cfg.batch_size).map(|_| data_rng.gen_range(0..8)).collect())
+                .map(|_| {
+                    (0..cfg.batch_size)
+                        .map(|_| data_rng.gen_range(0..8))
+                        .collect()
+                })
                 .collect();
             let build = || {
                 let mut rng = ChaCha8Rng::seed_from_u64(3);
@@ -530,11 +535,24 @@ mod tests {
             let (va, vb) = (named_vars(&vm_a), named_vars(&vm_b));
             let mut worst = 0.0f32;
             for ((name, a), (_, b)) in va.iter().zip(&vb) {
-                let a = a.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-                let b = b.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                let a = a
+                    .as_tensor()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap();
+                let b = b
+                    .as_tensor()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap();
                 for (x, y) in a.iter().zip(&b) {
                     worst = worst.max((x - y).abs());
-                    assert!((x - y).abs() <= 2e-5, "double_q {double_q}: {name}: {x} vs {y}");
+                    assert!(
+                        (x - y).abs() <= 5e-6,
+                        "double_q {double_q}: {name}: {x} vs {y}"
+                    );
                 }
             }
             // The steps moved the parameters by far more than the tolerance.
@@ -543,12 +561,28 @@ mod tests {
                 .iter()
                 .zip(&va)
                 .map(|((_, s), (_, a))| {
-                    let s = s.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-                    let a = a.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-                    s.iter().zip(&a).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max)
+                    let s = s
+                        .as_tensor()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap();
+                    let a = a
+                        .as_tensor()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap();
+                    s.iter()
+                        .zip(&a)
+                        .map(|(x, y)| (x - y).abs())
+                        .fold(0.0f32, f32::max)
                 })
                 .fold(0.0f32, f32::max);
-            assert!(moved > 1e-3, "double_q {double_q}: parameters moved only {moved}");
+            assert!(
+                moved > 1e-3,
+                "double_q {double_q}: parameters moved only {moved}"
+            );
             eprintln!("double_q {double_q}: worst difference {worst}, largest move {moved}");
         }
     }
