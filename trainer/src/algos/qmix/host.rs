@@ -26,7 +26,7 @@
 //! results agree to float rounding (`tests::host_update_matches_autograd`).
 
 use crate::algos::marl::{write_state_row, Dims};
-use crate::core::dense::{exp_f32, matmul, sigmoid_f32, tanh_f32, with_simd, DenseMlp, Tape};
+use crate::core::dense::{exp_f32, matmul, sigmoid_f32, tanh_f32, DenseMlp, Tape};
 use crate::core::optim::{named_vars, Adam};
 use crate::error::{Result, TrainerError};
 use candle_nn::VarMap;
@@ -216,7 +216,29 @@ impl HostQmix {
     /// One gradient step on the episodes `eps`; returns the TD loss.
     pub(super) fn step(&mut self, cfg: &QmixConfig, eps: &[&StoredEpisode], opt: &mut Adam) -> f64 {
         self.fill_batch(cfg, eps);
-        with_simd(|| self.step_inlined(cfg, eps, opt))
+        // A function compiled for AVX2 + FMA rather than `with_simd`'s closure: the closure
+        // body is a function of its own that does not inherit the target features (its
+        // disassembly had no ymm register), so its loops stayed 4 wide and `floor` a libm call.
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has both features (checked just above).
+            return unsafe { self.step_avx2(cfg, eps, opt) };
+        }
+        self.step_inlined(cfg, eps, opt)
+    }
+
+    /// [`HostQmix::step_inlined`] with AVX2 and FMA enabled (the same operations in the same
+    /// order: Rust never fuses a multiply and an add by itself, so the same bits).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn step_avx2(
+        &mut self,
+        cfg: &QmixConfig,
+        eps: &[&StoredEpisode],
+        opt: &mut Adam,
+    ) -> f64 {
+        self.step_inlined(cfg, eps, opt)
     }
 
     /// The batch's inputs in the candle path's layout (see `train_step_autograd`).
