@@ -321,7 +321,10 @@ fn cases(trash_low: PathBuf) -> Vec<Case> {
             stop: 3,
             full: None,
             fixture: "qmix",
-            fixture_tol: 0.0,
+            // Since issue 14 QMIX's gradient steps run on the host (`algos::qmix::host`), which
+            // rounds differently from candle's autograd in the last bits (with 0 the fixture's
+            // parameters differ in the 7th digit).
+            fixture_tol: FIXTURE_ROUNDING,
         },
     ]
 }

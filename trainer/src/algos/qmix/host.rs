@@ -388,11 +388,11 @@ impl HostQmix {
         let n_valid = bt.valid.iter().sum::<f32>().max(1.0);
         let mut loss = 0.0f64;
         let mut d_qtot = vec![0.0f32; m];
-        for k in 0..m {
+        for (k, dq) in d_qtot.iter_mut().enumerate() {
             let y = td_target(bt.rew[k], cfg.gamma, bt.term[k], self.tmix.q_tot[k]);
             let diff = self.mix.q_tot[k] - y;
             loss += (diff * diff * bt.valid[k]) as f64;
-            d_qtot[k] = 2.0 * diff * bt.valid[k] / n_valid;
+            *dq = 2.0 * diff * bt.valid[k] / n_valid;
         }
         loss /= n_valid as f64;
 
