@@ -145,35 +145,7 @@ impl HostQmix {
             .map(|(_, v)| Ok(v.as_tensor().flatten_all()?.to_vec1::<f32>()?))
             .collect::<Result<Vec<_>>>()?;
         let h = agent.hidden;
-        let find = |name: &str, len: usize| -> Result<usize> {
-            let i = names.iter().position(|n| n == name).ok_or_else(|| {
-                TrainerError::Config(format!("parameter `{name}` is not in the optimiser"))
-            })?;
-            if params[i].len() != len {
-                return Err(TrainerError::Config(format!(
-                    "parameter `{name}` has {} values, expected {len}",
-                    params[i].len()
-                )));
-            }
-            Ok(i)
-        };
-        let (fc1, fc2) = (agent.fc1.param_names(), agent.fc2.param_names());
-        let (aw, na) = (agent_in(d), d.n_actions);
-        let ix = AgentIx {
-            fc1_w: find(&fc1[0].0, h * aw)?,
-            fc1_b: find(&fc1[0].1, h)?,
-            w_ih: find("agent.gru.weight_ih_l0", 3 * h * h)?,
-            w_hh: find("agent.gru.weight_hh_l0", 3 * h * h)?,
-            b_ih: find("agent.gru.bias_ih_l0", 3 * h)?,
-            b_hh: find("agent.gru.bias_hh_l0", 3 * h)?,
-            fc2_w: find(&fc2[0].0, na * h)?,
-            fc2_b: find(&fc2[0].1, na)?,
-        };
-        if agent.fc1.dims() != [aw, h] || agent.fc2.dims() != [h, na] {
-            return Err(TrainerError::Config(
-                "the QMIX agent's fc1 and fc2 must be single layers".into(),
-            ));
-        }
+        let ix = agent_ix(agent, &names, &params, d)?;
         let bind =
             |m: &crate::core::nn::Mlp| DenseMlp::bind(m.dims(), m.param_names(), &names, &params);
         let hyper = [
@@ -322,6 +294,7 @@ impl HostQmix {
             &self.batch.x,
             t1,
             rows,
+            None,
             &mut self.online,
         );
         agent_forward(
@@ -332,6 +305,7 @@ impl HostQmix {
             &self.batch.x,
             t1,
             rows,
+            None,
             &mut self.tgt,
         );
         // Chosen Q_i(tau_t, u_t) and the target mixer's per-agent inputs, [m, n] (row t*bsz+b).
@@ -617,6 +591,105 @@ impl HostQmix {
     }
 }
 
+/// A host snapshot of the online agent for one collection (the parameters do not change while
+/// the episodes are collected): one GRU step per env step on `rows` rows with no tensor built.
+pub(super) struct HostAgent {
+    params: Vec<Vec<f32>>,
+    ix: AgentIx,
+    hidden: usize,
+    d: Dims,
+    tape: AgentTape,
+    h: Vec<f32>,
+}
+
+impl HostAgent {
+    /// Copies the agent's current parameters from `opt`, with a zero hidden state for `rows`.
+    pub(super) fn new(agent: &RnnAgent, opt: &Adam, d: Dims, rows: usize) -> Result<Self> {
+        let names = opt.param_names();
+        let params = opt.read_params()?;
+        let ix = agent_ix(agent, &names, &params, d)?;
+        Ok(HostAgent {
+            params,
+            ix,
+            hidden: agent.hidden,
+            d,
+            tape: AgentTape::default(),
+            h: vec![0.0; rows * agent.hidden],
+        })
+    }
+
+    /// One step: inputs `[rows, agent_in]` -> Q `[rows, n_actions]`; the hidden state advances.
+    pub(super) fn step(&mut self, x: &[f32]) -> &[f32] {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has both features (checked just above).
+            unsafe { self.step_avx2(x) };
+            return &self.tape.q;
+        }
+        self.step_inlined(x);
+        &self.tape.q
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn step_avx2(&mut self, x: &[f32]) {
+        self.step_inlined(x)
+    }
+
+    #[inline(always)]
+    fn step_inlined(&mut self, x: &[f32]) {
+        let rows = self.h.len() / self.hidden;
+        agent_forward(
+            &self.params,
+            self.ix,
+            self.hidden,
+            self.d,
+            x,
+            1,
+            rows,
+            Some(&self.h),
+            &mut self.tape,
+        );
+        self.h.copy_from_slice(&self.tape.hs[rows * self.hidden..]);
+    }
+}
+
+/// Where the agent's parameters are in the optimiser's list `names` (checked for size).
+fn agent_ix(agent: &RnnAgent, names: &[String], params: &[Vec<f32>], d: Dims) -> Result<AgentIx> {
+    let h = agent.hidden;
+    let find = |name: &str, len: usize| -> Result<usize> {
+        let i = names.iter().position(|n| n == name).ok_or_else(|| {
+            TrainerError::Config(format!("parameter `{name}` is not in the optimiser"))
+        })?;
+        if params[i].len() != len {
+            return Err(TrainerError::Config(format!(
+                "parameter `{name}` has {} values, expected {len}",
+                params[i].len()
+            )));
+        }
+        Ok(i)
+    };
+    let (fc1, fc2) = (agent.fc1.param_names(), agent.fc2.param_names());
+    let (aw, na) = (agent_in(d), d.n_actions);
+    let ix = AgentIx {
+        fc1_w: find(&fc1[0].0, h * aw)?,
+        fc1_b: find(&fc1[0].1, h)?,
+        w_ih: find("agent.gru.weight_ih_l0", 3 * h * h)?,
+        w_hh: find("agent.gru.weight_hh_l0", 3 * h * h)?,
+        b_ih: find("agent.gru.bias_ih_l0", 3 * h)?,
+        b_hh: find("agent.gru.bias_hh_l0", 3 * h)?,
+        fc2_w: find(&fc2[0].0, na * h)?,
+        fc2_b: find(&fc2[0].1, na)?,
+    };
+    if agent.fc1.dims() != [aw, h] || agent.fc2.dims() != [h, na] {
+        return Err(TrainerError::Config(
+            "the QMIX agent's fc1 and fc2 must be single layers".into(),
+        ));
+    }
+    Ok(ix)
+}
+
 /// candle's `d|x|/dx`: 1 at `x >= 0`, else -1.
 #[inline(always)]
 fn abs_grad(x: f32) -> f32 {
@@ -646,7 +719,8 @@ fn fill_bias(y: &mut Vec<f32>, m: usize, bias: &[f32]) {
     }
 }
 
-/// The agent unrolled over `t1` steps of `rows` rows from a zero hidden state.
+/// The agent unrolled over `t1` steps of `rows` rows from the hidden state `h0`
+/// (`[rows, h]`; `None`: zeros).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn agent_forward(
@@ -657,6 +731,7 @@ fn agent_forward(
     x: &[f32],
     t1: usize,
     rows: usize,
+    h0: Option<&[f32]>,
     tp: &mut AgentTape,
 ) {
     let (h3, na, aw) = (3 * h, d.n_actions, agent_in(d));
@@ -668,6 +743,9 @@ fn agent_forward(
     matmul(mt, h3, h, &mut tp.gi, true, &tp.e, false, &p[ix.w_ih], true);
     tp.hs.clear();
     tp.hs.resize((t1 + 1) * rows * h, 0.0);
+    if let Some(h0) = h0 {
+        tp.hs[..rows * h].copy_from_slice(&h0[..rows * h]);
+    }
     for v in [&mut tp.r, &mut tp.z, &mut tp.n, &mut tp.ghn] {
         v.resize(mt * h, 0.0);
     }

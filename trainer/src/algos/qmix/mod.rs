@@ -24,6 +24,7 @@ mod replay;
 
 use std::path::Path;
 
+#[cfg(test)]
 use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use gmah_env::trash_grid::TrashGridConfig;
@@ -165,7 +166,6 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
     };
     let aw = agent_in(d);
     let t_max = cfg.env.max_steps as usize;
-    let dev = Device::Cpu;
     let mut episodes_done = 0u64;
     let mut last_target_update = 0u64;
     if let Some((r, extra)) = run.restore(&[&vm], &[&tvm], &mut [&mut opt], &mut envs)? {
@@ -208,7 +208,8 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
                 terminated: false,
             })
             .collect();
-        let mut h = agent.zero_hidden(n_envs * n)?;
+        // The collection's forwards run on a host snapshot of the agent (see `host`).
+        let mut actor = host::HostAgent::new(&agent, &opt, d, n_envs * n)?;
         let mut last: Vec<Option<Action>> = vec![None; n_envs * n];
         let epsilon = cfg.epsilon(run.global_step);
         for _ in 0..t_max {
@@ -224,11 +225,9 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
                     r % n,
                 );
             }
-            let (q, h2) = agent.step(&Tensor::from_slice(&x, (n_envs * n, aw), &dev)?, &h)?;
-            h = h2;
-            let q = q.flatten_all()?.to_vec1::<f32>()?;
+            let q = actor.step(&x);
             epsilon_greedy(
-                &q,
+                q,
                 &envs.avail,
                 na,
                 epsilon,
@@ -584,6 +583,37 @@ mod tests {
                 "double_q {double_q}: parameters moved only {moved}"
             );
             eprintln!("double_q {double_q}: worst difference {worst}, largest move {moved}");
+        }
+    }
+
+    /// The collection's host agent against candle's `RnnAgent::step` over a few steps.
+    #[test]
+    fn host_agent_steps_match_candle() {
+        let d = dims();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let vm = VarMap::new();
+        let agent = RnnAgent::new(d, 64, &vm, &mut rng).unwrap();
+        let _mixer = Mixer::new(d, 32, 64, &vm, &mut rng).unwrap();
+        let opt = Adam::clipped(&vm, 10.0).unwrap();
+        let rows = 5;
+        let mut host = host::HostAgent::new(&agent, &opt, d, rows).unwrap();
+        let mut h = agent.zero_hidden(rows).unwrap();
+        let aw = agent_in(d);
+        for _ in 0..6 {
+            let x: Vec<f32> = (0..rows * aw).map(|_| rng.gen_range(-1.0..2.0)).collect();
+            let (q, h2) = agent
+                .step(
+                    &Tensor::from_slice(&x, (rows, aw), &Device::Cpu).unwrap(),
+                    &h,
+                )
+                .unwrap();
+            h = h2;
+            let want = q.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let got = host.step(&x);
+            assert_eq!(got.len(), want.len());
+            for (a, b) in got.iter().zip(&want) {
+                assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{a} vs {b}");
+            }
         }
     }
 
