@@ -115,8 +115,11 @@ pub fn exp_f32(x: f32) -> f32 {
         * r
         + 5e-1;
     let y = p * r * r + r + 1.0;
-    // 2^k by the exponent bits; k is in [-126, 127] on the clamped range.
-    y * f32::from_bits((((k as i32) + 127) as u32) << 23)
+    // 2^k by the exponent bits; k is an integer in [-126, 127] on the clamped range. Its i32
+    // is read from the bits of k + 1.5 * 2^23 (exact there) rather than by `as i32`, whose
+    // saturating conversion costs a compare-and-blend sequence per vector.
+    let ki = (k + 12_582_912.0).to_bits() as i32 - 0x4B40_0000;
+    y * f32::from_bits(((ki + 127) as u32) << 23)
 }
 
 /// The logistic sigmoid as candle_nn computes it, `1 / (exp(-x) + 1)`, with [`exp_f32`].
