@@ -19,6 +19,12 @@
 //! Deviations: advantage normalisation (above), MLP actors rather than EPyMARL's GRU agents (the observation is nearly complete),
 //! no last-action input to the critic, truncation at T treated as terminal in the TD(lambda)
 //! targets (as EPyMARL does; the step penalty makes the bias small), masked unavailable actions.
+//!
+//! Speed (issue 14): ~12.7-13.7k env steps/s at the defaults (40k-step runs, niced, load 4-5 on
+//! the 2 cores), already above the issue's 5,000; the issue's 2.5k predates the host Adam and
+//! the host rollout forwards. Its profile: gemm ~29%, `Adam::step` (reading and writing the
+//! variables around each of the 128 critic steps) ~17%, candle's elementwise maps and copies most
+//! of the rest. Left on candle's autograd; see `trainer/README.md`, "QMIX and COMA speed".
 
 use std::path::Path;
 

@@ -18,6 +18,16 @@
 //! Defaults (`train_steps` 8, epsilon anneal 200k, target copy every 50 episodes) differ from
 //! EPyMARL's: with EPyMARL's settings the team learns only "turn in place, never collide"; the
 //! measurements are in `trainer/results/marl_tuning.md`.
+//!
+//! Speed (issue 14): the gradient steps run on the host ([`host`]: the agent unrolled with the
+//! non-recurrent layers as one gemm over all time steps, its backpropagation through time, the
+//! mixer's backward and the TD loss gradient in closed form, Adam on the parameter buffers),
+//! and so do the collection's forwards (`host::HostAgent`); the candle path is kept as the
+//! reference the tests compare with (`train_step_autograd`). A default gradient step (32
+//! episodes x 129 steps x 3 agents, online and target networks) is ~3.6 GFLOP of
+//! multiply-adds, 8 of them per 1024 env steps, so 5,000 env steps/s would need ~140 GFLOP/s,
+//! above one core's AVX2 peak here; measured ~1.6k steps/s (was ~0.68k), and ~11k at EPyMARL's
+//! `train_steps` 1. Figures and commands: `trainer/README.md`, "QMIX and COMA speed".
 
 mod host;
 mod replay;
