@@ -187,7 +187,7 @@ impl HostQmix {
 
     /// One gradient step on the episodes `eps`; returns the TD loss.
     pub(super) fn step(&mut self, cfg: &QmixConfig, eps: &[&StoredEpisode], opt: &mut Adam) -> f64 {
-        self.fill_batch(cfg, eps);
+        self.fill_batch(eps);
         // A function compiled for AVX2 + FMA rather than `with_simd`'s closure: the closure
         // body is a function of its own that does not inherit the target features (its
         // disassembly had no ymm register), so its loops stayed 4 wide and `floor` a libm call.
@@ -214,7 +214,7 @@ impl HostQmix {
     }
 
     /// The batch's inputs in the candle path's layout (see `train_step_autograd`).
-    fn fill_batch(&mut self, _cfg: &QmixConfig, eps: &[&StoredEpisode]) {
+    fn fill_batch(&mut self, eps: &[&StoredEpisode]) {
         let d = self.d;
         let (n, aw) = (d.n_agents, agent_in(d));
         let bsz = eps.len();
