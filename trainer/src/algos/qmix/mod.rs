@@ -18,11 +18,23 @@
 //! Defaults (`train_steps` 8, epsilon anneal 200k, target copy every 50 episodes) differ from
 //! EPyMARL's: with EPyMARL's settings the team learns only "turn in place, never collide"; the
 //! measurements are in `trainer/results/marl_tuning.md`.
+//!
+//! Speed (issue 14): the gradient steps run on the host ([`host`]: the agent unrolled with the
+//! non-recurrent layers as one gemm over all time steps, its backpropagation through time, the
+//! mixer's backward and the TD loss gradient in closed form, Adam on the parameter buffers),
+//! and so do the collection's forwards (`host::HostAgent`); the candle path is kept as the
+//! reference the tests compare with (`train_step_autograd`). A default gradient step (32
+//! episodes x 129 steps x 3 agents, online and target networks) is ~3.6 GFLOP of
+//! multiply-adds, 8 of them per 1024 env steps, so 5,000 env steps/s would need ~140 GFLOP/s,
+//! above one core's AVX2 peak here; measured ~1.6k steps/s (was ~0.68k), and ~11k at EPyMARL's
+//! `train_steps` 1. Figures and commands: `trainer/README.md`, "QMIX and COMA speed".
 
+mod host;
 mod replay;
 
 use std::path::Path;
 
+#[cfg(test)]
 use candle_core::{Device, Tensor};
 use candle_nn::VarMap;
 use gmah_env::trash_grid::TrashGridConfig;
@@ -30,9 +42,10 @@ use gmah_env::Action;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+#[cfg(test)]
+use crate::algos::marl::write_state_row;
 use crate::algos::marl::{
-    episode_counters, write_state_row, Dims, MarlRun, MarlSummary, Opened, Parts, TeamEnvs,
-    UpdateStats, REPLAY_FILE,
+    episode_counters, Dims, MarlRun, MarlSummary, Opened, Parts, TeamEnvs, UpdateStats, REPLAY_FILE,
 };
 use crate::core::optim::{hard_update, named_vars, Adam};
 use crate::core::rng::rng_for;
@@ -148,8 +161,11 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
     let (vm, tvm) = (VarMap::new(), VarMap::new());
     let agent = RnnAgent::new(d, cfg.hidden, &vm, &mut rng)?;
     let mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &vm, &mut rng)?;
-    let t_agent = RnnAgent::new(d, cfg.hidden, &tvm, &mut rng)?;
-    let t_mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &tvm, &mut rng)?;
+    // The target networks' variables live in `tvm` (the host step reads them from there); the
+    // modules themselves are only built to declare them, drawing their init from `rng` as
+    // before so that runs stay the same.
+    let _t_agent = RnnAgent::new(d, cfg.hidden, &tvm, &mut rng)?;
+    let _t_mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &tvm, &mut rng)?;
     let (vars, tvars) = (named_vars(&vm), named_vars(&tvm));
     hard_update(&tvars, &vars)?;
     let mut opt = Adam::clipped(&vm, cfg.max_grad_norm)?;
@@ -160,7 +176,6 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
     };
     let aw = agent_in(d);
     let t_max = cfg.env.max_steps as usize;
-    let dev = Device::Cpu;
     let mut episodes_done = 0u64;
     let mut last_target_update = 0u64;
     if let Some((r, extra)) = run.restore(&[&vm], &[&tvm], &mut [&mut opt], &mut envs)? {
@@ -203,7 +218,8 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
                 terminated: false,
             })
             .collect();
-        let mut h = agent.zero_hidden(n_envs * n)?;
+        // The collection's forwards run on a host snapshot of the agent (see `host`).
+        let mut actor = host::HostAgent::new(&agent, &opt, d, n_envs * n)?;
         let mut last: Vec<Option<Action>> = vec![None; n_envs * n];
         let epsilon = cfg.epsilon(run.global_step);
         for _ in 0..t_max {
@@ -219,11 +235,9 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
                     r % n,
                 );
             }
-            let (q, h2) = agent.step(&Tensor::from_slice(&x, (n_envs * n, aw), &dev)?, &h)?;
-            h = h2;
-            let q = q.flatten_all()?.to_vec1::<f32>()?;
+            let q = actor.step(&x);
             epsilon_greedy(
-                &q,
+                q,
                 &envs.avail,
                 na,
                 epsilon,
@@ -282,14 +296,17 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
         };
         if replay.eps.len() >= cfg.batch_size {
             let mut loss_sum = 0.0;
+            // The iteration's gradient steps run on host copies of the parameters, written
+            // back once (the next collection reads them from the variables).
+            let mut learner = host::HostQmix::new(&agent, &mixer, &opt, &tvm, d)?;
             for _ in 0..cfg.train_steps {
                 let idx: Vec<usize> = (0..cfg.batch_size)
                     .map(|_| rng.gen_range(0..replay.eps.len()))
                     .collect();
-                loss_sum += train_step(
-                    cfg, d, &agent, &mixer, &t_agent, &t_mixer, &replay, &idx, &mut opt,
-                )?;
+                let eps: Vec<&StoredEpisode> = idx.iter().map(|&i| &replay.eps[i]).collect();
+                loss_sum += learner.step(cfg, &eps, &mut opt);
             }
+            learner.write_back(&opt)?;
             stats.value_loss = loss_sum / cfg.train_steps.max(1) as f64;
         }
         if episodes_done - last_target_update >= cfg.target_update_episodes {
@@ -303,9 +320,11 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
     run.finish(parts!())
 }
 
-/// One gradient step on the episodes `idx` of the buffer; returns the TD loss.
+/// One gradient step on the episodes `idx` of the buffer through candle's autograd; returns
+/// the TD loss. The reference the host step ([`host::HostQmix`]) is tested against.
+#[cfg(test)]
 #[allow(clippy::too_many_arguments)]
-fn train_step(
+fn train_step_autograd(
     cfg: &QmixConfig,
     d: Dims,
     agent: &RnnAgent,
@@ -437,6 +456,174 @@ mod tests {
             obs_dim: 58,
             state_dim: 106,
             n_actions: 6,
+        }
+    }
+
+    /// A replay of `k` random episodes of lengths 2..=12 (some terminated), the env's value
+    /// ranges.
+    fn random_replay(d: Dims, k: usize, rng: &mut ChaCha8Rng) -> Replay {
+        let mut r = Replay {
+            eps: Vec::new(),
+            cap: k,
+            next: 0,
+        };
+        for _ in 0..k {
+            let len = rng.gen_range(2..=12);
+            let (n, na) = (d.n_agents, d.n_actions);
+            let mut avail: Vec<bool> = (0..(len + 1) * n * na).map(|_| rng.gen_bool(0.7)).collect();
+            for row in avail.chunks_mut(na) {
+                row[0] = true;
+            }
+            r.push(StoredEpisode {
+                len,
+                obs: (0..(len + 1) * n * d.obs_dim)
+                    .map(|_| rng.gen_range(-2..10))
+                    .collect(),
+                state: (0..(len + 1) * d.state_dim)
+                    .map(|_| rng.gen_range(-2..10))
+                    .collect(),
+                avail,
+                actions: (0..len * n)
+                    .map(|_| rng.gen_range(0..na) as Action)
+                    .collect(),
+                reward: (0..len).map(|_| rng.gen_range(-1.0..3.0)).collect(),
+                terminated: rng.gen_bool(0.5),
+            });
+        }
+        r
+    }
+
+    /// The host step against candle's autograd: the same start (online and target nets
+    /// initialised independently), the same batches; after 4 Adam steps every parameter agrees
+    /// to float rounding, and so do the losses.
+    #[test]
+    fn host_update_matches_autograd() {
+        let d = dims();
+        for double_q in [true, false] {
+            let cfg = QmixConfig {
+                double_q,
+                batch_size: 5,
+                lr: 1e-3,
+                ..QmixConfig::default()
+            };
+            let mut data_rng = ChaCha8Rng::seed_from_u64(11);
+            let replay = random_replay(d, 8, &mut data_rng);
+            let batches: Vec<Vec<usize>> = (0..4)
+                .map(|_| {
+                    (0..cfg.batch_size)
+                        .map(|_| data_rng.gen_range(0..8))
+                        .collect()
+                })
+                .collect();
+            let build = || {
+                let mut rng = ChaCha8Rng::seed_from_u64(3);
+                let (vm, tvm) = (VarMap::new(), VarMap::new());
+                let agent = RnnAgent::new(d, cfg.hidden, &vm, &mut rng).unwrap();
+                let mixer = Mixer::new(d, 32, 64, &vm, &mut rng).unwrap();
+                let t_agent = RnnAgent::new(d, cfg.hidden, &tvm, &mut rng).unwrap();
+                let t_mixer = Mixer::new(d, 32, 64, &tvm, &mut rng).unwrap();
+                let opt = Adam::clipped(&vm, cfg.max_grad_norm).unwrap();
+                (vm, tvm, agent, mixer, t_agent, t_mixer, opt)
+            };
+            let (vm_a, _tvm_a, agent_a, mixer_a, ta_a, tm_a, mut opt_a) = build();
+            let (vm_b, tvm_b, agent_b, mixer_b, _ta_b, _tm_b, mut opt_b) = build();
+            let mut learner = host::HostQmix::new(&agent_b, &mixer_b, &opt_b, &tvm_b, d).unwrap();
+            for idx in &batches {
+                let la = train_step_autograd(
+                    &cfg, d, &agent_a, &mixer_a, &ta_a, &tm_a, &replay, idx, &mut opt_a,
+                )
+                .unwrap();
+                let eps: Vec<&StoredEpisode> = idx.iter().map(|&i| &replay.eps[i]).collect();
+                let lb = learner.step(&cfg, &eps, &mut opt_b);
+                assert!(
+                    (la - lb).abs() <= 1e-5 * (1.0 + la.abs()),
+                    "double_q {double_q}: loss {la} vs {lb}"
+                );
+            }
+            learner.write_back(&opt_b).unwrap();
+            let (va, vb) = (named_vars(&vm_a), named_vars(&vm_b));
+            let mut worst = 0.0f32;
+            for ((name, a), (_, b)) in va.iter().zip(&vb) {
+                let a = a
+                    .as_tensor()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap();
+                let b = b
+                    .as_tensor()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap();
+                for (x, y) in a.iter().zip(&b) {
+                    worst = worst.max((x - y).abs());
+                    assert!(
+                        (x - y).abs() <= 5e-6,
+                        "double_q {double_q}: {name}: {x} vs {y}"
+                    );
+                }
+            }
+            // The steps moved the parameters by far more than the tolerance.
+            let start = build().0;
+            let moved = named_vars(&start)
+                .iter()
+                .zip(&va)
+                .map(|((_, s), (_, a))| {
+                    let s = s
+                        .as_tensor()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap();
+                    let a = a
+                        .as_tensor()
+                        .flatten_all()
+                        .unwrap()
+                        .to_vec1::<f32>()
+                        .unwrap();
+                    s.iter()
+                        .zip(&a)
+                        .map(|(x, y)| (x - y).abs())
+                        .fold(0.0f32, f32::max)
+                })
+                .fold(0.0f32, f32::max);
+            assert!(
+                moved > 1e-3,
+                "double_q {double_q}: parameters moved only {moved}"
+            );
+            eprintln!("double_q {double_q}: worst difference {worst}, largest move {moved}");
+        }
+    }
+
+    /// The collection's host agent against candle's `RnnAgent::step` over a few steps.
+    #[test]
+    fn host_agent_steps_match_candle() {
+        let d = dims();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let vm = VarMap::new();
+        let agent = RnnAgent::new(d, 64, &vm, &mut rng).unwrap();
+        let _mixer = Mixer::new(d, 32, 64, &vm, &mut rng).unwrap();
+        let opt = Adam::clipped(&vm, 10.0).unwrap();
+        let rows = 5;
+        let mut host = host::HostAgent::new(&agent, &opt, d, rows).unwrap();
+        let mut h = agent.zero_hidden(rows).unwrap();
+        let aw = agent_in(d);
+        for _ in 0..6 {
+            let x: Vec<f32> = (0..rows * aw).map(|_| rng.gen_range(-1.0..2.0)).collect();
+            let (q, h2) = agent
+                .step(
+                    &Tensor::from_slice(&x, (rows, aw), &Device::Cpu).unwrap(),
+                    &h,
+                )
+                .unwrap();
+            h = h2;
+            let want = q.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            let got = host.step(&x);
+            assert_eq!(got.len(), want.len());
+            for (a, b) in got.iter().zip(&want) {
+                assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{a} vs {b}");
+            }
         }
     }
 
