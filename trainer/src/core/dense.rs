@@ -80,29 +80,27 @@ pub fn matmul(
     }
 }
 
-/// Runs `f` compiled for AVX2 and FMA where the CPU has them, else for the baseline: the
-/// elementwise loops of a training step (ReLU, masks, Adam's square roots and divisions)
-/// vectorise 8 wide instead of 4 or not at all. The same operations in the same order either
-/// way (Rust never fuses a multiply and an add by itself), so the same bits.
-#[inline(always)]
-pub fn with_simd<R>(f: impl FnOnce() -> R) -> R {
+/// Whether the CPU has AVX2 and FMA. A training step is compiled for them through a
+/// `#[target_feature(enable = "avx2,fma")]` function that calls the step's `#[inline(always)]`
+/// body (see `HostActorCritic::run`): the elementwise loops (ReLU, masks, Adam's square roots and
+/// divisions, the GRU gates) then vectorise 8 wide. It must be a function: a closure handed to
+/// one is compiled on its own, without the features (measured: no ymm register in it). The same
+/// operations in the same order either way (Rust never fuses a multiply and an add by itself),
+/// so the same bits.
+#[inline]
+pub fn avx2_fma() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        #[target_feature(enable = "avx2,fma")]
-        unsafe fn avx2<R>(f: impl FnOnce() -> R) -> R {
-            f()
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU has both features (checked just above).
-            return unsafe { avx2(f) };
-        }
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
     }
-    f()
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
 }
 
-/// `exp(x)` for `f32` without a libm call, so that loops of it vectorise (inside
-/// [`with_simd`], 8 wide): Cephes' `expf` (range reduction by `ln 2` in two parts, a degree-5
+/// `exp(x)` for `f32` without a libm call, so that loops of it vectorise (8 wide in an AVX2
+/// function, see [`avx2_fma`]): Cephes' `expf` (range reduction by `ln 2` in two parts, a degree-5
 /// polynomial, the exponent set by bits). Within 2 ulp of libm's `expf` on `[-87, 88]` (tested);
 /// the input is clamped to that range, where `expf` neither overflows nor goes subnormal.
 #[inline(always)]
@@ -215,7 +213,7 @@ impl DenseMlp {
 
     /// The outputs of `m` input rows `x` (`[m, dims[0]]`) into `tape.out`, keeping what the
     /// backward needs. `inline(always)`, like [`DenseMlp::backward`], so that the caller's
-    /// target features (see [`with_simd`]) reach the elementwise loops.
+    /// target features (see [`avx2_fma`]) reach the elementwise loops.
     #[inline(always)]
     pub fn forward(&self, params: &[Vec<f32>], x: &[f32], m: usize, tape: &mut Tape) {
         let n_layers = self.dims.len() - 1;
@@ -353,22 +351,43 @@ impl HostActorCritic {
 
     /// `(logits [m * n_actions], values [m])` of `m` input rows.
     pub fn forward(&mut self, rows: &[f32], m: usize) -> (&[f32], &[f32]) {
-        with_simd(|| {
-            self.actor
-                .forward(&self.params, rows, m, &mut self.actor_tape);
-            self.critic
-                .forward(&self.params, rows, m, &mut self.critic_tape);
-        });
+        self.run(rows, m, true);
         (&self.actor_tape.out, &self.critic_tape.out)
     }
 
     /// The values alone of `m` input rows.
     pub fn values(&mut self, rows: &[f32], m: usize) -> &[f32] {
-        with_simd(|| {
-            self.critic
-                .forward(&self.params, rows, m, &mut self.critic_tape)
-        });
+        self.run(rows, m, false);
         &self.critic_tape.out
+    }
+
+    /// The forwards (the actor's only with `actor`), compiled for AVX2 where the CPU has it.
+    fn run(&mut self, rows: &[f32], m: usize, actor: bool) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if avx2_fma() {
+                // SAFETY: the CPU has AVX2 and FMA (checked just above).
+                unsafe { self.run_avx2(rows, m, actor) };
+                return;
+            }
+        }
+        self.run_inlined(rows, m, actor);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn run_avx2(&mut self, rows: &[f32], m: usize, actor: bool) {
+        self.run_inlined(rows, m, actor);
+    }
+
+    #[inline(always)]
+    fn run_inlined(&mut self, rows: &[f32], m: usize, actor: bool) {
+        if actor {
+            self.actor
+                .forward(&self.params, rows, m, &mut self.actor_tape);
+        }
+        self.critic
+            .forward(&self.params, rows, m, &mut self.critic_tape);
     }
 }
 

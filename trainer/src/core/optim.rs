@@ -151,7 +151,7 @@ impl Adam {
     /// an empty gradient meaning "not in the loss" (value and moments kept). The variables
     /// themselves are not touched (see [`Adam::write_params`]), so a whole PPO update can run on
     /// the buffers. Returns the global gradient norm before clipping. `inline(always)` so a
-    /// caller inside [`crate::core::dense::with_simd`] gets it vectorised.
+    /// caller's AVX2 function (see [`crate::core::dense::avx2_fma`]) gets it vectorised.
     #[inline(always)]
     pub fn step_host(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>], lr: f64) -> f64 {
         let norm = global_norm(grads);

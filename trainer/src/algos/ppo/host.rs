@@ -16,7 +16,7 @@
 //! does the same; at the clip boundaries themselves (a measure-zero set) either side is taken.
 
 use crate::algos::ppo::{LossStats, PpoConfig, Rows};
-use crate::core::dense::{DenseMlp, Tape};
+use crate::core::dense::{avx2_fma, DenseMlp, Tape};
 use crate::core::nn::ActorCritic;
 use crate::core::optim::Adam;
 use crate::error::Result;
@@ -79,9 +79,7 @@ impl HostLearner {
     pub fn step(&mut self, opt: &mut Adam, rows: &Rows, cfg: &PpoConfig, lr: f64) -> LossStats {
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-            {
+            if avx2_fma() {
                 // SAFETY: the CPU has both features (checked just above).
                 return unsafe { self.step_avx2(opt, rows, cfg, lr) };
             }

@@ -188,12 +188,10 @@ impl HostQmix {
     /// One gradient step on the episodes `eps`; returns the TD loss.
     pub(super) fn step(&mut self, cfg: &QmixConfig, eps: &[&StoredEpisode], opt: &mut Adam) -> f64 {
         self.fill_batch(eps);
-        // A function compiled for AVX2 + FMA rather than `with_simd`'s closure: the closure
-        // body is a function of its own that does not inherit the target features (its
-        // disassembly had no ymm register), so its loops stayed 4 wide and `floor` a libm call.
+        // A function compiled for AVX2 + FMA (see `dense::avx2_fma`; a closure would not get
+        // the features: its loops stayed 4 wide and `floor` a libm call).
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
+        if crate::core::dense::avx2_fma() {
             // SAFETY: the CPU has both features (checked just above).
             return unsafe { self.step_avx2(cfg, eps, opt) };
         }
