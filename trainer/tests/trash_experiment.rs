@@ -141,6 +141,19 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
             assert!(m["steps_per_s"]["mean"].as_f64().unwrap() > 0.0, "{m}");
         }
     }
+    let labels: Vec<(&str, &str)> = methods
+        .iter()
+        .map(|m| {
+            (
+                m["encoding"].as_str().unwrap(),
+                m["budget"].as_str().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(labels[0], ("features", "paper"));
+    assert_eq!(labels[4], ("raw", "paper"), "mappo");
+    assert_eq!(labels[8], ("features", "paper"), "mappo-features");
+    assert_eq!(labels[13], ("-", "-"), "random");
     let gmah = &methods[0];
     // High 2000 -> one 2048-step update; mix 1000 -> one 1024-step round.
     assert_eq!(gmah["env_steps"], 3072.0, "{gmah}");

@@ -496,7 +496,15 @@ pub fn run(
                 fmt_ci(&row(m, seeds.clone(), true).team_return, 3)
             );
         }
-        rows.push(row(m, seeds, true));
+        let mut r = row(m, seeds, true);
+        if r.budget.is_empty() {
+            // A baseline: the experiment's budget.
+            r.budget = serde_json::to_value(cfg.budget)?
+                .as_str()
+                .unwrap_or_default()
+                .into();
+        }
+        rows.push(r);
         curves.push((m.into(), method_curves));
         if let Some(v) = visits {
             heat.push((m.into(), v));

@@ -11,6 +11,13 @@ use super::*;
 #[derive(Debug, Clone, Serialize)]
 pub struct MethodRow {
     pub method: String,
+    /// What its networks see: `raw` (the observation / 9, the baselines' own), `features`
+    /// (GMAH's low-level features; GMAH itself normalises them by running statistics, the
+    /// `-features` baselines scale them by 1/9), `-` for the untrained references.
+    pub encoding: String,
+    /// Its training budget: `paper` (`--steps`; GMAH's pre-training reported apart) or `equal`
+    /// (a baseline given GMAH's whole experience), `-` for the references.
+    pub budget: String,
     /// Seeds evaluated (1 evaluation for the untrained references).
     pub n_seeds: usize,
     pub team_return: MeanCi,
@@ -58,8 +65,16 @@ pub struct TrashSummary {
 pub(super) fn row(method: &str, seeds: Vec<SeedResult>, trained: bool) -> MethodRow {
     let f = |g: &dyn Fn(&SeedResult) -> f64| mean_ci(&seeds.iter().map(g).collect::<Vec<_>>());
     let finals: Vec<f64> = seeds.iter().filter_map(|s| s.train_final_return).collect();
+    let (encoding, budget) = match (gmah_row(method), baseline_row(method)) {
+        _ if !trained => ("-", "-"),
+        (Some(_), _) => ("features", "paper"),
+        (None, Some((_, Some(preset)))) if preset["encoding"] == "features" => ("features", ""),
+        _ => ("raw", ""),
+    };
     MethodRow {
         method: method.into(),
+        encoding: encoding.into(),
+        budget: budget.into(),
         n_seeds: seeds.len(),
         team_return: f(&|s| s.eval.team_return),
         trash_delivered: f(&|s| s.eval.trash_delivered),
@@ -124,15 +139,17 @@ pub fn summary_md(s: &TrashSummary) -> String {
     let c = &s.config;
     let mut md = format!(
         "# Trash-Grid experiment ({} joint env steps per method, {} seeds, {} evaluation episodes)\n\n\
-         | method | seeds | team return | trash delivered | full clears | collisions | episode length | final training return | steps | wall time (s) | steps/s |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|\n",
+         | method | encoding | budget | seeds | team return | trash delivered | full clears | collisions | episode length | final training return | steps | wall time (s) | steps/s |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
         c.steps, c.seeds, c.eval_episodes
     );
     let opt = |m: &Option<MeanCi>, d: usize| m.as_ref().map_or("–".into(), |m| fmt_ci(m, d));
     for m in &s.methods {
         md.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             m.method,
+            m.encoding,
+            m.budget,
             m.n_seeds,
             fmt_ci(&m.team_return, 3),
             fmt_ci(&m.trash_delivered, 2),
