@@ -36,8 +36,8 @@ use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
 
 use crate::algos::marl::{
-    episode_counters, mask_tensor, write_actor_row, write_state_row, Actor, Dims, Encoding,
-    MarlRun, MarlSummary, ObsEncoder, Opened, Parts, TeamEnvs, UpdateStats,
+    episode_counters, mask_tensor, write_state_row, Actor, Dims, Encoding, MarlRun, MarlSummary,
+    ObsEncoder, Opened, Parts, TeamEnvs, UpdateStats,
 };
 use crate::core::dist::log_prob_and_entropy;
 use crate::core::gae::{gae, GaeInput};
@@ -86,6 +86,9 @@ pub struct ComaConfig {
     pub normalize_advantages: bool,
     /// Checkpoint every this many updates (and at the end).
     pub save_every: u64,
+    /// How actor and critic see an agent's observation (ours: `raw`; `features`: GMAH's
+    /// low-level features, issue 14's second encoding; see [`crate::algos::marl::Encoding`]).
+    pub encoding: Encoding,
 }
 
 impl Default for ComaConfig {
@@ -108,6 +111,7 @@ impl Default for ComaConfig {
             use_action_mask: true,
             normalize_advantages: true,
             save_every: 50,
+            encoding: Encoding::Raw,
         }
     }
 }
@@ -123,24 +127,27 @@ impl ComaConfig {
     }
 }
 
-/// Width of the critic's input.
-pub fn critic_in(d: Dims) -> usize {
-    d.state_dim + d.obs_dim + d.n_agents + d.n_agents * d.n_actions
+/// Width of the critic's input, the observation encoded by `enc`.
+pub fn critic_in(d: Dims, enc: &ObsEncoder) -> usize {
+    d.state_dim + enc.width() + d.n_agents + d.n_agents * d.n_actions
 }
 
-/// Writes agent `agent`'s critic row: `[state / 4 | obs / 9 | one_hot(agent) | u one-hot with
-/// agent's own block zeroed]`. `joint` is the joint action of the env step.
+/// Writes agent `agent`'s critic row: `[state / 4 | encoded obs | one_hot(agent) | u one-hot
+/// with agent's own block zeroed]` (the raw encoding is `obs / 9`). `joint` is the joint action
+/// of the env step.
+#[allow(clippy::too_many_arguments)]
 pub fn write_critic_row(
     row: &mut [f32],
     d: Dims,
+    enc: &ObsEncoder,
     raw_state: &[f32],
     raw_obs: &[f32],
     agent: usize,
     joint: &[Action],
 ) {
-    let (s, o) = (d.state_dim, d.obs_dim);
+    let (s, o) = (d.state_dim, enc.width());
     write_state_row(&mut row[..s], raw_state);
-    write_actor_row(&mut row[s..s + o + d.n_agents], raw_obs, agent, d.n_agents);
+    enc.write_row(&mut row[s..s + o + d.n_agents], raw_obs, agent);
     let acts = &mut row[s + o + d.n_agents..];
     acts.iter_mut().for_each(|x| *x = 0.0);
     for (j, &u) in joint.iter().enumerate() {
@@ -167,12 +174,13 @@ pub struct ComaCritic {
 impl ComaCritic {
     pub fn new(
         d: Dims,
+        enc: &ObsEncoder,
         hidden: &[usize],
         varmap: &VarMap,
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> Result<Self> {
         let vb = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu);
-        let mut sizes = vec![critic_in(d)];
+        let mut sizes = vec![critic_in(d, enc)];
         sizes.extend(hidden);
         sizes.push(d.n_actions);
         let net = Mlp::new(vb.pp("critic"), &sizes)?;
@@ -196,15 +204,10 @@ pub fn train(cfg: &ComaConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
     let actor_vm = VarMap::new();
     let critic_vm = VarMap::new();
     let target_vm = VarMap::new();
-    let actor = Actor::new(
-        d,
-        ObsEncoder::new(Encoding::Raw, &cfg.env, d),
-        &cfg.actor_hidden,
-        &actor_vm,
-        &mut rng,
-    )?;
-    let critic = ComaCritic::new(d, &cfg.critic_hidden, &critic_vm, &mut rng)?;
-    let target = ComaCritic::new(d, &cfg.critic_hidden, &target_vm, &mut rng)?;
+    let enc = ObsEncoder::new(cfg.encoding, &cfg.env, d);
+    let actor = Actor::new(d, enc.clone(), &cfg.actor_hidden, &actor_vm, &mut rng)?;
+    let critic = ComaCritic::new(d, &enc, &cfg.critic_hidden, &critic_vm, &mut rng)?;
+    let target = ComaCritic::new(d, &enc, &cfg.critic_hidden, &target_vm, &mut rng)?;
     let (critic_vars, target_vars) = (named_vars(&critic_vm), named_vars(&target_vm));
     hard_update(&target_vars, &critic_vars)?;
     let params = AdamParams {
@@ -213,7 +216,7 @@ pub fn train(cfg: &ComaConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
     };
     let mut actor_opt = Adam::new(&actor_vm, params)?;
     let mut critic_opt = Adam::new(&critic_vm, params)?;
-    let (aw, cw) = (actor.in_dim(), critic_in(d));
+    let (aw, cw) = (actor.in_dim(), critic_in(d, &enc));
     let t_max = cfg.env.max_steps as usize;
     let mut episodes_done = 0u64;
     let mut last_target_update = 0u64;
@@ -280,6 +283,7 @@ pub fn train(cfg: &ComaConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
                     write_critic_row(
                         &mut crow,
                         d,
+                        &enc,
                         &envs.state[e * d.state_dim..(e + 1) * d.state_dim],
                         &envs.obs[r * d.obs_dim..(r + 1) * d.obs_dim],
                         a,
@@ -436,8 +440,9 @@ mod tests {
             state_dim: 1,
             n_actions: 2,
         };
-        let mut row = vec![9.0; critic_in(d)];
-        write_critic_row(&mut row, d, &[4.0], &[9.0, 0.0], 1, &[1, 0, 0]);
+        let enc = ObsEncoder::new(Encoding::Raw, &TrashGridConfig::default(), d);
+        let mut row = vec![9.0; critic_in(d, &enc)];
+        write_critic_row(&mut row, d, &enc, &[4.0], &[9.0, 0.0], 1, &[1, 0, 0]);
         // [s/4 | o/9 | id 1 | agent0: u=1 | agent1: zeroed | agent2: u=0]
         assert_eq!(
             row,

@@ -109,7 +109,7 @@ impl TeamPolicy {
                 let c: ComaConfig = read_json(&cfg_path)?;
                 actor_policy(
                     &c.env,
-                    Encoding::Raw,
+                    c.encoding,
                     &c.actor_hidden,
                     c.use_action_mask,
                     &mut rng,

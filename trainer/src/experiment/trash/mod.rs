@@ -15,9 +15,9 @@
 //! Rows: `gmah` (the pipeline after mixer fine-tuning, `mix/`), `gmah-nomix` (the same pipeline's
 //! `high/`, before fine-tuning), the ablations `gmah-notrigger` (a pipeline of its own with the
 //! adaptive trigger off: GMAH-no) and `gmah-noher` (one without HER in the low level), `mappo`,
-//! `qmix`, `coma`, `ippo` at our tuned defaults, `mappo-features` and `ippo-features` (the same
-//! on GMAH's low-level features instead of the raw observation; COMA and QMIX on the features are
-//! not rows yet), `mappo-epymarl` and `qmix-epymarl` (the same algorithms with EPyMARL's
+//! `qmix`, `coma`, `ippo` at our tuned defaults, `mappo-features`, `ippo-features` and
+//! `coma-features` (the same on GMAH's low-level features instead of the raw observation; QMIX on
+//! the features is not a row yet), `mappo-epymarl` and `qmix-epymarl` (the same algorithms with EPyMARL's
 //! settings where ours differ, [`baseline_row`]), and the untrained
 //! references `scripted` ([`gmah_env::trash_grid::ScriptedTeam`]) and `random` (one evaluation
 //! each).
@@ -75,7 +75,7 @@ use crate::plot::{heatmap, image_sheet, line_chart, nice_range, Legend, Series, 
 use crate::stats::{column, interp_curve, mean_ci, MeanCi};
 
 /// Every row of the comparison, in table and plotting order.
-pub const METHODS: [&str; 14] = [
+pub const METHODS: [&str; 15] = [
     "gmah",
     "gmah-nomix",
     "gmah-notrigger",
@@ -86,6 +86,7 @@ pub const METHODS: [&str; 14] = [
     "ippo",
     "mappo-features",
     "ippo-features",
+    "coma-features",
     "mappo-epymarl",
     "qmix-epymarl",
     "scripted",
@@ -131,6 +132,7 @@ pub fn baseline_row(method: &str) -> Option<(&'static str, Option<serde_json::Va
         // ([`crate::algos::marl::Encoding::Features`]).
         "mappo-features" => Some(("mappo", Some(json!({"encoding": "features"})))),
         "ippo-features" => Some(("ippo", Some(json!({"encoding": "features"})))),
+        "coma-features" => Some(("coma", Some(json!({"encoding": "features"})))),
         // EPyMARL `mappo.yaml`: 10 parallel envs, lr 5e-4, entropy 0.01, 4 epochs, no return
         // standardisation; grad clip 10 (`default.yaml`). Kept ours: the MLP actor (EPyMARL's
         // is a GRU) and GAE (EPyMARL: 5-step returns).
@@ -186,8 +188,8 @@ pub struct TrashExperimentArgs {
     #[arg(long, default_value_t = 1)]
     pub jobs: usize,
     /// Comma-separated subset of the rows (default: all): gmah, gmah-nomix, gmah-notrigger,
-    /// gmah-noher, mappo, qmix, coma, ippo, mappo-features, ippo-features, mappo-epymarl,
-    /// qmix-epymarl, scripted, random.
+    /// gmah-noher, mappo, qmix, coma, ippo, mappo-features, ippo-features, coma-features,
+    /// mappo-epymarl, qmix-epymarl, scripted, random.
     #[arg(long, value_delimiter = ',')]
     pub methods: Option<Vec<String>>,
     /// Bootstrap replications of the statistics' intervals (rliable's
