@@ -148,6 +148,27 @@ pub fn tanh_f32(x: f32) -> f32 {
     }
 }
 
+/// Adds a linear layer's parameter gradients over `m` rows (`dims = (m, dout, din)`) to a
+/// parameter list: `grads[w] += delta^T input` (`[dout, din]`) and `grads[b] +=` the column
+/// sums of `delta`, for `delta [m, dout]` (the gradient at the layer's output) and
+/// `input [m, din]`.
+#[inline(always)]
+pub fn linear_param_grads(
+    grads: &mut [Vec<f32>],
+    w: usize,
+    b: usize,
+    (m, dout, din): (usize, usize, usize),
+    delta: &[f32],
+    input: &[f32],
+) {
+    matmul(dout, din, m, &mut grads[w], true, delta, true, input, false);
+    for row in delta[..m * dout].chunks_exact(dout) {
+        for (g, d) in grads[b].iter_mut().zip(row) {
+            *g += d;
+        }
+    }
+}
+
 /// A ReLU MLP (Linear, ReLU, ..., Linear) whose parameters are buffers `weight[l]` and
 /// `bias[l]` of a parameter list.
 #[derive(Debug, Clone)]
@@ -273,24 +294,14 @@ impl DenseMlp {
         for l in (0..n_layers).rev() {
             let (din, dout) = (self.dims[l], self.dims[l + 1]);
             let input: &[f32] = if l == 0 { x } else { &tape.hidden[l - 1] };
-            // dW = delta^T x: [dout, din].
-            matmul(
-                dout,
-                din,
-                m,
-                &mut grads[self.weight[l]],
-                true,
+            linear_param_grads(
+                grads,
+                self.weight[l],
+                self.bias[l],
+                (m, dout, din),
                 &delta,
-                true,
                 input,
-                false,
             );
-            let gb = &mut grads[self.bias[l]];
-            for row in delta.chunks_exact(dout) {
-                for (g, d) in gb.iter_mut().zip(row) {
-                    *g += d;
-                }
-            }
             if l == 0 {
                 break;
             }

@@ -26,7 +26,9 @@
 //! results agree to float rounding (`tests::host_update_matches_autograd`).
 
 use crate::algos::marl::{write_state_row, Dims};
-use crate::core::dense::{exp_f32, matmul, sigmoid_f32, tanh_f32, DenseMlp, Tape};
+use crate::core::dense::{
+    exp_f32, linear_param_grads, matmul, sigmoid_f32, tanh_f32, DenseMlp, Tape,
+};
 use crate::core::optim::{named_vars, Adam};
 use crate::error::{Result, TrainerError};
 use candle_nn::VarMap;
@@ -455,18 +457,14 @@ impl HostQmix {
         let mt = t1 * rows;
         let hs1 = &tp.hs[rows * h..];
         // fc2: dW2 = dQ^T h', db2 = sum dQ, dh' = dQ W2.
-        matmul(
-            na,
-            h,
-            mt,
-            &mut self.grads[ix.fc2_w],
-            true,
+        linear_param_grads(
+            &mut self.grads,
+            ix.fc2_w,
+            ix.fc2_b,
+            (mt, na, h),
             &self.d_q,
-            true,
             hs1,
-            false,
         );
-        col_sum(&mut self.grads[ix.fc2_b], &self.d_q, na);
         self.d_hq.resize(mt * h, 0.0);
         matmul(
             mt,
@@ -535,30 +533,22 @@ impl HostQmix {
             );
         }
         // Weight gradients over every time step at once.
-        matmul(
-            h3,
-            h,
-            mt,
-            &mut self.grads[ix.w_hh],
-            true,
+        linear_param_grads(
+            &mut self.grads,
+            ix.w_hh,
+            ix.b_hh,
+            (mt, h3, h),
             &self.dgh,
-            true,
             &tp.hs[..mt * h],
-            false,
         );
-        col_sum(&mut self.grads[ix.b_hh], &self.dgh, h3);
-        matmul(
-            h3,
-            h,
-            mt,
-            &mut self.grads[ix.w_ih],
-            true,
+        linear_param_grads(
+            &mut self.grads,
+            ix.w_ih,
+            ix.b_ih,
+            (mt, h3, h),
             &self.dgi,
-            true,
             &tp.e,
-            false,
         );
-        col_sum(&mut self.grads[ix.b_ih], &self.dgi, h3);
         self.de.resize(mt * h, 0.0);
         matmul(
             mt,
@@ -574,18 +564,14 @@ impl HostQmix {
         for (d, e) in self.de.iter_mut().zip(&tp.e) {
             *d = if *e > 0.0 { *d } else { 0.0 };
         }
-        matmul(
-            h,
-            aw,
-            mt,
-            &mut self.grads[ix.fc1_w],
-            true,
+        linear_param_grads(
+            &mut self.grads,
+            ix.fc1_w,
+            ix.fc1_b,
+            (mt, h, aw),
             &self.de,
-            true,
             &self.batch.x,
-            false,
         );
-        col_sum(&mut self.grads[ix.fc1_b], &self.de, h);
     }
 }
 
@@ -695,16 +681,6 @@ fn abs_grad(x: f32) -> f32 {
         1.0
     } else {
         -1.0
-    }
-}
-
-/// `dst[j] += sum_rows src[row, j]` for a `[_, width]` matrix.
-#[inline(always)]
-fn col_sum(dst: &mut [f32], src: &[f32], width: usize) {
-    for row in src.chunks_exact(width) {
-        for (g, d) in dst.iter_mut().zip(row) {
-            *g += d;
-        }
     }
 }
 

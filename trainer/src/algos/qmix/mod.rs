@@ -543,19 +543,15 @@ mod tests {
             learner.write_back(&opt_b).unwrap();
             let (va, vb) = (named_vars(&vm_a), named_vars(&vm_b));
             let mut worst = 0.0f32;
+            let host = |v: &candle_core::Var| {
+                v.as_tensor()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap()
+            };
             for ((name, a), (_, b)) in va.iter().zip(&vb) {
-                let a = a
-                    .as_tensor()
-                    .flatten_all()
-                    .unwrap()
-                    .to_vec1::<f32>()
-                    .unwrap();
-                let b = b
-                    .as_tensor()
-                    .flatten_all()
-                    .unwrap()
-                    .to_vec1::<f32>()
-                    .unwrap();
+                let (a, b) = (host(a), host(b));
                 for (x, y) in a.iter().zip(&b) {
                     worst = worst.max((x - y).abs());
                     assert!(
@@ -570,18 +566,7 @@ mod tests {
                 .iter()
                 .zip(&va)
                 .map(|((_, s), (_, a))| {
-                    let s = s
-                        .as_tensor()
-                        .flatten_all()
-                        .unwrap()
-                        .to_vec1::<f32>()
-                        .unwrap();
-                    let a = a
-                        .as_tensor()
-                        .flatten_all()
-                        .unwrap()
-                        .to_vec1::<f32>()
-                        .unwrap();
+                    let (s, a) = (host(s), host(a));
                     s.iter()
                         .zip(&a)
                         .map(|(x, y)| (x - y).abs())
