@@ -113,6 +113,7 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
             "mappo-features",
             "ippo-features",
             "coma-features",
+            "qmix-features",
             "mappo-epymarl",
             "qmix-epymarl",
             "scripted",
@@ -155,7 +156,8 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
     assert_eq!(labels[4], ("raw", "paper"), "mappo");
     assert_eq!(labels[8], ("features", "paper"), "mappo-features");
     assert_eq!(labels[10], ("features", "paper"), "coma-features");
-    assert_eq!(labels[14], ("-", "-"), "random");
+    assert_eq!(labels[11], ("features", "paper"), "qmix-features");
+    assert_eq!(labels[15], ("-", "-"), "random");
     let gmah = &methods[0];
     // High 2000 -> one 2048-step update; mix 1000 -> one 1024-step round.
     assert_eq!(gmah["env_steps"], 3072.0, "{gmah}");
@@ -190,13 +192,13 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
     }
     let st = &s["statistics"];
     let sm = st["methods"].as_array().unwrap();
-    assert_eq!(sm.len(), 13, "{st}");
+    assert_eq!(sm.len(), 14, "{st}");
     let (lo, hi) = (
         st["random_return"].as_f64().unwrap(),
         st["scripted_return"].as_f64().unwrap(),
     );
-    assert_eq!(lo, methods[14]["team_return"]["mean"].as_f64().unwrap());
-    assert_eq!(hi, methods[13]["team_return"]["mean"].as_f64().unwrap());
+    assert_eq!(lo, methods[15]["team_return"]["mean"].as_f64().unwrap());
+    assert_eq!(hi, methods[14]["team_return"]["mean"].as_f64().unwrap());
     for (m, row) in sm.iter().zip(methods) {
         assert_eq!(m["method"], row["method"]);
         for (k, score) in m["scores"].as_array().unwrap().iter().enumerate() {
@@ -208,7 +210,7 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
         assert!(iqm["point"].as_f64() <= iqm["upper"].as_f64(), "{m}");
     }
     let poi = st["probability_of_improvement"].as_array().unwrap();
-    assert_eq!(poi.len(), 12);
+    assert_eq!(poi.len(), 13);
     assert!(poi.iter().all(|p| p["x"] == "gmah" && p["y"] != "gmah"));
     assert!(std::fs::read_to_string(out.join("summary.md"))
         .unwrap()
@@ -217,7 +219,7 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
     // curves.csv: the 100-point grid for each trained method.
     let csv = std::fs::read_to_string(out.join("curves.csv")).unwrap();
     assert!(csv.starts_with("method,global_step,mean,ci95_lo,ci95_hi,n_seeds\n"));
-    assert_eq!(csv.lines().count(), 1 + 13 * 100);
+    assert_eq!(csv.lines().count(), 1 + 14 * 100);
 
     // The ablations train with their one change, the EPyMARL rows with EPyMARL's settings.
     let config = |run: &str| -> serde_json::Value {
@@ -249,7 +251,7 @@ fn tiny_experiment_writes_everything_and_resumes_without_training() {
     let o = experiment(&out, &[]);
     assert!(o.status.success(), "{}", text(&o));
     let t = text(&o);
-    assert_eq!(t.matches("(complete)").count(), 24, "{t}");
+    assert_eq!(t.matches("(complete)").count(), 26, "{t}");
     let d = experiment(&out, &["--dry-run"]);
     assert!(d.status.success(), "{}", text(&d));
     assert!(text(&d).contains("0 runs, ~0 min"), "{}", text(&d));

@@ -118,7 +118,8 @@ impl TeamPolicy {
             MarlAlgo::Qmix => {
                 let c: QmixConfig = read_json(&cfg_path)?;
                 let dims = Dims::of(&crate::envs::trash::make_env(&c.env)?);
-                let agent = RnnAgent::new(dims, c.hidden, &vm, &mut rng)?;
+                let enc = ObsEncoder::new(c.encoding, &c.env, dims);
+                let agent = RnnAgent::new(dims, enc, c.hidden, &vm, &mut rng)?;
                 TeamPolicy::Qmix {
                     agent,
                     dims,
@@ -170,12 +171,13 @@ impl TeamPolicy {
                 hidden,
                 last,
             } => {
-                let w = qmix::agent_in(*dims);
+                let w = agent.in_dim();
                 let mut x = vec![0.0f32; n * w];
                 for a in 0..n {
                     qmix::write_agent_row(
                         &mut x[a * w..(a + 1) * w],
                         *dims,
+                        &agent.enc,
                         &obs[a * d..(a + 1) * d],
                         last[a],
                         a,

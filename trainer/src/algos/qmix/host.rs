@@ -35,10 +35,13 @@ use candle_nn::VarMap;
 
 use super::replay::StoredEpisode;
 use super::{agent_in, next_agent_values, td_target, write_agent_row, Mixer, QmixConfig, RnnAgent};
+use crate::algos::marl::ObsEncoder;
 
 /// Indices of the agent's parameters in the optimiser's list.
 #[derive(Debug, Clone, Copy)]
 struct AgentIx {
+    /// Width of an input row (the encoded observation, last action and id one-hots).
+    aw: usize,
     fc1_w: usize,
     fc1_b: usize,
     w_ih: usize,
@@ -106,6 +109,8 @@ pub(super) struct HostQmix {
     /// `hyper_w1`, `hyper_b1`, `hyper_w2`, `hyper_v`.
     hyper: [DenseMlp; 4],
     d: Dims,
+    /// The agent's observation encoding (its input rows).
+    enc: ObsEncoder,
     hidden: usize,
     embed: usize,
     online: AgentTape,
@@ -162,6 +167,7 @@ impl HostQmix {
             target,
             grads,
             ix,
+            enc: agent.enc.clone(),
             hyper,
             d,
             hidden: h,
@@ -216,7 +222,7 @@ impl HostQmix {
     /// The batch's inputs in the candle path's layout (see `train_step_autograd`).
     fn fill_batch(&mut self, eps: &[&StoredEpisode]) {
         let d = self.d;
-        let (n, aw) = (d.n_agents, agent_in(d));
+        let (n, aw) = (d.n_agents, self.ix.aw);
         let bsz = eps.len();
         let l_max = eps.iter().map(|e| e.len).max().unwrap_or(0);
         let rows = bsz * n;
@@ -235,7 +241,7 @@ impl HostQmix {
                             *f = v as f32;
                         }
                         let last = (t > 0).then(|| e.actions[(t - 1) * n + a]);
-                        write_agent_row(row, d, &obs_f, last, a);
+                        write_agent_row(row, d, &self.enc, &obs_f, last, a);
                     }
                 }
             }
@@ -445,12 +451,7 @@ impl HostQmix {
     /// Backpropagation through time of `d_q` into the agent's gradients.
     #[inline(always)]
     fn agent_backward(&mut self, t1: usize, rows: usize) {
-        let (h, h3, na, aw) = (
-            self.hidden,
-            3 * self.hidden,
-            self.d.n_actions,
-            agent_in(self.d),
-        );
+        let (h, h3, na, aw) = (self.hidden, 3 * self.hidden, self.d.n_actions, self.ix.aw);
         let ix = self.ix;
         let tp = &self.online;
         let p = &self.params;
@@ -655,8 +656,9 @@ fn agent_ix(agent: &RnnAgent, names: &[String], params: &[Vec<f32>], d: Dims) ->
         Ok(i)
     };
     let (fc1, fc2) = (agent.fc1.param_names(), agent.fc2.param_names());
-    let (aw, na) = (agent_in(d), d.n_actions);
+    let (aw, na) = (agent_in(d, &agent.enc), d.n_actions);
     let ix = AgentIx {
+        aw,
         fc1_w: find(&fc1[0].0, h * aw)?,
         fc1_b: find(&fc1[0].1, h)?,
         w_ih: find("agent.gru.weight_ih_l0", 3 * h * h)?,
@@ -708,7 +710,7 @@ fn agent_forward(
     h0: Option<&[f32]>,
     tp: &mut AgentTape,
 ) {
-    let (h3, na, aw) = (3 * h, d.n_actions, agent_in(d));
+    let (h3, na, aw) = (3 * h, d.n_actions, ix.aw);
     let mt = t1 * rows;
     fill_bias(&mut tp.e, mt, &p[ix.fc1_b]);
     matmul(mt, h, aw, &mut tp.e, true, x, false, &p[ix.fc1_w], true);

@@ -45,7 +45,8 @@ use serde::{Deserialize, Serialize};
 #[cfg(test)]
 use crate::algos::marl::write_state_row;
 use crate::algos::marl::{
-    episode_counters, Dims, MarlRun, MarlSummary, Opened, Parts, TeamEnvs, UpdateStats, REPLAY_FILE,
+    episode_counters, Dims, Encoding, MarlRun, MarlSummary, ObsEncoder, Opened, Parts, TeamEnvs,
+    UpdateStats, REPLAY_FILE,
 };
 use crate::core::optim::{hard_update, named_vars, Adam};
 use crate::core::rng::rng_for;
@@ -99,6 +100,9 @@ pub struct QmixConfig {
     pub use_action_mask: bool,
     /// Checkpoint every this many iterations (and at the end).
     pub save_every: u64,
+    /// How the agent sees its observation (ours: `raw`; `features`: GMAH's low-level features,
+    /// issue 14's second encoding; see [`crate::algos::marl::Encoding`]).
+    pub encoding: Encoding,
 }
 
 impl Default for QmixConfig {
@@ -124,6 +128,7 @@ impl Default for QmixConfig {
             max_grad_norm: 10.0,
             use_action_mask: true,
             save_every: 50,
+            encoding: Encoding::Raw,
         }
     }
 }
@@ -159,12 +164,13 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
     let d = envs.dims;
     let (n_envs, n, na) = (cfg.n_envs, d.n_agents, d.n_actions);
     let (vm, tvm) = (VarMap::new(), VarMap::new());
-    let agent = RnnAgent::new(d, cfg.hidden, &vm, &mut rng)?;
+    let enc = ObsEncoder::new(cfg.encoding, &cfg.env, d);
+    let agent = RnnAgent::new(d, enc.clone(), cfg.hidden, &vm, &mut rng)?;
     let mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &vm, &mut rng)?;
     // The target networks' variables live in `tvm` (the host step reads them from there); the
     // modules themselves are only built to declare them, drawing their init from `rng` as
     // before so that runs stay the same.
-    let _t_agent = RnnAgent::new(d, cfg.hidden, &tvm, &mut rng)?;
+    let _t_agent = RnnAgent::new(d, enc, cfg.hidden, &tvm, &mut rng)?;
     let _t_mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &tvm, &mut rng)?;
     let (vars, tvars) = (named_vars(&vm), named_vars(&tvm));
     hard_update(&tvars, &vars)?;
@@ -174,7 +180,7 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
         cap: cfg.buffer_episodes,
         next: 0,
     };
-    let aw = agent_in(d);
+    let aw = agent.in_dim();
     let t_max = cfg.env.max_steps as usize;
     let mut episodes_done = 0u64;
     let mut last_target_update = 0u64;
@@ -230,6 +236,7 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
                 write_agent_row(
                     &mut x[r * aw..(r + 1) * aw],
                     d,
+                    &agent.enc,
                     &envs.obs[r * d.obs_dim..(r + 1) * d.obs_dim],
                     last[r],
                     r % n,
@@ -336,7 +343,7 @@ fn train_step_autograd(
     opt: &mut Adam,
 ) -> Result<f64> {
     let dev = Device::Cpu;
-    let (n, na, aw) = (d.n_agents, d.n_actions, agent_in(d));
+    let (n, na, aw) = (d.n_agents, d.n_actions, agent.in_dim());
     let bsz = idx.len();
     let eps: Vec<&StoredEpisode> = idx.iter().map(|&i| &replay.eps[i]).collect();
     let l_max = eps.iter().map(|e| e.len).max().unwrap_or(0);
@@ -360,7 +367,7 @@ fn train_step_autograd(
                         *f = v as f32;
                     }
                     let last = (t > 0).then(|| e.actions[(t - 1) * n + a]);
-                    write_agent_row(row, d, &obs_f, last, a);
+                    write_agent_row(row, d, &agent.enc, &obs_f, last, a);
                 } else {
                     row.iter_mut().for_each(|v| *v = 0.0);
                 }
@@ -447,6 +454,11 @@ fn train_step_autograd(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The raw encoding for test sizes (its width is `d.obs_dim` whatever the env config).
+    fn raw(d: Dims) -> ObsEncoder {
+        ObsEncoder::new(Encoding::Raw, &TrashGridConfig::default(), d)
+    }
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -518,9 +530,9 @@ mod tests {
             let build = || {
                 let mut rng = ChaCha8Rng::seed_from_u64(3);
                 let (vm, tvm) = (VarMap::new(), VarMap::new());
-                let agent = RnnAgent::new(d, cfg.hidden, &vm, &mut rng).unwrap();
+                let agent = RnnAgent::new(d, raw(d), cfg.hidden, &vm, &mut rng).unwrap();
                 let mixer = Mixer::new(d, 32, 64, &vm, &mut rng).unwrap();
-                let t_agent = RnnAgent::new(d, cfg.hidden, &tvm, &mut rng).unwrap();
+                let t_agent = RnnAgent::new(d, raw(d), cfg.hidden, &tvm, &mut rng).unwrap();
                 let t_mixer = Mixer::new(d, 32, 64, &tvm, &mut rng).unwrap();
                 let opt = Adam::clipped(&vm, cfg.max_grad_norm).unwrap();
                 (vm, tvm, agent, mixer, t_agent, t_mixer, opt)
@@ -587,13 +599,13 @@ mod tests {
         let d = dims();
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let vm = VarMap::new();
-        let agent = RnnAgent::new(d, 64, &vm, &mut rng).unwrap();
+        let agent = RnnAgent::new(d, raw(d), 64, &vm, &mut rng).unwrap();
         let _mixer = Mixer::new(d, 32, 64, &vm, &mut rng).unwrap();
         let opt = Adam::clipped(&vm, 10.0).unwrap();
         let rows = 5;
         let mut host = host::HostAgent::new(&agent, &opt, d, rows).unwrap();
         let mut h = agent.zero_hidden(rows).unwrap();
-        let aw = agent_in(d);
+        let aw = agent.in_dim();
         for _ in 0..6 {
             let x: Vec<f32> = (0..rows * aw).map(|_| rng.gen_range(-1.0..2.0)).collect();
             let (q, h2) = agent
@@ -714,8 +726,8 @@ mod tests {
             state_dim: 1,
             n_actions: 3,
         };
-        let mut row = vec![7.0; agent_in(d)];
-        write_agent_row(&mut row, d, &[9.0], Some(2), 1);
+        let mut row = vec![7.0; agent_in(d, &raw(d))];
+        write_agent_row(&mut row, d, &raw(d), &[9.0], Some(2), 1);
         assert_eq!(row, vec![1.0, 0.0, 0.0, 1.0, 0.0, 1.0]);
     }
 }

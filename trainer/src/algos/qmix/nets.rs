@@ -2,7 +2,7 @@
 //! monotonic [`Mixer`] with hypernetworks on the state, the masked argmax, the double-Q target
 //! and epsilon-greedy action selection (see [`super`]).
 
-use crate::algos::marl::{Dims, OBS_SCALE};
+use crate::algos::marl::{Dims, ObsEncoder};
 use crate::core::nn::Mlp;
 use crate::core::optim::named_vars;
 use crate::error::Result;
@@ -13,27 +13,28 @@ use gmah_env::Action;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
-/// Width of the agent network's input.
-pub fn agent_in(d: Dims) -> usize {
-    d.obs_dim + d.n_actions + d.n_agents
+/// Width of the agent network's input, the observation encoded by `enc`.
+pub fn agent_in(d: Dims, enc: &ObsEncoder) -> usize {
+    enc.width() + d.n_actions + d.n_agents
 }
 
-/// Writes `[obs / 9 | one_hot(last action) | one_hot(agent)]` (`last = None` at t = 0).
+/// Writes `[encoded obs | one_hot(last action) | one_hot(agent)]` (`last = None` at t = 0; the
+/// raw encoding is `obs / 9`).
 pub fn write_agent_row(
     row: &mut [f32],
     d: Dims,
+    enc: &ObsEncoder,
     raw_obs: &[f32],
     last: Option<Action>,
     agent: usize,
 ) {
+    let w = enc.width();
     row.iter_mut().for_each(|x| *x = 0.0);
-    for (o, &x) in row[..d.obs_dim].iter_mut().zip(raw_obs) {
-        *o = x * OBS_SCALE;
-    }
+    enc.write(raw_obs, &mut row[..w]);
     if let Some(u) = last {
-        row[d.obs_dim + u as usize] = 1.0;
+        row[w + u as usize] = 1.0;
     }
-    row[d.obs_dim + d.n_actions + agent] = 1.0;
+    row[w + d.n_actions + agent] = 1.0;
 }
 
 /// The recurrent agent network (`agent.fc1`, `agent.gru`, `agent.fc2`).
@@ -42,12 +43,20 @@ pub struct RnnAgent {
     gru: GRU,
     pub(super) fc2: Mlp,
     pub hidden: usize,
+    /// How the agent sees its observation ([`crate::algos::marl::Encoding`]).
+    pub enc: ObsEncoder,
 }
 
 impl RnnAgent {
-    pub fn new(d: Dims, hidden: usize, varmap: &VarMap, rng: &mut ChaCha8Rng) -> Result<Self> {
+    pub fn new(
+        d: Dims,
+        enc: ObsEncoder,
+        hidden: usize,
+        varmap: &VarMap,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Self> {
         let vb = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu).pp("agent");
-        let fc1 = Mlp::new(vb.pp("fc1"), &[agent_in(d), hidden])?;
+        let fc1 = Mlp::new(vb.pp("fc1"), &[agent_in(d, &enc), hidden])?;
         let fc2 = Mlp::new(vb.pp("fc2"), &[hidden, d.n_actions])?;
         let zero = Init::Const(0.0);
         let gcfg = GRUConfig {
@@ -74,7 +83,13 @@ impl RnnAgent {
             gru,
             fc2,
             hidden,
+            enc,
         })
+    }
+
+    /// Width of an input row.
+    pub fn in_dim(&self) -> usize {
+        self.fc1.in_dim()
     }
 
     /// `[rows, hidden]` zeros.

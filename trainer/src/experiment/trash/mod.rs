@@ -15,9 +15,9 @@
 //! Rows: `gmah` (the pipeline after mixer fine-tuning, `mix/`), `gmah-nomix` (the same pipeline's
 //! `high/`, before fine-tuning), the ablations `gmah-notrigger` (a pipeline of its own with the
 //! adaptive trigger off: GMAH-no) and `gmah-noher` (one without HER in the low level), `mappo`,
-//! `qmix`, `coma`, `ippo` at our tuned defaults, `mappo-features`, `ippo-features` and
-//! `coma-features` (the same on GMAH's low-level features instead of the raw observation; QMIX on
-//! the features is not a row yet), `mappo-epymarl` and `qmix-epymarl` (the same algorithms with EPyMARL's
+//! `qmix`, `coma`, `ippo` at our tuned defaults, `mappo-features`, `ippo-features`,
+//! `coma-features` and `qmix-features` (the same on GMAH's low-level features instead of the raw
+//! observation), `mappo-epymarl` and `qmix-epymarl` (the same algorithms with EPyMARL's
 //! settings where ours differ, [`baseline_row`]), and the untrained
 //! references `scripted` ([`gmah_env::trash_grid::ScriptedTeam`]) and `random` (one evaluation
 //! each).
@@ -75,7 +75,7 @@ use crate::plot::{heatmap, image_sheet, line_chart, nice_range, Legend, Series, 
 use crate::stats::{column, interp_curve, mean_ci, MeanCi};
 
 /// Every row of the comparison, in table and plotting order.
-pub const METHODS: [&str; 15] = [
+pub const METHODS: [&str; 16] = [
     "gmah",
     "gmah-nomix",
     "gmah-notrigger",
@@ -87,6 +87,7 @@ pub const METHODS: [&str; 15] = [
     "mappo-features",
     "ippo-features",
     "coma-features",
+    "qmix-features",
     "mappo-epymarl",
     "qmix-epymarl",
     "scripted",
@@ -133,6 +134,7 @@ pub fn baseline_row(method: &str) -> Option<(&'static str, Option<serde_json::Va
         "mappo-features" => Some(("mappo", Some(json!({"encoding": "features"})))),
         "ippo-features" => Some(("ippo", Some(json!({"encoding": "features"})))),
         "coma-features" => Some(("coma", Some(json!({"encoding": "features"})))),
+        "qmix-features" => Some(("qmix", Some(json!({"encoding": "features"})))),
         // EPyMARL `mappo.yaml`: 10 parallel envs, lr 5e-4, entropy 0.01, 4 epochs, no return
         // standardisation; grad clip 10 (`default.yaml`). Kept ours: the MLP actor (EPyMARL's
         // is a GRU) and GAE (EPyMARL: 5-step returns).
@@ -189,7 +191,7 @@ pub struct TrashExperimentArgs {
     pub jobs: usize,
     /// Comma-separated subset of the rows (default: all): gmah, gmah-nomix, gmah-notrigger,
     /// gmah-noher, mappo, qmix, coma, ippo, mappo-features, ippo-features, coma-features,
-    /// mappo-epymarl, qmix-epymarl, scripted, random.
+    /// qmix-features, mappo-epymarl, qmix-epymarl, scripted, random.
     #[arg(long, value_delimiter = ',')]
     pub methods: Option<Vec<String>>,
     /// Bootstrap replications of the statistics' intervals (rliable's
