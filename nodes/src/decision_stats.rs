@@ -211,11 +211,22 @@ pub fn summary_fields(
 /// Sums the time of every call that belongs to one step stamp and records the sum when a
 /// later stamp begins (or at [`StepTimer::flush`]), for steps in which something was decided
 /// (an episode's terminal observation, which needs no decision, is not a decision step).
+///
+/// Each step is recorded once. A message of a step already recorded can still come in after the
+/// next step's (a robot whose status was delayed acts on its subgoal timeout, SPEC 4.2, the sim
+/// steps, and the status arrives late): its time is not recorded again, so the count stays one
+/// per step.
 #[derive(Debug, Default)]
 pub struct StepTimer {
     current: Option<(Stamp, Duration, bool)>,
+    /// The last steps recorded, newest last.
+    recorded: std::collections::VecDeque<Stamp>,
     pub histogram: Histogram,
 }
+
+/// How many recorded steps [`StepTimer`] remembers (late messages come at most a step or two
+/// late; the lockstep moves on only after every robot acted).
+const RECENT_STEPS: usize = 16;
 
 impl StepTimer {
     /// Adds `d` to step `stamp`'s total; `decided`: the call decided something.
@@ -225,6 +236,7 @@ impl StepTimer {
                 *total += d;
                 *any |= decided;
             }
+            _ if self.recorded.contains(&stamp) => {} // a late message of a recorded step
             _ => {
                 self.flush();
                 self.current = Some((stamp, d, decided));
@@ -234,8 +246,12 @@ impl StepTimer {
 
     /// Records the running step's total.
     pub fn flush(&mut self) {
-        if let Some((_, total, true)) = self.current.take() {
+        if let Some((stamp, total, true)) = self.current.take() {
             self.histogram.record(total);
+            if self.recorded.len() == RECENT_STEPS {
+                self.recorded.pop_front();
+            }
+            self.recorded.push_back(stamp);
         }
     }
 }
@@ -304,5 +320,20 @@ mod tests {
         assert_eq!(t.histogram.count(), 2);
         let m = t.histogram.quantile(0.0).unwrap();
         assert!((m / 7.0 - 1.0).abs() < 0.01, "{m}");
+    }
+
+    /// A late message of a step already recorded (after the next step began) is not a second
+    /// record of that step, and the next step's total goes on.
+    #[test]
+    fn step_timer_records_each_step_once() {
+        let mut t = StepTimer::default();
+        t.add(Stamp::new(0, 5), Duration::from_micros(4), true);
+        t.add(Stamp::new(0, 6), Duration::from_micros(2), false); // step 6 begins: 5 recorded
+        t.add(Stamp::new(0, 5), Duration::from_micros(9), true); // late status of step 5
+        t.add(Stamp::new(0, 6), Duration::from_micros(3), true);
+        t.flush();
+        assert_eq!(t.histogram.count(), 2);
+        let max = t.histogram.quantile(1.0).unwrap();
+        assert!((max / 5.0 - 1.0).abs() < 0.02, "step 6 = 2 + 3 us: {max}");
     }
 }
