@@ -74,16 +74,6 @@ pub const TEAM_FILE: &str = "team.csv";
 /// Algorithm names written to `meta.json`.
 pub const ALGORITHMS: [&str; 4] = ["mappo", "ippo", "coma", "qmix"];
 
-/// Writes `[raw_obs * OBS_SCALE | one_hot(agent)]` into `row` (`obs_dim + n_agents` long).
-pub fn write_actor_row(row: &mut [f32], raw_obs: &[f32], agent: usize, n_agents: usize) {
-    let d = raw_obs.len();
-    for (o, &x) in row[..d].iter_mut().zip(raw_obs) {
-        *o = x * OBS_SCALE;
-    }
-    row[d..d + n_agents].iter_mut().for_each(|x| *x = 0.0);
-    row[d + agent] = 1.0;
-}
-
 /// Writes `raw_state * STATE_SCALE` into `row`.
 pub fn write_state_row(row: &mut [f32], raw_state: &[f32]) {
     for (o, &x) in row.iter_mut().zip(raw_state) {
@@ -342,13 +332,20 @@ mod tests {
 
     #[test]
     fn actor_row_scales_and_tags_the_agent() {
+        let d = Dims {
+            n_agents: 3,
+            obs_dim: 2,
+            state_dim: 1,
+            n_actions: 2,
+        };
+        let enc = ObsEncoder::new(Encoding::Raw, &TrashGridConfig::default(), d);
         let mut row = vec![9.0; 5];
-        write_actor_row(&mut row, &[9.0, -4.5], 1, 3);
+        enc.write_row(&mut row, &[9.0, -4.5], 1);
         assert_eq!(row, vec![1.0, -0.5, 0.0, 1.0, 0.0]);
     }
 
-    /// The raw encoding is `write_actor_row`'s; the features are GMAH's (the low level's
-    /// `egocentric_with` with the contest values at the env's capacity) scaled by 1/9.
+    /// The raw encoding is `obs / 9` and the agent one-hot; the features are GMAH's (the low
+    /// level's `egocentric_with` with the contest values at the env's capacity) scaled by 1/9.
     #[test]
     fn encoder_rows_are_the_raw_or_gmahs_features() {
         use crate::envs::trash::features::{egocentric_with, Contest, SlotKinds};
@@ -362,8 +359,8 @@ mod tests {
         let enc = ObsEncoder::new(Encoding::Raw, &cfg, dims);
         let mut row = vec![0.0; enc.width() + 3];
         enc.write_row(&mut row, &raw, 1);
-        let mut want = vec![0.0; dims.obs_dim + 3];
-        write_actor_row(&mut want, &raw, 1, 3);
+        let mut want: Vec<f32> = raw.iter().map(|x| x * OBS_SCALE).collect();
+        want.extend([0.0, 1.0, 0.0]);
         assert_eq!(row, want);
 
         let enc = ObsEncoder::new(Encoding::Features, &cfg, dims);
