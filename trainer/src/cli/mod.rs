@@ -142,6 +142,20 @@ pub enum ExperimentEnv {
     },
     /// GMAH and the MARL baselines on Trash-Grid (see `trash::experiment`).
     Trash(crate::experiment::trash::TrashExperimentArgs),
+    /// Recompute the rliable statistics of a Trash-Grid experiment from its `summary.json`
+    /// alone (per-seed returns and references), check them against the summary's own block,
+    /// and redraw `iqm.png`, `profiles.png`, `improvement.png`.
+    TrashStatistics {
+        /// The experiment's `summary.json` (e.g. trainer/results/trash_equal/summary.json).
+        #[arg(long, value_name = "FILE")]
+        summary: PathBuf,
+        /// Bootstrap replications (default: the summary's own, which reproduces its block).
+        #[arg(long)]
+        bootstrap_reps: Option<usize>,
+        /// Folder for `statistics.json` and the plots (default: print only).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 /// The command's config: `path` (if given) deep-merged over `defaults`.
@@ -275,6 +289,16 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 .with_context(|| format!("experiment into {}", args.out.display()))?;
             print!("{}", te::summary_md(&s));
             Ok(())
+        }
+        Command::Experiment {
+            env:
+                ExperimentEnv::TrashStatistics {
+                    summary,
+                    bootstrap_reps,
+                    out,
+                },
+        } => {
+            crate::experiment::trash::recompute_statistics(&summary, bootstrap_reps, out.as_deref())
         }
         Command::Bench { frames, max_steps } => {
             let dir = std::env::temp_dir().join(format!("gmah-bench-{}", std::process::id()));

@@ -93,6 +93,11 @@ pub const METHODS: [&str; 16] = [
     "scripted",
     "random",
 ];
+/// The plotting colour of a row: its place in [`METHODS`] in [`PALETTE`].
+pub fn method_color(method: &str) -> [u8; 3] {
+    PALETTE[METHODS.iter().position(|x| *x == method).unwrap_or(0) % PALETTE.len()]
+}
+
 /// The MARL baselines, each trained by `gmah-train trash <name>`.
 pub const BASELINES: [&str; 4] = ["mappo", "qmix", "coma", "ippo"];
 
@@ -519,8 +524,7 @@ pub fn run(
     let xs = grid(cfg.steps.max(cfg.baseline_steps()));
     let mut csv = String::from("method,global_step,mean,ci95_lo,ci95_hi,n_seeds\n");
     let mut series = Vec::new();
-    let color =
-        |m: &str| PALETTE[METHODS.iter().position(|x| *x == m).unwrap_or(0) % PALETTE.len()];
+    let color = method_color;
     for (m, cs) in &curves {
         series.push(band_series(m, color(m), &xs, &band(cs, &xs), &mut csv));
     }

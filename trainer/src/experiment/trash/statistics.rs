@@ -72,6 +72,25 @@ pub fn statistics(
     scripted: f64,
     bs: &Bootstrap,
 ) -> anyhow::Result<Statistics> {
+    let runs: Vec<(String, Vec<f64>)> = rows
+        .iter()
+        .filter(|r| r.per_seed.iter().all(|s| s.seed.is_some()))
+        .map(|r| {
+            let v = r.per_seed.iter().map(|s| s.eval.team_return).collect();
+            (r.method.clone(), v)
+        })
+        .collect();
+    statistics_of(&runs, random, scripted, bs)
+}
+
+/// The statistics of `runs` (a method and the evaluation team return of each of its seeds, in
+/// seed order), scores normalised by `random` and `scripted`.
+pub fn statistics_of(
+    runs: &[(String, Vec<f64>)],
+    random: f64,
+    scripted: f64,
+    bs: &Bootstrap,
+) -> anyhow::Result<Statistics> {
     if !(scripted - random).is_finite() || scripted <= random {
         bail!(
             "statistics: the scripted team's return {scripted} must exceed the random team's \
@@ -79,17 +98,13 @@ pub fn statistics(
         );
     }
     let mut scores: Vec<(String, Scores, Vec<f64>)> = Vec::new();
-    for r in rows
-        .iter()
-        .filter(|r| r.per_seed.iter().all(|s| s.seed.is_some()))
-    {
-        let v: Vec<f64> = r
-            .per_seed
+    for (method, returns) in runs {
+        let v: Vec<f64> = returns
             .iter()
-            .map(|s| normalised(s.eval.team_return, random, scripted))
+            .map(|&r| normalised(r, random, scripted))
             .collect();
-        let s = Scores::from_runs(&v).with_context(|| format!("scores of {}", r.method))?;
-        scores.push((r.method.clone(), s, v));
+        let s = Scores::from_runs(&v).with_context(|| format!("scores of {method}"))?;
+        scores.push((method.clone(), s, v));
     }
     let all = scores.iter().flat_map(|(_, _, v)| v.iter().copied());
     let (lo, hi) = all.fold((0.0f64, 1.0f64), |(a, b), v| (a.min(v), b.max(v)));
@@ -121,6 +136,128 @@ pub fn statistics(
         probability_of_improvement: improvement,
         profile_taus: taus,
     })
+}
+
+/// The statistics of a committed `summary.json`, recomputed from what it records: each trained
+/// row's per-seed evaluation team returns and the two reference returns, with the summary's
+/// bootstrap settings (`statistics.bootstrap`), its replications replaced by `reps` if given.
+///
+/// Returns the statistics and whether they equal the summary's `statistics` block (never with
+/// other bootstrap settings than the summary's).
+pub fn recompute(
+    summary: &serde_json::Value,
+    reps: Option<usize>,
+) -> anyhow::Result<(Statistics, bool)> {
+    let recorded = &summary["statistics"];
+    if !recorded.is_object() {
+        bail!("the summary has no `statistics` block (no trained row with per-seed results)");
+    }
+    let number = |v: &serde_json::Value, what: &str| {
+        v.as_f64()
+            .with_context(|| format!("the summary's `{what}` is missing or not a number"))
+    };
+    let random = number(&recorded["random_return"], "statistics.random_return")?;
+    let scripted = number(&recorded["scripted_return"], "statistics.scripted_return")?;
+    let own: Bootstrap = serde_json::from_value(recorded["bootstrap"].clone())
+        .context("the summary's `statistics.bootstrap` (reps, confidence, seed)")?;
+    let bs = Bootstrap {
+        reps: reps.unwrap_or(own.reps),
+        ..own
+    };
+    if bs.reps == 0 {
+        bail!("--bootstrap-reps must be at least 1");
+    }
+    let methods = summary["methods"]
+        .as_array()
+        .context("the summary's `methods` is missing or not a list")?;
+    let mut runs = Vec::new();
+    for m in methods {
+        let name = m["method"]
+            .as_str()
+            .context("a row of the summary's `methods` has no `method` name")?;
+        let seeds = m["per_seed"]
+            .as_array()
+            .with_context(|| format!("row {name}: `per_seed` is missing or not a list"))?;
+        // The trained rows, as in `statistics`: every seed result carries its seed.
+        if seeds.is_empty() || seeds.iter().any(|s| s["seed"].is_null()) {
+            continue;
+        }
+        let returns = seeds
+            .iter()
+            .map(|s| {
+                number(
+                    &s["eval"]["team_return"],
+                    &format!("{name} per_seed eval.team_return"),
+                )
+            })
+            .collect::<anyhow::Result<Vec<f64>>>()?;
+        runs.push((name.to_string(), returns));
+    }
+    let st = statistics_of(&runs, random, scripted, &bs)?;
+    let same = bs == own && serde_json::to_value(&st)? == *recorded;
+    Ok((st, same))
+}
+
+/// `gmah-train experiment trash-statistics`: [`recompute`] the statistics of the summary at
+/// `path`, print them, and write `statistics.json` and the plots into `out` if given. With the
+/// summary's own bootstrap settings, a difference from its block is an error.
+pub fn recompute_statistics(
+    path: &Path,
+    reps: Option<usize>,
+    out: Option<&Path>,
+) -> anyhow::Result<()> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let summary: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    let (st, same) = recompute(&summary, reps).with_context(|| format!("{}", path.display()))?;
+    println!(
+        "scores: (team return - {:.3}) / ({:.3} - {:.3}); {} bootstrap replications, {:.0}% \
+         intervals",
+        st.random_return,
+        st.scripted_return,
+        st.random_return,
+        st.bootstrap.reps,
+        100.0 * st.bootstrap.confidence
+    );
+    let ci = |e: &Estimate| format!("{:.3} [{:.3}, {:.3}]", e.point, e.lower, e.upper);
+    println!(
+        "{:<16} {:>5} {:>24} {:>24} {:>24}",
+        "method", "seeds", "IQM", "mean", "P(gmah > method)"
+    );
+    for m in &st.methods {
+        let p = st
+            .probability_of_improvement
+            .iter()
+            .find(|i| i.y == m.method)
+            .map_or("-".to_string(), |i| ci(&i.probability));
+        println!(
+            "{:<16} {:>5} {:>24} {:>24} {:>24}",
+            m.method,
+            m.scores.len(),
+            ci(&m.aggregates.iqm),
+            ci(&m.aggregates.mean),
+            p
+        );
+    }
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        write_json(&dir.join("statistics.json"), &st)?;
+        plot_statistics(dir, &st, &method_color)?;
+        println!(
+            "wrote statistics.json, iqm.png, profiles.png, improvement.png into {}",
+            dir.display()
+        );
+    }
+    match (same, reps) {
+        (true, _) => println!("identical to the summary's `statistics` block"),
+        (false, None) => bail!(
+            "the recomputed statistics differ from the `statistics` block of {}",
+            path.display()
+        ),
+        (false, Some(_)) => println!("(other bootstrap settings than the summary's: not compared)"),
+    }
+    Ok(())
 }
 
 /// `iqm.png` (IQM and mean with intervals), `profiles.png` (performance profiles with bands)
@@ -267,6 +404,39 @@ mod tests {
             assert!(dir.join(f).is_file(), "{f}");
         }
         let _ = std::fs::remove_dir_all(dir);
+    }
+
+    #[test]
+    fn a_summary_recomputes_to_its_own_statistics_block() {
+        let rows = vec![
+            seed_row("gmah", &[7.0, 7.5, 6.0, 8.0, 7.2]),
+            seed_row("qmix", &[4.0, 5.0, 3.5, 4.2, 6.1]),
+        ];
+        let bs = Bootstrap {
+            reps: 300,
+            ..Bootstrap::default()
+        };
+        let st = statistics(&rows, -2.5, 8.1, &bs).unwrap();
+        // What `summary.json` holds, through its text (the committed form).
+        let text = serde_json::to_string_pretty(&serde_json::json!({
+            "statistics": st,
+            "methods": rows,
+        }))
+        .unwrap();
+        let mut summary: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let (again, same) = recompute(&summary, None).unwrap();
+        assert!(same);
+        assert_eq!(again.methods[1].scores, st.methods[1].scores);
+        // Other bootstrap settings are never "the same"; an edited return is caught.
+        assert!(!recompute(&summary, Some(301)).unwrap().1);
+        summary["methods"][1]["per_seed"][0]["eval"]["team_return"] = serde_json::json!(4.5);
+        let (edited, same) = recompute(&summary, None).unwrap();
+        assert!(!same);
+        assert!((edited.methods[1].scores[0] - (4.5 + 2.5) / 10.6).abs() < 1e-12);
+        // A summary without the block says so.
+        summary["statistics"] = serde_json::Value::Null;
+        let e = recompute(&summary, None).unwrap_err();
+        assert!(e.to_string().contains("no `statistics` block"), "{e}");
     }
 
     #[test]
