@@ -48,6 +48,73 @@ pub(super) fn config_path(out: &Path, name: &str) -> PathBuf {
     out.join(format!("{name}_config.json"))
 }
 
+/// `--gmah-from`: makes every missing `<out>/seed<k>/<pipeline>` a symlink to the complete
+/// pipeline folder of `src`, an earlier experiment folder whose `<pipeline>_config.json` equals
+/// this experiment's (the same GMAH settings; only the baselines' budget may differ). Folders
+/// already present are left alone. Returns the links made.
+pub fn link_gmah_pipelines(
+    cfg: &TrashExperimentConfig,
+    src: &Path,
+    out: &Path,
+) -> anyhow::Result<Vec<PathBuf>> {
+    let src = src
+        .canonicalize()
+        .with_context(|| format!("--gmah-from {}", src.display()))?;
+    let mut linked = Vec::new();
+    for pipeline in cfg.pipelines() {
+        let theirs_path = config_path(&src, pipeline);
+        // Parsed (not compared as JSON text): f32 fields print shorter than their f64 view.
+        let theirs: TrashConfig = serde_json::from_str(
+            &std::fs::read_to_string(&theirs_path)
+                .with_context(|| format!("--gmah-from: reading {}", theirs_path.display()))?,
+        )
+        .with_context(|| {
+            format!(
+                "--gmah-from: {} is not a pipeline config",
+                theirs_path.display()
+            )
+        })?;
+        if theirs != cfg.pipeline_config(pipeline) {
+            bail!(
+                "--gmah-from: {} differs from this experiment's {pipeline} settings (budgets, \
+                 config): its pipelines cannot stand in for this experiment's",
+                theirs_path.display()
+            );
+        }
+        for seed in 1..=cfg.seeds {
+            let (from, to) = (
+                seed_dir(&src, seed).join(pipeline),
+                seed_dir(out, seed).join(pipeline),
+            );
+            if to.symlink_metadata().is_ok() {
+                continue;
+            }
+            let complete = finished_at(&from.join(LOW_DIR), cfg.low_steps)
+                && finished_at(&from.join(HIGH_DIR), cfg.high_steps)
+                && finished_at(&from.join(MIX_DIR), cfg.mix_steps);
+            if !complete {
+                bail!(
+                    "--gmah-from: {} is not a complete pipeline (low {}, high {}, mix {} steps)",
+                    from.display(),
+                    cfg.low_steps,
+                    cfg.high_steps,
+                    cfg.mix_steps
+                );
+            }
+            std::fs::create_dir_all(seed_dir(out, seed))?;
+            std::os::unix::fs::symlink(&from, &to).with_context(|| {
+                format!(
+                    "--gmah-from: linking {} to {}",
+                    to.display(),
+                    from.display()
+                )
+            })?;
+            linked.push(to);
+        }
+    }
+    Ok(linked)
+}
+
 /// Steps still to train in the run folder `dir` for a budget of `budget`.
 pub(super) fn remaining(dir: &Path, budget: u64) -> u64 {
     let done = RunDir::open(dir)
@@ -150,8 +217,19 @@ pub(super) fn plan(cfg: &TrashExperimentConfig, out: &Path) -> (Vec<Job>, Vec<St
 /// What `--dry-run` prints: every run still to train with its estimate, the complete ones, and
 /// the estimated wall time on `--jobs` workers.
 pub fn dry_run(cfg: &TrashExperimentConfig, out: &Path) -> String {
-    let (jobs, done) = plan(cfg, out);
+    let (mut jobs, mut done) = plan(cfg, out);
     let mut s = String::new();
+    if let Some(src) = &cfg.gmah_from {
+        // Linked, not trained (the run itself checks the source's settings and completeness).
+        let pipelines = cfg.pipelines();
+        let is_pipeline = |label: &str| pipelines.iter().any(|p| label.ends_with(&format!(" {p}")));
+        done.extend(
+            jobs.iter()
+                .filter(|j| is_pipeline(&j.label))
+                .map(|j| format!("{} (to be linked from {})", j.label, src.display())),
+        );
+        jobs.retain(|j| !is_pipeline(&j.label));
+    }
     for j in &jobs {
         s.push_str(&format!("train {:<28} ~{:>6.0} s\n", j.label, j.estimate_s));
     }
@@ -297,5 +375,67 @@ mod tests {
         assert_eq!(estimated_wall_s(&jobs, 1), 13.0);
         assert_eq!(estimated_wall_s(&jobs, 8), 5.0);
         assert_eq!(estimated_wall_s(&[], 2), 0.0);
+    }
+
+    /// A `meta.json` that says `dir` finished `steps` steps.
+    fn finished_run(dir: &Path, steps: u64) {
+        std::fs::create_dir_all(dir).unwrap();
+        let meta = serde_json::json!({
+            "algorithm": "gmah-low", "env": "trash-grid", "global_step": steps, "update": 1,
+            "seed": 1, "obs_norm": null, "pool": null, "wall_time_s": 1.0, "finished": true,
+            "rng": {"seed": vec![0u8; 32], "stream": 0, "word_pos": "0"},
+        });
+        std::fs::write(dir.join("meta.json"), meta.to_string()).unwrap();
+    }
+
+    #[test]
+    fn gmah_pipelines_are_linked_only_from_a_complete_experiment_with_the_same_settings() {
+        let root = std::env::temp_dir().join(format!("gmah-link-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let (src, out) = (root.join("paper"), root.join("equal"));
+        let cfg = TrashExperimentConfig {
+            steps: 2000,
+            seeds: 2,
+            low_steps: 3000,
+            mix_steps: 500,
+            high_steps: 1500,
+            eval_episodes: 1,
+            eval_seed: EVAL_SEED,
+            jobs: 1,
+            methods: vec!["gmah".into(), "mappo".into()],
+            bootstrap_reps: 10,
+            budget: Budget::Equal,
+            gmah_from: Some(src.clone()),
+            command: "test".into(),
+        };
+        std::fs::create_dir_all(&src).unwrap();
+        // No config in the source folder.
+        let e = link_gmah_pipelines(&cfg, &src, &out).unwrap_err();
+        assert!(format!("{e:#}").contains("gmah_config.json"), "{e:#}");
+        // Other GMAH settings.
+        let mut other = cfg.pipeline_config("gmah");
+        other.mix.total_frames = 600;
+        write_json(&config_path(&src, "gmah"), &other).unwrap();
+        let e = link_gmah_pipelines(&cfg, &src, &out).unwrap_err();
+        assert!(e.to_string().contains("differs"), "{e}");
+        // Same settings, seed 2's mix stage unfinished.
+        write_json(&config_path(&src, "gmah"), &cfg.pipeline_config("gmah")).unwrap();
+        for seed in 1..=2 {
+            let p = seed_dir(&src, seed).join("gmah");
+            finished_run(&p.join(LOW_DIR), 3000);
+            finished_run(&p.join(HIGH_DIR), 1500);
+            finished_run(&p.join(MIX_DIR), if seed == 1 { 500 } else { 499 });
+        }
+        let e = link_gmah_pipelines(&cfg, &src, &out).unwrap_err();
+        assert!(e.to_string().contains("not a complete pipeline"), "{e}");
+        // Complete: seed 2 links; seed 1, linked by the failed call, stays.
+        finished_run(&seed_dir(&src, 2).join("gmah").join(MIX_DIR), 500);
+        let linked = link_gmah_pipelines(&cfg, &src, &out).unwrap();
+        assert_eq!(linked, vec![seed_dir(&out, 2).join("gmah")]);
+        let (jobs, done) = plan(&cfg, &out);
+        assert_eq!(done, vec!["seed 1 gmah", "seed 2 gmah"]);
+        assert!(jobs.iter().all(|j| j.label.ends_with("mappo")));
+        assert!(link_gmah_pipelines(&cfg, &src, &out).unwrap().is_empty());
+        let _ = std::fs::remove_dir_all(root);
     }
 }

@@ -26,7 +26,9 @@
 //! high + mix steps equal N; its low level (`--low-steps`, default [`LowConfig`]'s 3M) and the
 //! trigger's autoencoder are pre-training, counted and reported apart and not in N. With
 //! `--budget equal` every baseline trains for GMAH's whole experience instead (low + high + mix
-//! steps).
+//! steps). The two budgets go in two `--out` folders; `--gmah-from <paper folder>` makes the
+//! second one link the first one's GMAH pipelines (checked to have the same settings and be
+//! complete) instead of training them again, so only the baselines train twice.
 //!
 //! Layout: `<out>/seed<k>/gmah/` is a pipeline folder (`low/`, `high/`, `mix/`, as
 //! `gmah-train trash all` makes it with `<out>/gmah_config.json`: `TrashConfig::default()` with
@@ -207,6 +209,11 @@ pub struct TrashExperimentArgs {
     /// --low-steps + --steps).
     #[arg(long, value_enum, default_value_t = Budget::Paper)]
     pub budget: Budget,
+    /// Reuse the GMAH pipelines of an earlier experiment folder (same GMAH settings, checked)
+    /// instead of training them again: each missing `<out>/seed<k>/<pipeline>` becomes a
+    /// symlink to the complete one there. For `--budget equal` next to a `paper` run.
+    #[arg(long, value_name = "DIR")]
+    pub gmah_from: Option<PathBuf>,
     /// No progress lines.
     #[arg(long)]
     pub quiet: bool,
@@ -234,6 +241,9 @@ pub struct TrashExperimentConfig {
     /// Bootstrap replications of the statistics (`statistics` in `summary.json`).
     pub bootstrap_reps: usize,
     pub budget: Budget,
+    /// The experiment folder whose GMAH pipelines this one links (`--gmah-from`).
+    #[serde(default)]
+    pub gmah_from: Option<PathBuf>,
     /// The command line that ran the experiment.
     pub command: String,
 }
@@ -285,6 +295,7 @@ impl TrashExperimentConfig {
             methods,
             bootstrap_reps: args.bootstrap_reps,
             budget: args.budget,
+            gmah_from: args.gmah_from.clone(),
             command,
         })
     }
@@ -398,6 +409,16 @@ pub fn run(
     for method in &cfg.methods {
         if let Some((_, Some(preset))) = baseline_row(method) {
             write_json(&config_path(out, method), &preset)?;
+        }
+    }
+    if let Some(src) = &cfg.gmah_from {
+        let linked = link_gmah_pipelines(cfg, src, out)?;
+        if !quiet && !linked.is_empty() {
+            eprintln!(
+                "linked {} GMAH pipeline(s) from {}",
+                linked.len(),
+                src.display()
+            );
         }
     }
     let (jobs, done) = plan(cfg, out);
@@ -721,6 +742,7 @@ mod tests {
             methods: methods.map(|m| m.split(',').map(String::from).collect()),
             bootstrap_reps: 1000,
             budget: Budget::Paper,
+            gmah_from: None,
             quiet: true,
             dry_run: false,
             out: PathBuf::from("x"),
