@@ -440,6 +440,23 @@ mod tests {
     }
 
     #[test]
+    fn the_committed_comparison_recomputes_to_its_own_statistics() {
+        // RESULTS.md's issue-14 table comes from this file: its statistics must follow from its
+        // per-seed returns with today's code.
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("results/trash_equal/summary.json");
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let (st, same) = recompute(&summary, None).unwrap();
+        assert!(
+            same,
+            "{} no longer recomputes to its statistics block",
+            path.display()
+        );
+        assert_eq!(st.methods.len(), 14);
+        assert!(st.methods.iter().all(|m| m.scores.len() == 5));
+    }
+
+    #[test]
     fn a_scripted_team_no_better_than_random_is_refused() {
         let rows = vec![seed_row("gmah", &[1.0])];
         let e = statistics(&rows, 1.0, 1.0, &Bootstrap::default()).unwrap_err();
