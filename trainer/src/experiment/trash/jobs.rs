@@ -217,17 +217,15 @@ pub(super) fn plan(cfg: &TrashExperimentConfig, out: &Path) -> (Vec<Job>, Vec<St
 /// What `--dry-run` prints: every run still to train with its estimate, the complete ones, and
 /// the estimated wall time on `--jobs` workers.
 pub fn dry_run(cfg: &TrashExperimentConfig, out: &Path) -> String {
-    let (mut jobs, mut done) = plan(cfg, out);
+    let (mut jobs, done) = plan(cfg, out);
     let mut s = String::new();
     if let Some(src) = &cfg.gmah_from {
         // Linked, not trained (the run itself checks the source's settings and completeness).
         let pipelines = cfg.pipelines();
         let is_pipeline = |label: &str| pipelines.iter().any(|p| label.ends_with(&format!(" {p}")));
-        done.extend(
-            jobs.iter()
-                .filter(|j| is_pipeline(&j.label))
-                .map(|j| format!("{} (to be linked from {})", j.label, src.display())),
-        );
+        for j in jobs.iter().filter(|j| is_pipeline(&j.label)) {
+            s.push_str(&format!("link  {} from {}\n", j.label, src.display()));
+        }
         jobs.retain(|j| !is_pipeline(&j.label));
     }
     for j in &jobs {
