@@ -440,20 +440,25 @@ mod tests {
     }
 
     #[test]
-    fn the_committed_comparison_recomputes_to_its_own_statistics() {
-        // RESULTS.md's issue-14 table comes from this file: its statistics must follow from its
-        // per-seed returns with today's code.
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("results/trash_equal/summary.json");
-        let summary: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-        let (st, same) = recompute(&summary, None).unwrap();
-        assert!(
-            same,
-            "{} no longer recomputes to its statistics block",
-            path.display()
-        );
-        assert_eq!(st.methods.len(), 14);
-        assert!(st.methods.iter().all(|m| m.scores.len() == 5));
+    fn the_committed_comparisons_recompute_to_their_own_statistics() {
+        // RESULTS.md's issue-14 tables come from these files: their statistics must follow
+        // from their per-seed returns with today's code.
+        for (folder, rows) in [("trash_equal", 14), ("trash_equal_total", 2)] {
+            let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("results")
+                .join(folder)
+                .join("summary.json");
+            let summary: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+            let (st, same) = recompute(&summary, None).unwrap();
+            assert!(
+                same,
+                "{} no longer recomputes to its statistics block",
+                path.display()
+            );
+            assert_eq!(st.methods.len(), rows, "{folder}");
+            assert!(st.methods.iter().all(|m| m.scores.len() == 5), "{folder}");
+        }
     }
 
     #[test]
