@@ -210,7 +210,7 @@ pub fn summary_md(s: &TrashSummary) -> String {
 }
 
 /// The statistics table of `summary.md`.
-fn statistics_md(st: &Statistics) -> String {
+pub(super) fn statistics_md(st: &Statistics) -> String {
     let iv =
         |e: &crate::rliable::Estimate| format!("{:.3} [{:.3}, {:.3}]", e.point, e.lower, e.upper);
     let mut md = format!(

@@ -211,35 +211,7 @@ pub fn recompute_statistics(
     let summary: serde_json::Value =
         serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
     let (st, same) = recompute(&summary, reps).with_context(|| format!("{}", path.display()))?;
-    println!(
-        "scores: (team return - {:.3}) / ({:.3} - {:.3}); {} bootstrap replications, {:.0}% \
-         intervals",
-        st.random_return,
-        st.scripted_return,
-        st.random_return,
-        st.bootstrap.reps,
-        100.0 * st.bootstrap.confidence
-    );
-    let ci = |e: &Estimate| format!("{:.3} [{:.3}, {:.3}]", e.point, e.lower, e.upper);
-    println!(
-        "{:<16} {:>5} {:>24} {:>24} {:>24}",
-        "method", "seeds", "IQM", "mean", "P(gmah > method)"
-    );
-    for m in &st.methods {
-        let p = st
-            .probability_of_improvement
-            .iter()
-            .find(|i| i.y == m.method)
-            .map_or("-".to_string(), |i| ci(&i.probability));
-        println!(
-            "{:<16} {:>5} {:>24} {:>24} {:>24}",
-            m.method,
-            m.scores.len(),
-            ci(&m.aggregates.iqm),
-            ci(&m.aggregates.mean),
-            p
-        );
-    }
+    print!("{}", statistics_md(&st));
     if let Some(dir) = out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         write_json(&dir.join("statistics.json"), &st)?;
