@@ -138,10 +138,12 @@ pub(super) fn fmt_ci(m: &MeanCi, digits: usize) -> String {
 pub fn summary_md(s: &TrashSummary) -> String {
     let c = &s.config;
     let mut md = format!(
-        "# Trash-Grid experiment ({} joint env steps per method, {} seeds, {} evaluation episodes)\n\n\
+        "# Trash-Grid experiment ({} joint env steps per baseline run, {} seeds, {} evaluation episodes)\n\n\
          | method | encoding | budget | seeds | team return | trash delivered | full clears | collisions | episode length | final training return | steps | wall time (s) | steps/s |\n\
          |---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
-        c.steps, c.seeds, c.eval_episodes
+        c.baseline_steps(),
+        c.seeds,
+        c.eval_episodes
     );
     let opt = |m: &Option<MeanCi>, d: usize| m.as_ref().map_or("–".into(), |m| fmt_ci(m, d));
     for m in &s.methods {
