@@ -208,8 +208,10 @@ pub enum Legend {
     Right,
 }
 
-/// Width of the legend column of [`Legend::Right`].
-const LEGEND_W: usize = 190;
+/// Width of the legend column of [`Legend::Right`]: the names start 26 px right of the plot
+/// area, after a 30 px line, in 12 px glyphs, so 15 characters fit (the longest Trash-Grid
+/// rows, `MAPPO-FEATURES` and `GMAH-NOTRIGGER`, have 14).
+const LEGEND_W: usize = 210;
 
 /// Draws `series` into a PNG at `path`, y clamped to `[y_min, y_max]`.
 pub fn line_chart(

@@ -73,7 +73,7 @@ use crate::gmah::trash::mix::MixConfig;
 use crate::gmah::trash::pipeline::TrashConfig;
 use crate::gmah::trash::{HIGH_DIR, LOW_DIR, MIX_DIR};
 use crate::harness::checkpoint::{write_atomic, write_json, Meta, RunDir, METRICS_FILE};
-use crate::plot::{heatmap, image_sheet, line_chart, nice_range, Legend, Series, Tile, PALETTE};
+use crate::plot::{heatmap, image_sheet, line_chart, nice_range, Legend, Series, Tile};
 use crate::stats::{column, interp_curve, mean_ci, MeanCi};
 
 /// Every row of the comparison, in table and plotting order.
@@ -95,9 +95,37 @@ pub const METHODS: [&str; 16] = [
     "scripted",
     "random",
 ];
-/// The plotting colour of a row: its place in [`METHODS`] in [`PALETTE`].
+/// The plotting colour of each row of [`METHODS`], in the same order: one of its own for
+/// every row, so that no two lines of a plot share a colour (the general 8-colour
+/// [`crate::plot::PALETTE`] repeats after eight rows). GMAH keeps red, its ablations take
+/// lighter or nearby shades, a method's `-features` and `-epymarl` rows darker or lighter
+/// shades of its own colour.
+const METHOD_COLORS: [[u8; 3]; 16] = [
+    [214, 39, 40],   // gmah
+    [255, 152, 150], // gmah-nomix
+    [227, 119, 194], // gmah-notrigger
+    [140, 86, 75],   // gmah-noher
+    [148, 103, 189], // mappo
+    [255, 127, 14],  // qmix
+    [188, 189, 34],  // coma
+    [31, 119, 180],  // ippo
+    [90, 40, 140],   // mappo-features
+    [23, 190, 207],  // ippo-features
+    [44, 160, 44],   // coma-features
+    [170, 85, 0],    // qmix-features
+    [200, 170, 225], // mappo-epymarl
+    [255, 190, 120], // qmix-epymarl
+    [0, 0, 0],       // scripted
+    [127, 127, 127], // random
+];
+
+/// The plotting colour of a row: its entry in [`METHOD_COLORS`] (grey for a name that is not a
+/// row).
 pub fn method_color(method: &str) -> [u8; 3] {
-    PALETTE[METHODS.iter().position(|x| *x == method).unwrap_or(0) % PALETTE.len()]
+    METHODS
+        .iter()
+        .position(|x| *x == method)
+        .map_or([127, 127, 127], |i| METHOD_COLORS[i])
 }
 
 /// The MARL baselines, each trained by `gmah-train trash <name>`.
@@ -549,11 +577,13 @@ pub fn run(
     for (m, cs) in &curves {
         series.push(band_series(m, color(m), &xs, &band(cs, &xs), &mut csv));
     }
+    // The reference teams are untrained: their lines span the whole x axis (4M steps for
+    // `--budget equal`, not only the paper budget's 1M).
     for (m, y) in &refs {
         series.push(Series {
             name: m.to_uppercase(),
             color: color(m),
-            x: vec![0.0, cfg.steps as f64],
+            x: vec![0.0, cfg.steps.max(cfg.baseline_steps()) as f64],
             mean: vec![*y; 2],
             lo: vec![*y; 2],
             hi: vec![*y; 2],
@@ -699,6 +729,16 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_row_has_a_colour_of_its_own() {
+        for (i, a) in METHODS.iter().enumerate() {
+            for b in &METHODS[i + 1..] {
+                assert_ne!(method_color(a), method_color(b), "{a} and {b}");
+            }
+        }
+        assert_eq!(method_color("gmah"), [214, 39, 40]);
+    }
 
     #[test]
     fn gmah_curve_is_high_then_mix_at_its_offset() {
