@@ -208,9 +208,9 @@ pub enum Legend {
     Right,
 }
 
-/// Width of the legend column of [`Legend::Right`]: the names start 26 px right of the plot
-/// area, after a 30 px line, in 12 px glyphs, so 15 characters fit (the longest Trash-Grid
-/// rows, `MAPPO-FEATURES` and `GMAH-NOTRIGGER`, have 14).
+/// Width of the legend column of [`Legend::Right`]: each name starts 26 px into the column
+/// (after its colour line) in 12 px glyphs, so 15 characters fit (the longest Trash-Grid rows,
+/// `MAPPO-FEATURES` and `GMAH-NOTRIGGER`, have 14).
 const LEGEND_W: usize = 210;
 
 /// Draws `series` into a PNG at `path`, y clamped to `[y_min, y_max]`.

@@ -570,7 +570,8 @@ pub fn run(
     }
 
     // Curves on the common grid.
-    let xs = grid(cfg.steps.max(cfg.baseline_steps()));
+    let x_end = cfg.steps.max(cfg.baseline_steps());
+    let xs = grid(x_end);
     let mut csv = String::from("method,global_step,mean,ci95_lo,ci95_hi,n_seeds\n");
     let mut series = Vec::new();
     let color = method_color;
@@ -583,7 +584,7 @@ pub fn run(
         series.push(Series {
             name: m.to_uppercase(),
             color: color(m),
-            x: vec![0.0, cfg.steps.max(cfg.baseline_steps()) as f64],
+            x: vec![0.0, x_end as f64],
             mean: vec![*y; 2],
             lo: vec![*y; 2],
             hi: vec![*y; 2],
