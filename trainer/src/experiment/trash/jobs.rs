@@ -13,7 +13,7 @@ pub(super) struct Job {
     pub(super) label: String,
     dir: PathBuf,
     args: Vec<OsString>,
-    /// Estimated single-thread seconds ([`SPEED`]).
+    /// Estimated seconds ([`SPEED`]).
     pub(super) estimate_s: f64,
 }
 
@@ -115,30 +115,49 @@ pub fn link_gmah_pipelines(
     Ok(linked)
 }
 
-/// Steps still to train in the run folder `dir` for a budget of `budget`.
-pub(super) fn remaining(dir: &Path, budget: u64) -> u64 {
-    let done = RunDir::open(dir)
+/// Steps already trained in the run folder `dir` (0 when it has none).
+pub(super) fn trained(dir: &Path) -> u64 {
+    RunDir::open(dir)
         .and_then(|d| d.meta())
-        .map_or(0, |m| m.global_step);
-    budget.saturating_sub(done)
+        .map_or(0, |m| m.global_step)
 }
 
-/// Single-thread training speeds (joint env steps/s) measured on this machine (issue 18's
-/// figures: `trainer/README.md`), to start the longest runs first and for `--dry-run`'s
-/// estimates.
-pub(super) const SPEED: [(&str, f64); 7] = [
-    ("low", 16_000.0),
-    ("high", 38_000.0),
-    ("mix", 3_400.0),
-    ("qmix", 1_670.0),
-    ("coma", 13_000.0),
-    ("ippo", 11_000.0),
-    ("mappo", 13_500.0),
+/// Training speeds (joint env steps/s) measured on this machine, to start the longest runs
+/// first and for `--dry-run`'s estimates. Each profile is a list of `(until_step, steps_per_s)`
+/// segments, the last one open-ended:
+/// - everything but QMIX runs at one speed (issue 18's single-thread figures,
+///   `trainer/README.md`);
+/// - QMIX takes one gradient step per training episode, so it slows down as its episodes
+///   shorten: its 1M-step runs averaged ~1.6k steps/s (`results/trash_equal/summary.md`, two
+///   at a time), and its 4M-step runs took 5,035 and 5,083 s (two at a time, 2026-12-18), i.e.
+///   ~680 steps/s after the first million.
+pub(super) const SPEED: [(&str, &[(u64, f64)]); 7] = [
+    ("low", &[(u64::MAX, 16_000.0)]),
+    ("high", &[(u64::MAX, 38_000.0)]),
+    ("mix", &[(u64::MAX, 3_400.0)]),
+    ("qmix", &[(1_000_000, 1_600.0), (u64::MAX, 680.0)]),
+    ("coma", &[(u64::MAX, 13_000.0)]),
+    ("ippo", &[(u64::MAX, 11_000.0)]),
+    ("mappo", &[(u64::MAX, 13_500.0)]),
 ];
 
-pub(super) fn seconds(what: &str, steps: u64) -> f64 {
-    let v = SPEED.iter().find(|s| s.0 == what).map_or(1000.0, |s| s.1);
-    steps as f64 / v
+/// Estimated seconds to train `what` from step `done` to step `budget` (an unknown `what` at
+/// 1,000 steps/s).
+pub(super) fn seconds(what: &str, done: u64, budget: u64) -> f64 {
+    let profile: &[(u64, f64)] = SPEED
+        .iter()
+        .find(|s| s.0 == what)
+        .map_or(&[(u64::MAX, 1000.0)], |s| s.1);
+    let mut from = done;
+    let mut total = 0.0;
+    for &(until, speed) in profile {
+        let to = budget.min(until);
+        if to > from {
+            total += (to - from) as f64 / speed;
+            from = to;
+        }
+    }
+    total
 }
 
 /// The runs the selected methods need, the longest (estimated) first so parallel jobs end
@@ -158,7 +177,7 @@ pub(super) fn plan(cfg: &TrashExperimentConfig, out: &Path) -> (Vec<Job>, Vec<St
                 (MIX_DIR, "mix", cfg.mix_steps),
             ]
             .iter()
-            .map(|&(sub, speed, budget)| seconds(speed, remaining(&dir.join(sub), budget)))
+            .map(|&(sub, speed, budget)| seconds(speed, trained(&dir.join(sub)), budget))
             .sum::<f64>();
             let args = ["trash", "all", "--config"]
                 .map(OsString::from)
@@ -172,7 +191,7 @@ pub(super) fn plan(cfg: &TrashExperimentConfig, out: &Path) -> (Vec<Job>, Vec<St
                 continue;
             };
             let dir = sd.join(method);
-            let est = seconds(algo, remaining(&dir, steps));
+            let est = seconds(algo, trained(&dir), steps);
             let mut args: Vec<OsString> = ["trash", algo, "--steps", &steps.to_string()]
                 .map(OsString::from)
                 .into();
@@ -373,6 +392,22 @@ mod tests {
         assert_eq!(estimated_wall_s(&jobs, 1), 13.0);
         assert_eq!(estimated_wall_s(&jobs, 8), 5.0);
         assert_eq!(estimated_wall_s(&[], 2), 0.0);
+    }
+
+    #[test]
+    fn qmix_estimates_follow_its_measured_slow_down_after_the_first_million() {
+        // The paper budget: 1M at 1,600 steps/s.
+        assert_eq!(seconds("qmix", 0, 1_000_000), 625.0);
+        // The equal budget: that plus 3M at 680 steps/s, ~79 min (measured: 84 min).
+        let equal = seconds("qmix", 0, 4_000_000);
+        assert!((equal - (625.0 + 3_000_000.0 / 680.0)).abs() < 1e-6);
+        // A resumed run counts only what is left, at the speed of where it is.
+        assert_eq!(seconds("qmix", 1_000_000, 1_068_000), 100.0);
+        assert!((seconds("qmix", 500_000, 1_500_000) - (312.5 + 500_000.0 / 680.0)).abs() < 1e-6);
+        assert_eq!(seconds("qmix", 4_000_000, 4_000_000), 0.0);
+        // One-speed rows and unknown names.
+        assert_eq!(seconds("mappo", 0, 1_350_000), 100.0);
+        assert_eq!(seconds("nope", 1_000, 3_000), 2.0);
     }
 
     /// A `meta.json` that says `dir` finished `steps` steps.
