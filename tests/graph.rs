@@ -733,3 +733,126 @@ fn gmah_graph_reproduces_the_in_process_team_evaluator() {
         assert_eq!(ep["action_timeouts"], 0);
     }
 }
+
+/// `scripts/rtps_census.py` listening on this namespace's loopback; ended (SIGTERM, then its
+/// JSON read) by [`Census::finish`], or killed by pid if the test fails first.
+struct Census {
+    child: std::process::Child,
+}
+
+impl Census {
+    fn start() -> Census {
+        use std::io::{BufRead, BufReader};
+        use std::process::{Command, Stdio};
+        let mut child = Command::new("python3")
+            .arg(repo().join("scripts/rtps_census.py"))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start python3 scripts/rtps_census.py");
+        // It says so on stderr once its raw socket is bound: only then may the graph start.
+        let mut line = String::new();
+        BufReader::new(child.stderr.take().expect("piped stderr"))
+            .read_line(&mut line)
+            .expect("read the census' first line");
+        assert!(line.contains("listening"), "rtps_census.py: {line}");
+        Census { child }
+    }
+
+    fn finish(mut self) -> Value {
+        use std::io::Read;
+        let pid = Pid::from_raw(self.child.id() as i32);
+        kill(pid, Signal::SIGTERM).expect("stop the census");
+        let mut out = String::new();
+        self.child
+            .stdout
+            .take()
+            .expect("piped stdout")
+            .read_to_string(&mut out)
+            .expect("read the census");
+        let status = self.child.wait().expect("wait for the census");
+        assert!(status.success(), "rtps_census.py: {status}");
+        serde_json::from_str(&out).unwrap_or_else(|e| panic!("census output `{out}`: {e}"))
+    }
+}
+
+impl Drop for Census {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// The lockstep's packet budget (issue 18, nodes/README.md "Where the CPU goes"): every sample of
+/// SPEC 4.2's graph is one datagram, 16 a step (the state and 3 observations, each observation
+/// to its robot and to the coordinator: 7; 3 statuses, 3 commands, 3 actions), and readers do not
+/// answer each sample with an ACKNACK (the final-flag heartbeat patch, vendor/rustdds/PATCHES.md).
+/// Counts, not times: what a regression of either would change by ~13 datagrams a step.
+#[test]
+fn each_lockstep_sample_is_one_datagram_and_draws_no_acknack() {
+    if !in_netns(
+        "each_lockstep_sample_is_one_datagram_and_draws_no_acknack",
+        38,
+        Duration::from_secs(90),
+    ) {
+        return;
+    }
+    let census = Census::start();
+    let mut launch = Launch::start(&[
+        "--episodes",
+        "2",
+        "--seed",
+        "5",
+        "--timeout",
+        "60",
+        "policy:=random",
+        "action_timeout_ms:=10000",
+        "subgoal_timeout_ms:=5000",
+    ]);
+    let steps: u64 = (0..2)
+        .map(|_| {
+            launch.next_episode(Duration::from_secs(40))["steps"]
+                .as_u64()
+                .expect("steps")
+        })
+        .sum();
+    let code = launch.wait(Duration::from_secs(20));
+    assert_eq!(code, 0, "log tail:\n{}", launch.log_tail(40));
+    assert_no_panics(&launch.log_lines());
+    // The last samples' datagrams are on loopback before the launcher has its summary.
+    let census = census.finish();
+    let kinds = census["by_kind"].as_object().expect("by_kind");
+    let count = |pred: &dyn Fn(&str) -> bool| -> u64 {
+        kinds
+            .iter()
+            .filter(|(k, _)| pred(k))
+            .map(|(_, v)| v.as_u64().expect("a count"))
+            .sum()
+    };
+    let user_data = census["user_data_datagrams"]
+        .as_u64()
+        .expect("user_data_datagrams");
+    let per_step = user_data as f64 / steps as f64;
+    // About 16: at least 15 (the census saw the graph; a writer's repairs may share a datagram),
+    // at most 16 plus what start-up sends (the map, parameter and /rosout histories, ~0.3 a step
+    // over 2 episodes), episode stats and the odd repair. A second datagram per sample would
+    // make it ~32.
+    assert!(
+        (15.0..=17.0).contains(&per_step),
+        "{user_data} user DATA datagrams in {steps} steps ({per_step:.2} a step): {census}"
+    );
+    // The readers still answer the periodic heartbeats (every 100 ms per writer with
+    // unacknowledged data, many of them at start-up in so short a run): 3% of the user DATA
+    // datagrams measured (133 of 4,179 at most). Without the final flag it is one per reliable
+    // sample, 13 a step, ~80% of them.
+    let acknacks = count(&|k| k.contains("ACKNACK:user"));
+    assert!(
+        (acknacks as f64) < 0.25 * user_data as f64,
+        "{acknacks} user ACKNACKs for {user_data} user DATA datagrams: {census}"
+    );
+    // A random team never clears the grid: both episodes are the 128-step limit, so the counts
+    // above are per full-length step.
+    assert_eq!(steps, 256, "{census}");
+}
