@@ -823,14 +823,9 @@ fn each_lockstep_sample_is_one_datagram_and_draws_no_acknack() {
     assert_no_panics(&launch.log_lines());
     // The last samples' datagrams are on loopback before the launcher has its summary.
     let census = census.finish();
-    let kinds = census["by_kind"].as_object().expect("by_kind");
-    let count = |pred: &dyn Fn(&str) -> bool| -> u64 {
-        kinds
-            .iter()
-            .filter(|(k, _)| pred(k))
-            .map(|(_, v)| v.as_u64().expect("a count"))
-            .sum()
-    };
+    // A random team never clears the grid: both episodes are the 128-step limit, so the counts
+    // below are per full-length step.
+    assert_eq!(steps, 256, "{census}");
     let user_data = census["user_data_datagrams"]
         .as_u64()
         .expect("user_data_datagrams");
@@ -845,14 +840,17 @@ fn each_lockstep_sample_is_one_datagram_and_draws_no_acknack() {
     );
     // The readers still answer the periodic heartbeats (every 100 ms per writer with
     // unacknowledged data, many of them at start-up in so short a run): 3% of the user DATA
-    // datagrams measured (133 of 4,179 at most). Without the final flag it is one per reliable
-    // sample, 13 a step, ~80% of them.
-    let acknacks = count(&|k| k.contains("ACKNACK:user"));
+    // datagrams measured (133 of 4,179 at most). Without the final flag every reliable sample
+    // draws one: measured 4,302 ACKNACKs for 4,060 user DATA datagrams.
+    let acknacks: u64 = census["by_kind"]
+        .as_object()
+        .expect("by_kind")
+        .iter()
+        .filter(|(kind, _)| kind.contains("ACKNACK:user"))
+        .map(|(_, n)| n.as_u64().expect("a count"))
+        .sum();
     assert!(
         (acknacks as f64) < 0.25 * user_data as f64,
         "{acknacks} user ACKNACKs for {user_data} user DATA datagrams: {census}"
     );
-    // A random team never clears the grid: both episodes are the 128-step limit, so the counts
-    // above are per full-length step.
-    assert_eq!(steps, 256, "{census}");
 }
