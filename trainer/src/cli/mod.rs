@@ -79,6 +79,22 @@ pub enum Command {
     /// Time the PPO update and a batch-1 forward alone (DoorKey's PPO shapes); prints JSON
     /// (`scripts/bench-vs-pytorch` sets it beside PyTorch; see `gmah_trainer::bench_update`).
     BenchUpdate(crate::bench_update::BenchUpdateArgs),
+    /// Time QMIX's gradient step alone on a batch of given episode lengths (the defaults'
+    /// shapes), against the same batch padded to its longest; prints JSON (see
+    /// `gmah_trainer::algos::qmix::bench`).
+    BenchQmix {
+        /// Episode lengths, cycled over the batch of 32 (1..=128).
+        #[arg(long, value_delimiter = ',', default_value = "128,40")]
+        lengths: Vec<usize>,
+        /// Timed steps of each batch (after one untimed).
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+        /// `raw` or `features`.
+        #[arg(long, default_value = "raw")]
+        encoding: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Evaluate a run folder's policy on fresh episodes.
     Eval {
         #[arg(long, required_unless_present = "policy")]
@@ -345,6 +361,21 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::BenchUpdate(args) => {
             let report = crate::bench_update::run(&args)?;
+            println!("{}", serde_json::to_string(&report)?);
+            Ok(())
+        }
+        Command::BenchQmix {
+            lengths,
+            steps,
+            encoding,
+            seed,
+        } => {
+            let encoding: crate::algos::marl::Encoding =
+                serde_json::from_value(serde_json::Value::String(encoding.clone())).map_err(
+                    |_| anyhow::anyhow!("--encoding must be `raw` or `features`, got `{encoding}`"),
+                )?;
+            let report =
+                crate::algos::qmix::bench::bench_gradient_step(&lengths, steps, encoding, seed)?;
             println!("{}", serde_json::to_string(&report)?);
             Ok(())
         }

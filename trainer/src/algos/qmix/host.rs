@@ -19,6 +19,14 @@
 //! - loss: `sum_k mask_k (Q_tot_k - y_k)^2 / n_valid`, so `dL/dQ_tot_k = 2 mask_k (Q_tot_k - y_k)
 //!   / n_valid`.
 //!
+//! Rows are packed: the batch's episodes are sorted longest first, so the episodes still running
+//! at time t are a prefix of the batch, and only their rows are computed (the candle path pads
+//! every episode to the batch's longest, and masks). A padded row's loss mask is 0, its
+//! gradient is 0 and its hidden state feeds no valid row, so leaving it out changes no value:
+//! the gradient step is the same, on `sum_b (len_b + 1)` time steps instead of
+//! `bsz * (l_max + 1)`. Late in training, when most episodes end in 30-60 steps but a batch of 32
+//! nearly always holds one that ran to the limit, that is 2-3x fewer multiply-adds.
+//!
 //! And so are the gradients, candle's conventions included: `d|x|/dx = 1` at `x >= 0`, else -1;
 //! `d elu(x)/dx = 1` at `x > 0`, else `elu(x) + 1`; sigmoid' `= (1 - s) s`, tanh' `= 1 - t^2`.
 //! ReLU passes the gradient where its output is positive (candle: where its input is `>= 0`;
@@ -52,22 +60,24 @@ struct AgentIx {
     fc2_b: usize,
 }
 
-/// One unroll of the agent over `t1` time steps of `rows` rows (row index `t * rows + r`), and
-/// what its backward needs.
+/// One unroll of the agent over packed rows (`live[t]` rows at time t, starting at packed row
+/// `sum(live[..t])`; see [`agent_forward`]), and what its backward needs. `mt` is the number of
+/// packed rows.
 #[derive(Debug, Default)]
 struct AgentTape {
-    /// Post-ReLU `fc1` outputs `[t1 * rows, h]`.
+    /// Post-ReLU `fc1` outputs `[mt, h]`.
     e: Vec<f32>,
-    /// Input projections `[t1 * rows, 3h]`.
+    /// Input projections `[mt, 3h]`.
     gi: Vec<f32>,
-    /// Hidden states `[(t1 + 1) * rows, h]`, `hs[0] = 0`.
-    hs: Vec<f32>,
-    /// Gates `r`, `z`, `n` and the hidden projection's `n` block, `[t1 * rows, h]` each.
+    /// Each row's hidden state before and after its step, `[mt, h]` each.
+    hprev: Vec<f32>,
+    hout: Vec<f32>,
+    /// Gates `r`, `z`, `n` and the hidden projection's `n` block, `[mt, h]` each.
     r: Vec<f32>,
     z: Vec<f32>,
     n: Vec<f32>,
     ghn: Vec<f32>,
-    /// Q values `[t1 * rows, n_actions]`.
+    /// Q values `[mt, n_actions]`.
     q: Vec<f32>,
     /// Scratch: one step's hidden projection `[rows, 3h]`.
     gh: Vec<f32>,
@@ -86,18 +96,27 @@ struct MixerTape {
     q_tot: Vec<f32>,
 }
 
-/// A sampled batch laid out for the host step.
+/// A sampled batch, its episodes sorted longest first, packed for the host step: time-major,
+/// and at each time step only the episodes still running (a prefix of the batch).
 #[derive(Debug, Default)]
 struct Batch {
-    /// Agent inputs `[(l_max + 1) * rows, agent_in]`.
+    /// Agent rows at t = 0..=l_max (`n_agents` per episode with `len >= t`), and the packed
+    /// index of each step's first row (row `off[t] + b * n_agents + a`).
+    live: Vec<usize>,
+    off: Vec<usize>,
+    /// Transitions at t = 0..l_max (episodes with `len > t`), and the packed index of each
+    /// step's first (transition `k = off_tr[t] + b`).
+    live_tr: Vec<usize>,
+    off_tr: Vec<usize>,
+    /// Agent inputs `[packed rows, agent_in]`.
     x: Vec<f32>,
-    /// States at t and t + 1, `[l_max * bsz, state_dim]` (row `t * bsz + b`).
+    /// States at t and t + 1 of each transition, `[transitions, state_dim]`.
     s_now: Vec<f32>,
     s_next: Vec<f32>,
+    /// Each transition's actions `[transitions, n_agents]`, team reward and terminal flag.
     taken: Vec<usize>,
     rew: Vec<f32>,
     term: Vec<bool>,
-    valid: Vec<f32>,
 }
 
 /// The online and target QMIX parameters as host buffers for one iteration's gradient steps.
@@ -195,6 +214,10 @@ impl HostQmix {
 
     /// One gradient step on the episodes `eps`; returns the TD loss.
     pub(super) fn step(&mut self, cfg: &QmixConfig, eps: &[&StoredEpisode], opt: &mut Adam) -> f64 {
+        // Longest first (stable), so that the episodes running at any t are a prefix.
+        let mut sorted = eps.to_vec();
+        sorted.sort_by(|a, b| b.len.cmp(&a.len));
+        let eps = &sorted[..];
         self.fill_batch(eps);
         // A function compiled for AVX2 + FMA (see `dense::avx2_fma`; a closure would not get
         // the features: its loops stayed 4 wide and `floor` a libm call).
@@ -219,54 +242,65 @@ impl HostQmix {
         self.step_inlined(cfg, eps, opt)
     }
 
-    /// The batch's inputs in the candle path's layout (see `train_step_autograd`).
+    /// The batch's inputs, packed (see [`Batch`]); `eps` sorted longest first.
     fn fill_batch(&mut self, eps: &[&StoredEpisode]) {
         let d = self.d;
         let (n, aw) = (d.n_agents, self.ix.aw);
-        let bsz = eps.len();
-        let l_max = eps.iter().map(|e| e.len).max().unwrap_or(0);
-        let rows = bsz * n;
+        let l_max = eps.first().map_or(0, |e| e.len);
         let bt = &mut self.batch;
+        let running = |t: usize| eps.iter().take_while(|e| e.len >= t).count();
+        bt.live.clear();
+        bt.off.clear();
+        bt.live_tr.clear();
+        bt.off_tr.clear();
+        let (mut rows, mut trans) = (0, 0);
+        for t in 0..=l_max {
+            bt.off.push(rows);
+            bt.live.push(running(t) * n);
+            rows += bt.live[t];
+            if t < l_max {
+                bt.off_tr.push(trans);
+                bt.live_tr.push(running(t + 1));
+                trans += bt.live_tr[t];
+            }
+        }
         bt.x.clear();
-        bt.x.resize((l_max + 1) * rows * aw, 0.0);
+        bt.x.resize(rows * aw, 0.0);
         let mut obs_f = vec![0.0f32; d.obs_dim];
         for t in 0..=l_max {
-            for (b, e) in eps.iter().enumerate() {
+            for (b, e) in eps[..bt.live[t] / n].iter().enumerate() {
                 for a in 0..n {
-                    let r = t * rows + b * n + a;
-                    let row = &mut bt.x[r * aw..(r + 1) * aw];
-                    if t <= e.len {
-                        let o = (t * n + a) * d.obs_dim;
-                        for (f, &v) in obs_f.iter_mut().zip(&e.obs[o..o + d.obs_dim]) {
-                            *f = v as f32;
-                        }
-                        let last = (t > 0).then(|| e.actions[(t - 1) * n + a]);
-                        write_agent_row(row, d, &self.enc, &obs_f, last, a);
+                    let r = bt.off[t] + b * n + a;
+                    let o = (t * n + a) * d.obs_dim;
+                    for (f, &v) in obs_f.iter_mut().zip(&e.obs[o..o + d.obs_dim]) {
+                        *f = v as f32;
                     }
+                    let last = (t > 0).then(|| e.actions[(t - 1) * n + a]);
+                    write_agent_row(
+                        &mut bt.x[r * aw..(r + 1) * aw],
+                        d,
+                        &self.enc,
+                        &obs_f,
+                        last,
+                        a,
+                    );
                 }
             }
         }
-        let m = l_max * bsz;
         for v in [&mut bt.s_now, &mut bt.s_next] {
             v.clear();
-            v.resize(m * d.state_dim, 0.0);
+            v.resize(trans * d.state_dim, 0.0);
         }
         bt.taken.clear();
-        bt.taken.resize(l_max * rows, 0);
+        bt.taken.resize(trans * n, 0);
         bt.rew.clear();
-        bt.rew.resize(m, 0.0);
+        bt.rew.resize(trans, 0.0);
         bt.term.clear();
-        bt.term.resize(m, true);
-        bt.valid.clear();
-        bt.valid.resize(m, 0.0);
+        bt.term.resize(trans, false);
         let mut st_f = vec![0.0f32; d.state_dim];
         for t in 0..l_max {
-            for (b, e) in eps.iter().enumerate() {
-                if t >= e.len {
-                    continue;
-                }
-                let k = t * bsz + b;
-                bt.valid[k] = 1.0;
+            for (b, e) in eps[..bt.live_tr[t]].iter().enumerate() {
+                let k = bt.off_tr[t] + b;
                 bt.rew[k] = e.reward[t];
                 bt.term[k] = e.terminated && t + 1 == e.len;
                 for (tt, dst) in [(t, &mut bt.s_now), (t + 1, &mut bt.s_next)] {
@@ -277,7 +311,7 @@ impl HostQmix {
                     write_state_row(&mut dst[k * d.state_dim..(k + 1) * d.state_dim], &st_f);
                 }
                 for a in 0..n {
-                    bt.taken[t * rows + b * n + a] = e.actions[t * n + a] as usize;
+                    bt.taken[k * n + a] = e.actions[t * n + a] as usize;
                 }
             }
         }
@@ -287,53 +321,38 @@ impl HostQmix {
     fn step_inlined(&mut self, cfg: &QmixConfig, eps: &[&StoredEpisode], opt: &mut Adam) -> f64 {
         let d = self.d;
         let (n, na) = (d.n_agents, d.n_actions);
-        let bsz = eps.len();
-        let l_max = eps.iter().map(|e| e.len).max().unwrap_or(0);
-        let rows = bsz * n;
-        let t1 = l_max + 1;
-        let m = l_max * bsz;
+        let (h, ix) = (self.hidden, self.ix);
+        let bt = &self.batch;
         agent_forward(
             &self.params,
-            self.ix,
-            self.hidden,
+            ix,
+            h,
             d,
-            &self.batch.x,
-            t1,
-            rows,
+            &bt.x,
+            &bt.live,
             None,
             &mut self.online,
         );
-        agent_forward(
-            &self.target,
-            self.ix,
-            self.hidden,
-            d,
-            &self.batch.x,
-            t1,
-            rows,
-            None,
-            &mut self.tgt,
-        );
-        // Chosen Q_i(tau_t, u_t) and the target mixer's per-agent inputs, [m, n] (row t*bsz+b).
+        agent_forward(&self.target, ix, h, d, &bt.x, &bt.live, None, &mut self.tgt);
+        // Chosen Q_i(tau_t, u_t) and the target mixer's per-agent inputs, [m, n] (transition k).
+        let m: usize = bt.live_tr.iter().sum();
         let mut chosen = vec![0.0f32; m * n];
         let mut next_q = vec![0.0f32; m * n];
         let all = vec![true; na];
-        for t in 0..l_max {
-            for (b, e) in eps.iter().enumerate() {
-                let k = t * bsz + b;
+        for (t, &running) in bt.live_tr.iter().enumerate() {
+            for (b, e) in eps[..running].iter().enumerate() {
+                let k = bt.off_tr[t] + b;
                 for a in 0..n {
-                    let r = t * rows + b * n + a;
-                    chosen[k * n + a] = self.online.q[r * na + self.batch.taken[r]];
-                    if t >= e.len {
-                        continue;
-                    }
+                    let r = bt.off[t] + b * n + a;
+                    chosen[k * n + a] = self.online.q[r * na + bt.taken[k * n + a]];
                     let mo = ((t + 1) * n + a) * na;
                     let av = if cfg.use_action_mask {
                         &e.avail[mo..mo + na]
                     } else {
                         &all[..]
                     };
-                    let r1 = (t + 1) * rows + b * n + a;
+                    // Episode b still runs at t + 1 (len_b > t), so it has that row.
+                    let r1 = bt.off[t + 1] + b * n + a;
                     next_q[k * n + a] = next_agent_values(
                         &self.online.q[r1 * na..(r1 + 1) * na],
                         &self.tgt.q[r1 * na..(r1 + 1) * na],
@@ -350,7 +369,7 @@ impl HostQmix {
             n_agents,
             embed,
             &chosen,
-            &self.batch.s_now,
+            &bt.s_now,
             m,
             &mut self.mix,
         );
@@ -360,19 +379,19 @@ impl HostQmix {
             n_agents,
             embed,
             &next_q,
-            &self.batch.s_next,
+            &bt.s_next,
             m,
             &mut self.tmix,
         );
-        let bt = &self.batch;
-        let n_valid = bt.valid.iter().sum::<f32>().max(1.0);
+        // Every packed transition is valid (the padded ones are not there).
+        let n_valid = (m as f32).max(1.0);
         let mut loss = 0.0f64;
         let mut d_qtot = vec![0.0f32; m];
         for (k, dq) in d_qtot.iter_mut().enumerate() {
             let y = td_target(bt.rew[k], cfg.gamma, bt.term[k], self.tmix.q_tot[k]);
             let diff = self.mix.q_tot[k] - y;
-            loss += (diff * diff * bt.valid[k]) as f64;
-            *dq = 2.0 * diff * bt.valid[k] / n_valid;
+            loss += (diff * diff) as f64;
+            *dq = 2.0 * diff / n_valid;
         }
         loss /= n_valid as f64;
 
@@ -382,18 +401,19 @@ impl HostQmix {
         self.mixer_backward(&d_qtot, &chosen, m);
         let bt = &self.batch;
         // Scatter dQ_tot/dq_i into the agent's Q rows.
+        let mt: usize = bt.live.iter().sum();
         self.d_q.clear();
-        self.d_q.resize(t1 * rows * na, 0.0);
-        for t in 0..l_max {
-            for b in 0..bsz {
-                let k = t * bsz + b;
+        self.d_q.resize(mt * na, 0.0);
+        for (t, &running) in bt.live_tr.iter().enumerate() {
+            for b in 0..running {
+                let k = bt.off_tr[t] + b;
                 for a in 0..n {
-                    let r = t * rows + b * n + a;
-                    self.d_q[r * na + bt.taken[r]] += self.d_chosen[k * n + a];
+                    let r = bt.off[t] + b * n + a;
+                    self.d_q[r * na + bt.taken[k * n + a]] += self.d_chosen[k * n + a];
                 }
             }
         }
-        self.agent_backward(t1, rows);
+        self.agent_backward();
         opt.step_host(&mut self.params, &self.grads, cfg.lr);
         loss
     }
@@ -448,15 +468,16 @@ impl HostQmix {
         }
     }
 
-    /// Backpropagation through time of `d_q` into the agent's gradients.
+    /// Backpropagation through time of `d_q` into the agent's gradients, over the batch's
+    /// packed rows.
     #[inline(always)]
-    fn agent_backward(&mut self, t1: usize, rows: usize) {
+    fn agent_backward(&mut self) {
         let (h, h3, na, aw) = (self.hidden, 3 * self.hidden, self.d.n_actions, self.ix.aw);
         let ix = self.ix;
         let tp = &self.online;
         let p = &self.params;
-        let mt = t1 * rows;
-        let hs1 = &tp.hs[rows * h..];
+        let (live, off) = (&self.batch.live, &self.batch.off);
+        let mt: usize = live.iter().sum();
         // fc2: dW2 = dQ^T h', db2 = sum dQ, dh' = dQ W2.
         linear_param_grads(
             &mut self.grads,
@@ -464,7 +485,7 @@ impl HostQmix {
             ix.fc2_b,
             (mt, na, h),
             &self.d_q,
-            hs1,
+            &tp.hout,
         );
         self.d_hq.resize(mt * h, 0.0);
         matmul(
@@ -480,28 +501,29 @@ impl HostQmix {
         );
         self.dgi.resize(mt * h3, 0.0);
         self.dgh.resize(mt * h3, 0.0);
+        // dL/dh of the rows running at t; rows past the last running one stay 0 until their
+        // episode's last step is reached (going backwards, rows only join).
         self.dh.clear();
-        self.dh.resize(rows * h, 0.0);
-        for t in (0..t1).rev() {
-            let o = t * rows * h;
-            for (dh, g) in self.dh.iter_mut().zip(&self.d_hq[o..o + rows * h]) {
+        self.dh.resize(live.first().copied().unwrap_or(0) * h, 0.0);
+        for t in (0..live.len()).rev() {
+            let (o, rows) = (off[t], live[t]);
+            for (dh, g) in self.dh.iter_mut().zip(&self.d_hq[o * h..(o + rows) * h]) {
                 *dh += g;
             }
-            let hp = &tp.hs[o..o + rows * h];
             for r in 0..rows {
-                let go = (t * rows + r) * h3;
+                let go = (o + r) * h3;
                 let (dgi_r, rest) = self.dgi[go..go + h3].split_at_mut(h);
                 let (dgi_z, dgi_n) = rest.split_at_mut(h);
                 let (dgh_r, rest) = self.dgh[go..go + h3].split_at_mut(h);
                 let (dgh_z, dgh_n) = rest.split_at_mut(h);
-                let u = o + r * h;
+                let u = (o + r) * h;
                 let (rg, z, nn, ghn) = (
                     &tp.r[u..u + h],
                     &tp.z[u..u + h],
                     &tp.n[u..u + h],
                     &tp.ghn[u..u + h],
                 );
-                let hp = &hp[r * h..(r + 1) * h];
+                let hp = &tp.hprev[u..u + h];
                 let dh = &mut self.dh[r * h..(r + 1) * h];
                 for j in 0..h {
                     let g = dh[j];
@@ -520,14 +542,13 @@ impl HostQmix {
                 }
             }
             // dh_{t-1} += dgh W_hh.
-            let go = t * rows * h3;
             matmul(
                 rows,
                 h,
                 h3,
                 &mut self.dh,
                 true,
-                &self.dgh[go..go + rows * h3],
+                &self.dgh[o * h3..(o + rows) * h3],
                 false,
                 &p[ix.w_hh],
                 false,
@@ -540,7 +561,7 @@ impl HostQmix {
             ix.b_hh,
             (mt, h3, h),
             &self.dgh,
-            &tp.hs[..mt * h],
+            &tp.hprev,
         );
         linear_param_grads(
             &mut self.grads,
@@ -631,12 +652,11 @@ impl HostAgent {
             self.hidden,
             self.d,
             x,
-            1,
-            rows,
+            &[rows],
             Some(&self.h),
             &mut self.tape,
         );
-        self.h.copy_from_slice(&self.tape.hs[rows * self.hidden..]);
+        self.h.copy_from_slice(&self.tape.hout);
     }
 }
 
@@ -695,8 +715,9 @@ fn fill_bias(y: &mut Vec<f32>, m: usize, bias: &[f32]) {
     }
 }
 
-/// The agent unrolled over `t1` steps of `rows` rows from the hidden state `h0`
-/// (`[rows, h]`; `None`: zeros).
+/// The agent unrolled over packed rows: `live[t]` rows at time t (non-increasing: the rows of
+/// step t are the first `live[t]` of step t - 1), step t's rows starting at packed row
+/// `sum(live[..t])`. Step 0 starts from `h0` (`[live[0], h]`; `None`: zeros).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn agent_forward(
@@ -705,33 +726,40 @@ fn agent_forward(
     h: usize,
     d: Dims,
     x: &[f32],
-    t1: usize,
-    rows: usize,
+    live: &[usize],
     h0: Option<&[f32]>,
     tp: &mut AgentTape,
 ) {
     let (h3, na, aw) = (3 * h, d.n_actions, ix.aw);
-    let mt = t1 * rows;
+    let mt: usize = live.iter().sum();
     fill_bias(&mut tp.e, mt, &p[ix.fc1_b]);
     matmul(mt, h, aw, &mut tp.e, true, x, false, &p[ix.fc1_w], true);
     tp.e.iter_mut().for_each(|v| *v = v.max(0.0));
     fill_bias(&mut tp.gi, mt, &p[ix.b_ih]);
     matmul(mt, h3, h, &mut tp.gi, true, &tp.e, false, &p[ix.w_ih], true);
-    tp.hs.clear();
-    tp.hs.resize((t1 + 1) * rows * h, 0.0);
-    if let Some(h0) = h0 {
-        tp.hs[..rows * h].copy_from_slice(&h0[..rows * h]);
-    }
-    for v in [&mut tp.r, &mut tp.z, &mut tp.n, &mut tp.ghn] {
+    for v in [
+        &mut tp.hprev,
+        &mut tp.hout,
+        &mut tp.r,
+        &mut tp.z,
+        &mut tp.n,
+        &mut tp.ghn,
+    ] {
         v.resize(mt * h, 0.0);
     }
-    for t in 0..t1 {
+    let (mut o, mut o_prev) = (0, 0);
+    for (t, &rows) in live.iter().enumerate() {
+        let hp = &mut tp.hprev[o * h..(o + rows) * h];
+        match (t, h0) {
+            (0, Some(h0)) => hp.copy_from_slice(&h0[..rows * h]),
+            (0, None) => hp.fill(0.0),
+            _ => hp.copy_from_slice(&tp.hout[o_prev * h..(o_prev + rows) * h]),
+        }
         fill_bias(&mut tp.gh, rows, &p[ix.b_hh]);
-        let (prev, next) = tp.hs.split_at_mut((t + 1) * rows * h);
-        let hp = &prev[t * rows * h..];
+        let hp = &tp.hprev[o * h..(o + rows) * h];
         matmul(rows, h3, h, &mut tp.gh, true, hp, false, &p[ix.w_hh], true);
         for r in 0..rows {
-            let go = (t * rows + r) * h3;
+            let go = (o + r) * h3;
             let (gi_r, gi_z, gi_n) = (
                 &tp.gi[go..go + h],
                 &tp.gi[go + h..go + 2 * h],
@@ -739,13 +767,13 @@ fn agent_forward(
             );
             let gh = &tp.gh[r * h3..(r + 1) * h3];
             let (gh_r, gh_z, gh_n) = (&gh[..h], &gh[h..2 * h], &gh[2 * h..h3]);
-            let o = (t * rows + r) * h;
-            let hprev = &hp[r * h..(r + 1) * h];
-            let hnext = &mut next[r * h..(r + 1) * h];
-            let out_r = &mut tp.r[o..o + h];
-            let out_z = &mut tp.z[o..o + h];
-            let out_n = &mut tp.n[o..o + h];
-            let out_ghn = &mut tp.ghn[o..o + h];
+            let u = (o + r) * h;
+            let hprev = &tp.hprev[u..u + h];
+            let hnext = &mut tp.hout[u..u + h];
+            let out_r = &mut tp.r[u..u + h];
+            let out_z = &mut tp.z[u..u + h];
+            let out_n = &mut tp.n[u..u + h];
+            let out_ghn = &mut tp.ghn[u..u + h];
             // Every slice is h long, so the bounds checks go and the loop vectorises.
             for j in 0..h {
                 let rg = sigmoid_f32(gi_r[j] + gh_r[j]);
@@ -758,6 +786,8 @@ fn agent_forward(
                 out_ghn[j] = gh_n[j];
             }
         }
+        o_prev = o;
+        o += rows;
     }
     fill_bias(&mut tp.q, mt, &p[ix.fc2_b]);
     matmul(
@@ -766,7 +796,7 @@ fn agent_forward(
         h,
         &mut tp.q,
         true,
-        &tp.hs[rows * h..],
+        &tp.hout,
         false,
         &p[ix.fc2_w],
         true,

@@ -29,6 +29,7 @@
 //! above one core's AVX2 peak here; measured ~1.6k steps/s (was ~0.68k), and ~11k at EPyMARL's
 //! `train_steps` 1. Figures and commands: `trainer/README.md`, "QMIX and COMA speed".
 
+pub mod bench;
 mod host;
 mod replay;
 
@@ -481,26 +482,7 @@ mod tests {
         };
         for _ in 0..k {
             let len = rng.gen_range(2..=12);
-            let (n, na) = (d.n_agents, d.n_actions);
-            let mut avail: Vec<bool> = (0..(len + 1) * n * na).map(|_| rng.gen_bool(0.7)).collect();
-            for row in avail.chunks_mut(na) {
-                row[0] = true;
-            }
-            r.push(StoredEpisode {
-                len,
-                obs: (0..(len + 1) * n * d.obs_dim)
-                    .map(|_| rng.gen_range(-2..10))
-                    .collect(),
-                state: (0..(len + 1) * d.state_dim)
-                    .map(|_| rng.gen_range(-2..10))
-                    .collect(),
-                avail,
-                actions: (0..len * n)
-                    .map(|_| rng.gen_range(0..na) as Action)
-                    .collect(),
-                reward: (0..len).map(|_| rng.gen_range(-1.0..3.0)).collect(),
-                terminated: rng.gen_bool(0.5),
-            });
+            r.push(bench::random_episode(d, len, rng));
         }
         r
     }
