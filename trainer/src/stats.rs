@@ -12,8 +12,17 @@ use crate::harness::logger::read_csv;
 /// Mean and 95% confidence half-width (Student t over seeds; 0 for one seed).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct MeanCi {
+    #[serde(deserialize_with = "nan_if_null")]
     pub mean: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub ci95: f64,
+}
+
+/// Reads an `f64` that may be `null`, as NaN: serde_json writes a NaN as `null` (JSON has no
+/// NaN), so a summary that held one (the mean length of cleared episodes of a team that cleared
+/// none) reads back as it was.
+pub fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 /// Two-sided 97.5% Student t quantiles for 1..=10 degrees of freedom, then the normal value.

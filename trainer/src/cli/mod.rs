@@ -158,6 +158,17 @@ pub enum ExperimentEnv {
     },
     /// GMAH and the MARL baselines on Trash-Grid (see `trash::experiment`).
     Trash(crate::experiment::trash::TrashExperimentArgs),
+    /// Add the trained rows of one `experiment trash` folder to another's (same settings; see
+    /// `gmah_trainer::experiment::trash::merge`): rewrites the summary, statistics, curves and
+    /// plots of --into.
+    TrashMerge {
+        /// The experiment folder that receives the rows (e.g. trainer/results/trash_equal_total).
+        #[arg(long, value_name = "DIR")]
+        into: PathBuf,
+        /// The experiment folder whose rows are added.
+        #[arg(long, value_name = "DIR")]
+        from: PathBuf,
+    },
     /// Recompute the rliable statistics of a Trash-Grid experiment from its `summary.json`
     /// alone (per-seed returns and references), check them against the summary's own block,
     /// and redraw `iqm.png`, `profiles.png`, `improvement.png`.
@@ -304,6 +315,22 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let s = te::run(&cfg, &args.out, &exe, args.quiet)
                 .with_context(|| format!("experiment into {}", args.out.display()))?;
             print!("{}", te::summary_md(&s));
+            Ok(())
+        }
+        Command::Experiment {
+            env: ExperimentEnv::TrashMerge { into, from },
+        } => {
+            let s = crate::experiment::trash::merge(&into, &from)?;
+            let added = s
+                .merged
+                .last()
+                .map(|p| p.methods.join(", "))
+                .unwrap_or_default();
+            println!(
+                "added {added} to {}: {} rows; summary.json, summary.md, curves.csv and the plots rewritten",
+                into.display(),
+                s.methods.len()
+            );
             Ok(())
         }
         Command::Experiment {

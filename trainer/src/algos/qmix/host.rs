@@ -216,7 +216,7 @@ impl HostQmix {
     pub(super) fn step(&mut self, cfg: &QmixConfig, eps: &[&StoredEpisode], opt: &mut Adam) -> f64 {
         // Longest first (stable), so that the episodes running at any t are a prefix.
         let mut sorted = eps.to_vec();
-        sorted.sort_by(|a, b| b.len.cmp(&a.len));
+        sorted.sort_by_key(|e| std::cmp::Reverse(e.len));
         let eps = &sorted[..];
         self.fill_batch(eps);
         // A function compiled for AVX2 + FMA (see `dense::avx2_fma`; a closure would not get

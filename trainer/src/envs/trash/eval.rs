@@ -37,6 +37,8 @@ pub struct TrashReport {
     pub full_clear_rate: f64,
     pub episode_length: f64,
     pub collisions: f64,
+    /// NaN when no episode was cleared.
+    #[serde(deserialize_with = "crate::stats::nan_if_null")]
     pub cleared_episode_length: f64,
 }
 

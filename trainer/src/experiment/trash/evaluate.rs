@@ -56,7 +56,7 @@ pub(super) fn play_observed(
 }
 
 /// One method's evaluation on one seed.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SeedResult {
     /// Training seed (`null` for the untrained references).
     pub seed: Option<u64>,

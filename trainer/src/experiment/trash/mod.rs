@@ -76,6 +76,9 @@ use crate::harness::checkpoint::{write_atomic, write_json, Meta, RunDir, METRICS
 use crate::plot::{heatmap, image_sheet, line_chart, nice_range, Legend, Series, Tile};
 use crate::stats::{column, interp_curve, mean_ci, MeanCi};
 
+/// The first line of `curves.csv`.
+pub const CURVES_HEADER: &str = "method,global_step,mean,ci95_lo,ci95_hi,n_seeds";
+
 /// Every row of the comparison, in table and plotting order.
 pub const METHODS: [&str; 16] = [
     "gmah",
@@ -409,12 +412,14 @@ pub fn parse_methods(list: &[String]) -> anyhow::Result<Vec<String>> {
 mod curves;
 mod evaluate;
 mod jobs;
+mod merge;
 mod report;
 mod statistics;
 
 pub use curves::*;
 pub use evaluate::*;
 pub use jobs::*;
+pub use merge::*;
 pub use report::*;
 pub use statistics::*;
 
@@ -572,47 +577,21 @@ pub fn run(
     // Curves on the common grid.
     let x_end = cfg.steps.max(cfg.baseline_steps());
     let xs = grid(x_end);
-    let mut csv = String::from("method,global_step,mean,ci95_lo,ci95_hi,n_seeds\n");
+    let mut csv = format!("{CURVES_HEADER}\n");
     let mut series = Vec::new();
     let color = method_color;
     for (m, cs) in &curves {
         series.push(band_series(m, color(m), &xs, &band(cs, &xs), &mut csv));
     }
-    // The reference teams are untrained: their lines span the whole x axis (4M steps for
-    // `--budget equal`, not only the paper budget's 1M).
     for (m, y) in &refs {
-        series.push(Series {
-            name: m.to_uppercase(),
-            color: color(m),
-            x: vec![0.0, x_end as f64],
-            mean: vec![*y; 2],
-            lo: vec![*y; 2],
-            hi: vec![*y; 2],
-        });
+        series.push(reference_series(m, *y, x_end));
     }
     write_atomic(&out.join("curves.csv"), csv.as_bytes())?;
-    // The y range follows the mean curves (and reference lines) with some room: with few seeds
-    // the t-interval bands are wide and would flatten the curves; they are clipped instead.
-    let (m_lo, m_hi) = series
-        .iter()
-        .flat_map(|s| s.mean.iter().copied())
-        .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
-            (a.min(v), b.max(v))
-        });
-    let pad = 0.1 * (m_hi - m_lo);
-    let (lo, hi) = nice_range([m_lo - pad, m_hi + pad], (-5.0, 10.0));
-    line_chart(
+    curves_chart(
         &out.join("curves.png"),
-        &format!(
-            "TRASH-GRID T={} ({} SEEDS, TEAM RETURN)",
-            env_cfg.max_steps, cfg.seeds
-        ),
-        "JOINT ENV STEPS",
-        "TRAINING TEAM RETURN",
         &series,
-        (lo, hi),
-        Legend::Right,
+        cfg.seeds,
+        env_cfg.max_steps,
     )?;
 
     // Heatmaps and the rendered episode.
@@ -721,10 +700,54 @@ pub fn run(
         },
         heatmaps: heat_note,
         rendered_episode: rendered,
+        merged: Vec::new(),
     };
     write_json(&out.join("summary.json"), &summary)?;
     write_atomic(&out.join("summary.md"), summary_md(&summary).as_bytes())?;
     Ok(summary)
+}
+
+/// An untrained reference team's line on the curves plot: flat at its evaluation return `y`
+/// over the whole x axis (4M steps for `--budget equal`, not only the paper budget's 1M).
+pub fn reference_series(method: &str, y: f64, x_end: u64) -> Series {
+    Series {
+        name: method.to_uppercase(),
+        color: method_color(method),
+        x: vec![0.0, x_end as f64],
+        mean: vec![y; 2],
+        lo: vec![y; 2],
+        hi: vec![y; 2],
+    }
+}
+
+/// `curves.png`: the training curves with their bands and the reference lines.
+pub fn curves_chart(
+    path: &Path,
+    series: &[Series],
+    seeds: u64,
+    max_steps: u32,
+) -> anyhow::Result<()> {
+    // The y range follows the mean curves (and reference lines) with some room: with few seeds
+    // the t-interval bands are wide and would flatten the curves; they are clipped instead.
+    let (m_lo, m_hi) = series
+        .iter()
+        .flat_map(|s| s.mean.iter().copied())
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
+    let pad = 0.1 * (m_hi - m_lo);
+    let (lo, hi) = nice_range([m_lo - pad, m_hi + pad], (-5.0, 10.0));
+    line_chart(
+        path,
+        &format!("TRASH-GRID T={max_steps} ({seeds} SEEDS, TEAM RETURN)"),
+        "JOINT ENV STEPS",
+        "TRAINING TEAM RETURN",
+        series,
+        (lo, hi),
+        Legend::Right,
+    )?;
+    Ok(())
 }
 
 #[cfg(test)]

@@ -8,7 +8,7 @@ use super::*;
 // Summary.
 
 /// One row of the comparison.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct MethodRow {
     pub method: String,
     /// What its networks see: `raw` (the observation / 9, the baselines' own), `features`
@@ -35,7 +35,7 @@ pub struct MethodRow {
 }
 
 /// GMAH's pre-training, not counted in its `env_steps`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Pretraining {
     /// Low-level steps per seed (joint env steps).
     pub low_steps: Vec<u64>,
@@ -49,7 +49,7 @@ pub struct Pretraining {
 }
 
 /// `summary.json`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TrashSummary {
     pub config: TrashExperimentConfig,
     /// rliable's statistics of the trained rows ([`super::statistics`]); none without one.
@@ -60,6 +60,16 @@ pub struct TrashSummary {
     pub heatmaps: String,
     /// Which episode was rendered.
     pub rendered_episode: Option<String>,
+    /// The experiments whose rows were added to this one's ([`super::merge`]), in order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub merged: Vec<MergedPart>,
+}
+
+/// One experiment merged into another: its command line and the rows it added.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MergedPart {
+    pub command: String,
+    pub methods: Vec<String>,
 }
 
 pub(super) fn row(method: &str, seeds: Vec<SeedResult>, trained: bool) -> MethodRow {
@@ -208,6 +218,13 @@ pub fn summary_md(s: &TrashSummary) -> String {
         md.push_str(&format!("Rendered episode: {e}.\n"));
     }
     md.push_str(&format!("\nCommand: `{}`\n", c.command));
+    for part in &s.merged {
+        md.push_str(&format!(
+            "\nRows {} added from: `{}`\n",
+            part.methods.join(", "),
+            part.command
+        ));
+    }
     md
 }
 

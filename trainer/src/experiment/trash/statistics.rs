@@ -28,7 +28,7 @@ use crate::rliable::{
 pub const PROFILE_POINTS: usize = 41;
 
 /// The statistics block of `summary.json`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Statistics {
     /// Team returns that score 0 and 1.
     pub random_return: f64,
@@ -42,7 +42,7 @@ pub struct Statistics {
 }
 
 /// One trained row's aggregates and profile.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct MethodStats {
     pub method: String,
     /// The normalised score of each seed, in seed order.
@@ -52,7 +52,7 @@ pub struct MethodStats {
 }
 
 /// P(X > Y) with its interval.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Improvement {
     pub x: String,
     pub y: String,
