@@ -27,7 +27,11 @@
 //! episodes x 129 steps x 3 agents, online and target networks) is ~3.6 GFLOP of
 //! multiply-adds, 8 of them per 1024 env steps, so 5,000 env steps/s would need ~140 GFLOP/s,
 //! above one core's AVX2 peak here; measured ~1.6k steps/s (was ~0.68k), and ~11k at EPyMARL's
-//! `train_steps` 1. Figures and commands: `trainer/README.md`, "QMIX and COMA speed".
+//! `train_steps` 1. The step packs its rows (only the episodes still running at each t are
+//! computed, the same gradients), so it costs `sum_b (len_b + 1)` time steps, not
+//! `bsz * (l_max + 1)`: late in training, when most episodes are short but a batch nearly
+//! always holds one that ran to the limit, 1.7-2.6x less (`gmah-train bench-qmix`). Figures and
+//! commands: `trainer/README.md`, "QMIX and COMA speed".
 
 pub mod bench;
 mod host;
