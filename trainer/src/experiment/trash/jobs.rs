@@ -127,15 +127,18 @@ pub(super) fn trained(dir: &Path) -> u64 {
 /// segments, the last one open-ended:
 /// - everything but QMIX runs at one speed (issue 18's single-thread figures,
 ///   `trainer/README.md`);
-/// - QMIX takes one gradient step per training episode, so it slows down as its episodes
-///   shorten: its 1M-step runs averaged ~1.6k steps/s (`results/trash_equal/summary.md`, two
-///   at a time), and its 4M-step runs took 5,035 and 5,083 s (two at a time, 2026-12-18), i.e.
-///   ~680 steps/s after the first million.
+/// - QMIX takes one gradient step per training episode, so its work per env step grows as its
+///   episodes shorten: its 1M-step runs averaged ~1.6k steps/s (`results/trash_equal/summary.md`,
+///   two at a time, nearly all episodes at the limit). Its first 4M-step runs took 5,035 and
+///   5,083 s (~680 steps/s after the first million) when the step still padded every episode
+///   to its batch's longest; with the packed rows (`algos::qmix::host`) the raw QMIX 4M runs of
+///   2026-12-18 ran ~960-1,000 steps/s each from 1M to 4M, three at a time on the 2 cores,
+///   i.e. ~1,450 on a core of its own.
 pub(super) const SPEED: [(&str, &[(u64, f64)]); 7] = [
     ("low", &[(u64::MAX, 16_000.0)]),
     ("high", &[(u64::MAX, 38_000.0)]),
     ("mix", &[(u64::MAX, 3_400.0)]),
-    ("qmix", &[(1_000_000, 1_600.0), (u64::MAX, 680.0)]),
+    ("qmix", &[(1_000_000, 1_600.0), (u64::MAX, 1_450.0)]),
     ("coma", &[(u64::MAX, 13_000.0)]),
     ("ippo", &[(u64::MAX, 11_000.0)]),
     ("mappo", &[(u64::MAX, 13_500.0)]),
@@ -395,15 +398,15 @@ mod tests {
     }
 
     #[test]
-    fn qmix_estimates_follow_its_measured_slow_down_after_the_first_million() {
+    fn qmix_estimates_follow_its_measured_speed_after_the_first_million() {
         // The paper budget: 1M at 1,600 steps/s.
         assert_eq!(seconds("qmix", 0, 1_000_000), 625.0);
-        // The equal budget: that plus 3M at 680 steps/s, ~79 min (measured: 84 min).
+        // The equal budget: that plus 3M at 1,450 steps/s, ~45 min.
         let equal = seconds("qmix", 0, 4_000_000);
-        assert!((equal - (625.0 + 3_000_000.0 / 680.0)).abs() < 1e-6);
+        assert!((equal - (625.0 + 3_000_000.0 / 1_450.0)).abs() < 1e-6);
         // A resumed run counts only what is left, at the speed of where it is.
-        assert_eq!(seconds("qmix", 1_000_000, 1_068_000), 100.0);
-        assert!((seconds("qmix", 500_000, 1_500_000) - (312.5 + 500_000.0 / 680.0)).abs() < 1e-6);
+        assert_eq!(seconds("qmix", 1_000_000, 1_145_000), 100.0);
+        assert!((seconds("qmix", 500_000, 1_500_000) - (312.5 + 500_000.0 / 1_450.0)).abs() < 1e-6);
         assert_eq!(seconds("qmix", 4_000_000, 4_000_000), 0.0);
         // One-speed rows and unknown names.
         assert_eq!(seconds("mappo", 0, 1_350_000), 100.0);
