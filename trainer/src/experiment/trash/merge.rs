@@ -305,13 +305,14 @@ mod tests {
         let got = serde_json::to_value(&merged).unwrap();
         assert_eq!(got["statistics"], summary["statistics"]);
         assert_eq!(got["methods"], summary["methods"]);
-        assert_eq!(
-            merged.merged,
-            vec![MergedPart {
-                command: "the coma part".into(),
-                methods: vec!["coma".into()],
-            }]
-        );
+        // The committed folder's own parts come first, this one last.
+        let mut parts: Vec<MergedPart> =
+            serde_json::from_value(summary["merged"].clone()).unwrap_or_default();
+        parts.push(MergedPart {
+            command: "the coma part".into(),
+            methods: vec!["coma".into()],
+        });
+        assert_eq!(merged.merged, parts);
         assert_eq!(
             std::fs::read_to_string(into.join("curves.csv")).unwrap(),
             curves
