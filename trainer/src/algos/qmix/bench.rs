@@ -72,22 +72,17 @@ pub fn bench_gradient_step(
     let real = episodes(&lens, &mut rng);
     let padded = episodes(&vec![l_max; bsz], &mut rng);
 
-    let (vm, tvm) = (VarMap::new(), VarMap::new());
-    let enc = ObsEncoder::new(cfg.encoding, &cfg.env, d);
-    let agent = RnnAgent::new(d, enc.clone(), cfg.hidden, &vm, &mut rng)?;
-    let mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &vm, &mut rng)?;
-    let _t_agent = RnnAgent::new(d, enc, cfg.hidden, &tvm, &mut rng)?;
-    let _t_mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &tvm, &mut rng)?;
-    let mut opt = Adam::clipped(&vm, cfg.max_grad_norm)?;
-    let mut learner = host::HostQmix::new(&agent, &mixer, &opt, &tvm, d)?;
+    let mut nets = Networks::new(&cfg, d, &mut rng)?;
+    let mut learner = host::HostQmix::new(&nets.agent, &nets.mixer, &nets.opt, &nets.tvm, d)?;
+    let opt = &mut nets.opt;
     let (real, padded): (Vec<_>, Vec<_>) = (real.iter().collect(), padded.iter().collect());
-    learner.step(&cfg, &real, &mut opt);
-    learner.step(&cfg, &padded, &mut opt);
+    learner.step(&cfg, &real, opt);
+    learner.step(&cfg, &padded, opt);
     let (mut t_real, mut t_padded) = (Vec::new(), Vec::new());
     for _ in 0..steps {
         for (batch, times) in [(&real, &mut t_real), (&padded, &mut t_padded)] {
             let t0 = Instant::now();
-            learner.step(&cfg, batch, &mut opt);
+            learner.step(&cfg, batch, opt);
             times.push(t0.elapsed().as_secs_f64() * 1e3);
         }
     }

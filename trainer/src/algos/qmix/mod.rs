@@ -156,6 +156,43 @@ impl QmixConfig {
     }
 }
 
+/// The online agent and mixer (variables in `vm`), the target networks' variables (`tvm`, a
+/// copy of the online ones) and the optimiser, as a fresh run starts.
+pub(super) struct Networks {
+    pub(super) vm: VarMap,
+    pub(super) tvm: VarMap,
+    pub(super) agent: RnnAgent,
+    pub(super) mixer: Mixer,
+    pub(super) opt: Adam,
+}
+
+impl Networks {
+    pub(super) fn new(
+        cfg: &QmixConfig,
+        d: Dims,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<Self> {
+        let (vm, tvm) = (VarMap::new(), VarMap::new());
+        let enc = ObsEncoder::new(cfg.encoding, &cfg.env, d);
+        let agent = RnnAgent::new(d, enc.clone(), cfg.hidden, &vm, rng)?;
+        let mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &vm, rng)?;
+        // The target networks' variables live in `tvm` (the host step reads them from there);
+        // the modules themselves are only built to declare them, drawing their init from `rng`
+        // as before so that runs stay the same.
+        let _t_agent = RnnAgent::new(d, enc, cfg.hidden, &tvm, rng)?;
+        let _t_mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &tvm, rng)?;
+        hard_update(&named_vars(&tvm), &named_vars(&vm))?;
+        let opt = Adam::clipped(&vm, cfg.max_grad_norm)?;
+        Ok(Networks {
+            vm,
+            tvm,
+            agent,
+            mixer,
+            opt,
+        })
+    }
+}
+
 /// Trains QMIX into `out` (resuming it if it holds a checkpoint; see [`crate::algos::marl`]).
 pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary> {
     cfg.validate()?;
@@ -168,18 +205,14 @@ pub fn train(cfg: &QmixConfig, out: &Path, opts: &RunOpts) -> Result<MarlSummary
     let mut envs = TeamEnvs::new(&cfg.env, cfg.n_envs, cfg.seed, false)?;
     let d = envs.dims;
     let (n_envs, n, na) = (cfg.n_envs, d.n_agents, d.n_actions);
-    let (vm, tvm) = (VarMap::new(), VarMap::new());
-    let enc = ObsEncoder::new(cfg.encoding, &cfg.env, d);
-    let agent = RnnAgent::new(d, enc.clone(), cfg.hidden, &vm, &mut rng)?;
-    let mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &vm, &mut rng)?;
-    // The target networks' variables live in `tvm` (the host step reads them from there); the
-    // modules themselves are only built to declare them, drawing their init from `rng` as
-    // before so that runs stay the same.
-    let _t_agent = RnnAgent::new(d, enc, cfg.hidden, &tvm, &mut rng)?;
-    let _t_mixer = Mixer::new(d, cfg.mixing_embed, cfg.hypernet_embed, &tvm, &mut rng)?;
+    let Networks {
+        vm,
+        tvm,
+        agent,
+        mixer,
+        mut opt,
+    } = Networks::new(cfg, d, &mut rng)?;
     let (vars, tvars) = (named_vars(&vm), named_vars(&tvm));
-    hard_update(&tvars, &vars)?;
-    let mut opt = Adam::clipped(&vm, cfg.max_grad_norm)?;
     let mut replay = Replay {
         eps: Vec::new(),
         cap: cfg.buffer_episodes,
