@@ -17,18 +17,43 @@ pub(super) struct Job {
     pub(super) estimate_s: f64,
 }
 
-/// The wall time `jobs` (longest first) take on `parallel` workers, each job going to the
-/// worker that frees first (what [`run_jobs`] does), from their estimates.
-pub(super) fn estimated_wall_s(jobs: &[Job], parallel: usize) -> f64 {
-    let mut workers = vec![0.0f64; parallel.max(1)];
-    for j in jobs {
-        let w = workers
-            .iter_mut()
-            .min_by(|a, b| a.total_cmp(b))
-            .expect("at least one worker");
-        *w += j.estimate_s;
+/// The wall time `jobs` (longest first) take when [`run_jobs`] runs up to `parallel` of them at
+/// a time on `cores` cores, from their estimates (seconds on a core of their own, [`SPEED`]).
+///
+/// Each job starts when a worker frees, in order. While `k` jobs run, each progresses at
+/// `min(1, cores / k)` of its own speed: more jobs than cores share them (`--jobs 3` on 2 cores
+/// gives each run two thirds of a core), which is what the kernel's fair scheduler does with
+/// CPU-bound processes of the same nice level.
+pub(super) fn estimated_wall_s(jobs: &[Job], parallel: usize, cores: usize) -> f64 {
+    let (parallel, cores) = (parallel.max(1), cores.max(1) as f64);
+    let mut pending = jobs.iter().map(|j| j.estimate_s);
+    // Seconds of own-speed work left in each running job.
+    let mut running: Vec<f64> = Vec::new();
+    let mut now = 0.0;
+    loop {
+        while running.len() < parallel {
+            match pending.next() {
+                Some(s) => running.push(s),
+                None => break,
+            }
+        }
+        if running.is_empty() {
+            return now;
+        }
+        let rate = (cores / running.len() as f64).min(1.0);
+        let first = running.iter().copied().fold(f64::INFINITY, f64::min);
+        now += first / rate;
+        for left in &mut running {
+            *left -= first;
+        }
+        // `first` itself is exactly 0.0 now; ties end together.
+        running.retain(|&left| left > 0.0);
     }
-    workers.into_iter().fold(0.0, f64::max)
+}
+
+/// The cores this machine offers the training runs (1 if it cannot tell).
+pub(super) fn machine_cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 /// Whether the run folder `dir` finished a budget of at least `budget` steps.
@@ -259,12 +284,13 @@ pub fn dry_run(cfg: &TrashExperimentConfig, out: &Path) -> String {
     // A fold from +0: an empty float `sum` is -0.0, printed "-0".
     let total = jobs.iter().fold(0.0, |t, j| t + j.estimate_s);
     s.push_str(&format!(
-        "{} runs, ~{:.0} min of single-thread training, ~{:.0} min on {} job(s); evaluation \
-         comes after\n",
+        "{} runs, ~{:.0} min of single-thread training, ~{:.0} min on {} job(s) and {} \
+         core(s); evaluation comes after\n",
         jobs.len(),
         total / 60.0,
-        estimated_wall_s(&jobs, cfg.jobs) / 60.0,
-        cfg.jobs
+        estimated_wall_s(&jobs, cfg.jobs, machine_cores()) / 60.0,
+        cfg.jobs,
+        machine_cores()
     ));
     s
 }
@@ -389,12 +415,23 @@ mod tests {
             args: Vec::new(),
             estimate_s: s,
         };
-        // Longest first on 2 workers: 5 | 3, then 3 -> the second (6), 2 -> the first (7).
+        // Longest first on 2 workers and 2 cores: 5 | 3, then 3 -> the second (6), 2 -> the
+        // first (7).
         let jobs: Vec<Job> = [5.0, 3.0, 3.0, 2.0].map(job).into();
-        assert_eq!(estimated_wall_s(&jobs, 2), 7.0);
-        assert_eq!(estimated_wall_s(&jobs, 1), 13.0);
-        assert_eq!(estimated_wall_s(&jobs, 8), 5.0);
-        assert_eq!(estimated_wall_s(&[], 2), 0.0);
+        assert_eq!(estimated_wall_s(&jobs, 2, 2), 7.0);
+        assert_eq!(estimated_wall_s(&jobs, 1, 2), 13.0);
+        assert_eq!(estimated_wall_s(&[], 2, 2), 0.0);
+        // More cores than jobs: the longest decides.
+        assert_eq!(estimated_wall_s(&jobs, 8, 8), 5.0);
+        // More jobs than cores share them. All four at half speed until the 2 ends (t=4; 3, 1
+        // and 1 left), the three at 2/3 until the two 1s end (t=5.5), then the last at full
+        // speed (2 left: t=7.5).
+        assert_eq!(estimated_wall_s(&jobs, 8, 2), 7.5);
+        // Equal jobs with 3 workers on 2 cores: 10 s of work over 2 cores, none idle.
+        let equal: Vec<Job> = [2.0; 5].map(job).into();
+        assert!((estimated_wall_s(&equal, 3, 2) - 5.0).abs() < 1e-9);
+        // One core: the total, whatever the workers.
+        assert_eq!(estimated_wall_s(&jobs, 3, 1), 13.0);
     }
 
     #[test]
