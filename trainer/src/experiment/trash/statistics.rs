@@ -415,7 +415,7 @@ mod tests {
     fn the_committed_comparisons_recompute_to_their_own_statistics() {
         // RESULTS.md's issue-14 tables come from these files: their statistics must follow
         // from their per-seed returns with today's code.
-        for (folder, rows) in [("trash_equal", 14), ("trash_equal_total", 10)] {
+        for (folder, rows) in [("trash_equal", 14), ("trash_equal_total", 11)] {
             let path = Path::new(env!("CARGO_MANIFEST_DIR"))
                 .join("results")
                 .join(folder)
