@@ -51,9 +51,12 @@ pub(super) fn estimated_wall_s(jobs: &[Job], parallel: usize, cores: usize) -> f
     }
 }
 
-/// The cores this machine offers the training runs (1 if it cannot tell).
-pub(super) fn machine_cores() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
+/// "~N min on J job(s) and C core(s)": [`estimated_wall_s`] on this machine's cores (1 if it
+/// cannot tell), for the plan that `run` and `--dry-run` print.
+pub(super) fn wall_estimate_text(jobs: &[Job], parallel: usize) -> String {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let minutes = estimated_wall_s(jobs, parallel, cores) / 60.0;
+    format!("~{minutes:.0} min on {parallel} job(s) and {cores} core(s)")
 }
 
 /// Whether the run folder `dir` finished a budget of at least `budget` steps.
@@ -284,13 +287,10 @@ pub fn dry_run(cfg: &TrashExperimentConfig, out: &Path) -> String {
     // A fold from +0: an empty float `sum` is -0.0, printed "-0".
     let total = jobs.iter().fold(0.0, |t, j| t + j.estimate_s);
     s.push_str(&format!(
-        "{} runs, ~{:.0} min of single-thread training, ~{:.0} min on {} job(s) and {} \
-         core(s); evaluation comes after\n",
+        "{} runs, ~{:.0} min of single-thread training, {}; evaluation comes after\n",
         jobs.len(),
         total / 60.0,
-        estimated_wall_s(&jobs, cfg.jobs, machine_cores()) / 60.0,
-        cfg.jobs,
-        machine_cores()
+        wall_estimate_text(&jobs, cfg.jobs)
     ));
     s
 }

@@ -460,12 +460,9 @@ pub fn run(
             eprintln!("skip  {d} (complete)");
         }
         eprintln!(
-            "{} runs to train, about {:.0} min on {} job(s) and {} core(s) (estimated from the \
-             speeds measured on a 2-core machine)",
+            "{} runs to train, {} (estimated from the speeds measured on a 2-core machine)",
             jobs.len(),
-            estimated_wall_s(&jobs, cfg.jobs, machine_cores()) / 60.0,
-            cfg.jobs,
-            machine_cores()
+            wall_estimate_text(&jobs, cfg.jobs)
         );
     }
     run_jobs(exe, jobs, cfg.jobs, quiet)?;
