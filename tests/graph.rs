@@ -11,7 +11,7 @@ mod harness;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use harness::{assert_no_panics, in_netns, repo, Launch};
+use harness::{assert_no_errors, assert_no_panics, in_netns, repo, Launch};
 
 use gmah_env::trash_grid::TrashGridConfig;
 use gmah_msgs::{Action, Observation, RosMessage, SubgoalCommand, SubgoalReason, SubgoalStatus};
@@ -61,6 +61,7 @@ fn full_launch_completes_episodes_and_matches_in_process() {
         launch.log_tail(40)
     );
     assert_no_panics(&log);
+    assert_no_errors(&log);
     let summary = launch.summary_line();
     for key in [
         "trash_delivered",
@@ -663,6 +664,7 @@ fn gmah_graph_reproduces_the_in_process_team_evaluator() {
     let code = launch.wait(Duration::from_secs(30));
     assert_eq!(code, 0, "log tail:\n{}", launch.log_tail(40));
     assert_no_panics(&launch.log_lines());
+    assert_no_errors(&launch.log_lines());
 
     // The nodes' decision times made it into the summary (issue 18): present, positive, ordered,
     // and counted once per robot and step (no robot was respawned here). No timed bound.

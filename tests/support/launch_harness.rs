@@ -249,3 +249,15 @@ pub fn assert_no_panics(log: &[String]) {
     let panics: Vec<&String> = log.iter().filter(|l| l.contains("panicked")).collect();
     assert!(panics.is_empty(), "a node panicked:\n{panics:#?}");
 }
+
+/// A healthy run logs no error: e.g. ros2-client's "Publisher ... not known to node", which a
+/// per-step `get_subscription_count` on an unread topic printed three times a step (issue 18).
+pub fn assert_no_errors(log: &[String]) {
+    let errors: Vec<&String> = log.iter().filter(|l| l.contains("[ERROR]")).collect();
+    assert!(
+        errors.is_empty(),
+        "{} error line(s) in a healthy run, the first:\n{:#?}",
+        errors.len(),
+        &errors[..errors.len().min(5)]
+    );
+}

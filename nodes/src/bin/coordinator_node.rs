@@ -20,7 +20,7 @@ use gmah_nodes::decision_stats::{self, Role, StepTimer};
 use gmah_nodes::gmah;
 use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
 use gmah_nodes::lockstep::CoordinatorCore;
-use gmah_nodes::node::{node_main, publish, NodeSetup, Received, RosNode, Shutdown};
+use gmah_nodes::node::{node_main, publish, NodeSetup, ReaderWatch, Received, RosNode, Shutdown};
 use gmah_nodes::policy::{
     GoalMixer, PolicyKind, RandomSubgoals, Schedule, SubgoalPolicy, SumMixer,
 };
@@ -140,6 +140,7 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
     }
     node.subscribe(topics::STATE, lockstep_qos(), tx, Inbound::State)?;
     let q_pub: Publisher<JointGoalValue> = node.publisher(topics::Q_TOT, tools_qos())?;
+    let mut q_readers = ReaderWatch::new(node.setup.topic(topics::Q_TOT));
     node.log.info(&format!(
         "coordinator for {n} robots ({kind:?} policy, seed {seed}, C = {}, adaptive {})",
         schedule.max_interval, schedule.adaptive
@@ -214,7 +215,7 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
         // A tools topic: written only when someone reads it (or the node records), so a run
         // without viewers does not pay the write and the DDS thread's wake-up (issue 18).
         if let Some(joint) = joint {
-            if gmah_nodes::tap::is_on() || node.subscription_count(&q_pub) > 0 {
+            if gmah_nodes::tap::is_on() || q_readers.has_readers(&node) {
                 publish(&q_pub, topics::Q_TOT, joint);
             }
         }

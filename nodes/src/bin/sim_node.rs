@@ -22,7 +22,7 @@ use gmah_nodes::duration;
 use gmah_nodes::graph::{GraphConfig, GRAPH_PARAMS};
 use gmah_nodes::lockstep::{grid_state, observation_msg, ActionCollector, ActionDigest};
 use gmah_nodes::node::{
-    median_p99, node_main, publish, NodeSetup, Reader, Received, RosNode, Shutdown,
+    median_p99, node_main, publish, NodeSetup, Reader, ReaderWatch, Received, RosNode, Shutdown,
 };
 use gmah_nodes::param_server::Value;
 use gmah_nodes::step_trace::{self, Event};
@@ -346,21 +346,34 @@ fn publish_viz<M: serde::Serialize + std::fmt::Debug + Clone + Send + 'static>(
     }
 }
 
-/// Which per-step visualization samples anyone reads: a topic with no matched reader is not
-/// built nor written (issue 18: they were a tenth of a step), unless recording, which keeps
-/// everything the node publishes.
+/// Which per-step visualization samples anyone reads: a topic with no reader is not built nor
+/// written (issue 18: they were a tenth of a step), unless recording, which keeps everything
+/// the node publishes.
 #[derive(Debug, Clone, Copy)]
 struct VizWanted {
     poses: bool,
     markers: bool,
 }
 
-impl VizWanted {
-    fn now(node: &RosNode, out: &Outputs) -> Self {
+/// The readers of the visualization topics, as [`VizWanted`] asks for them each step.
+struct VizReaders {
+    poses: ReaderWatch,
+    markers: ReaderWatch,
+}
+
+impl VizReaders {
+    fn new(node: &RosNode) -> Self {
+        VizReaders {
+            poses: ReaderWatch::new(node.setup.topic(topics::ROBOT_POSES)),
+            markers: ReaderWatch::new(node.setup.topic(topics::MARKERS)),
+        }
+    }
+
+    fn wanted(&mut self, node: &RosNode) -> VizWanted {
         let rec = gmah_nodes::tap::is_on();
         VizWanted {
-            poses: rec || node.subscription_count(&out.poses) > 0,
-            markers: rec || node.subscription_count(&out.markers) > 0,
+            poses: rec || self.poses.has_readers(node),
+            markers: rec || self.markers.has_readers(node),
         }
     }
 }
@@ -434,6 +447,7 @@ async fn simulate(
 ) -> anyhow::Result<()> {
     wait_for_peers(node, out, action_topics, cfg).await;
     let n = graph.n_robots();
+    let mut viz_readers = VizReaders::new(node);
     let mut collector = ActionCollector::new(graph.limits);
     let mut rewards = vec![0.0f32; n];
     let mut infos = vec![TrashInfo::default(); n];
@@ -466,7 +480,7 @@ async fn simulate(
             collector.begin(stamp);
             step_trace::mark(Event::SimBegin, SIM, stamp);
             let published = Instant::now();
-            let wanted = VizWanted::now(node, out);
+            let wanted = viz_readers.wanted(node);
             subgoal_readers.sync(node, wanted.markers);
             publish_step(
                 out, env, stamp, &rewards, &infos, &mut state, &subgoals, wanted,
@@ -549,7 +563,7 @@ async fn simulate(
                     &infos,
                     &mut state,
                     &subgoals,
-                    VizWanted::now(node, out),
+                    viz_readers.wanted(node),
                 );
                 stats.terminated = status.terminated;
                 stats.truncated = status.truncated;

@@ -5,6 +5,7 @@
 //! leave instead of waiting out its lease), and the liveness watchdog that ends a node whose DDS
 //! threads died (so the launcher respawns it).
 
+mod reader_watch;
 mod setup;
 mod watchdog;
 
@@ -21,6 +22,7 @@ use tokio::signal::unix::{signal, Signal, SignalKind};
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
 
+pub use reader_watch::ReaderWatch;
 pub use setup::NodeSetup;
 pub use watchdog::{check_dds_threads, dds_thread_counts, EXIT_DDS_DEAD};
 
@@ -345,7 +347,9 @@ impl RosNode {
         Ok((full, reader))
     }
 
-    /// Publishers on topics matched by remote readers (for start-up handshakes).
+    /// Readers matched with `publisher` (for start-up handshakes and tests). ros2-client logs
+    /// an error on each call made before a first reader has matched; to ask once a step
+    /// whether anyone listens, use a [`ReaderWatch`].
     pub fn subscription_count<M: serde::Serialize>(&self, publisher: &Publisher<M>) -> usize {
         self.with_node(|n| publisher.get_subscription_count(n))
     }
