@@ -856,3 +856,72 @@ fn each_lockstep_sample_is_one_datagram_and_draws_no_acknack() {
         "{acknacks} user ACKNACKs for {user_data} user DATA datagrams: {census}"
     );
 }
+
+/// The voluntary context switches (sleeps) of the thread of process `pid` named `name`.
+fn sleeps_of_thread(pid: i32, name: &str) -> u64 {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).expect("the process's threads");
+    for task in tasks.map_while(Result::ok) {
+        let path = task.path();
+        let comm = std::fs::read_to_string(path.join("comm")).unwrap_or_default();
+        if comm.trim_end() != name {
+            continue;
+        }
+        let status = std::fs::read_to_string(path.join("status")).expect("thread status");
+        return status
+            .lines()
+            .find_map(|l| l.strip_prefix("voluntary_ctxt_switches:"))
+            .and_then(|v| v.trim().parse().ok())
+            .expect("voluntary_ctxt_switches in the thread's status");
+    }
+    panic!("process {pid} has no thread named {name}");
+}
+
+/// Issue 18: a robot's RustDDS thread wakes to receive (its observation and its command each
+/// step), not to send. Its status and action leave from the node's own thread (the vendored
+/// RustDDS's direct send, `vendor/rustdds/PATCHES.md`); through the event loop each write woke
+/// that thread too, four wake-ups a step instead of two. A count of sleeps, not a time.
+#[test]
+fn a_robots_dds_thread_wakes_only_to_receive() {
+    if !in_netns(
+        "a_robots_dds_thread_wakes_only_to_receive",
+        39,
+        Duration::from_secs(120),
+    ) {
+        return;
+    }
+    let mut launch = Launch::start(&[
+        "--episodes",
+        "8",
+        "--seed",
+        "7",
+        "--timeout",
+        "90",
+        "policy:=random",
+        "action_timeout_ms:=10000",
+        "subgoal_timeout_ms:=5000",
+    ]);
+    let robot = launch.pid_of("robot_node-3", 1);
+    const DDS_THREAD: &str = "RustDDS Partici"; // "RustDDS Participant thread", cut to 15 bytes
+    launch.next_episode(Duration::from_secs(60));
+    let before = sleeps_of_thread(robot, DDS_THREAD);
+    let steps: u64 = (1..7)
+        .map(|_| {
+            launch.next_episode(Duration::from_secs(60))["steps"]
+                .as_u64()
+                .expect("steps")
+        })
+        .sum();
+    let sleeps = sleeps_of_thread(robot, DDS_THREAD) - before;
+    launch.next_episode(Duration::from_secs(60));
+    let code = launch.wait(Duration::from_secs(20));
+    assert_eq!(code, 0, "log tail:\n{}", launch.log_tail(40));
+    assert_no_panics(&launch.log_lines());
+    // A random team never clears the grid: 6 episodes of 128 steps.
+    assert_eq!(steps, 768);
+    let per_step = sleeps as f64 / steps as f64;
+    eprintln!("robot_node-3's DDS thread: {sleeps} sleeps in {steps} steps ({per_step:.2} a step)");
+    assert!(
+        per_step < 3.0,
+        "the robot's DDS thread slept {per_step:.2} times a step: it wakes to send again"
+    );
+}

@@ -168,7 +168,13 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
     // Every decision of the node's life, for `gmah-launch --json` (decision_stats).
     let mut decisions = Histogram::default();
     let mut episode: Option<u32> = None;
-    let mut deadline: Option<tokio::time::Instant> = None;
+    // One timer for the node's life, moved at each report and armed while the robot waits for
+    // its command. A new `sleep_until` a step registers a timer earlier than any the runtime
+    // has, and tokio then wakes its own driver (an eventfd write and one more epoll_wait a
+    // step); moving a registered timer later costs no system call (issue 18).
+    let subgoal_timer = tokio::time::sleep(subgoal_timeout);
+    tokio::pin!(subgoal_timer);
+    let mut awaiting_command = false;
     let reject = |node: &RosNode, counters: &mut Counters, topic: &str, r: Rejection| {
         counters.rejected += 1;
         node.log.warn(&format!(
@@ -196,16 +202,10 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
         }
     };
     let signal = loop {
-        let timer = async {
-            match deadline {
-                Some(d) => tokio::time::sleep_until(d).await,
-                None => std::future::pending().await,
-            }
-        };
         tokio::select! {
             signal = shutdown.recv() => break signal,
-            _ = timer => {
-                deadline = None;
+            _ = &mut subgoal_timer, if awaiting_command => {
+                awaiting_command = false;
                 counters.subgoal_timeouts += 1;
                 log::debug!("subgoal timeout at {:?}: keeping subgoal {:?}", core.pending(), core.subgoal());
                 act(&mut core, &mut counters, &mut decisions, policy.as_mut());
@@ -233,10 +233,13 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
                                     let stamp = Stamp::new(status.episode, status.step);
                                     publish(&status_pub, &status_topic, status);
                                     step_trace::mark(Event::RobotStatus, agent, stamp);
-                                    deadline = Some(tokio::time::Instant::now() + subgoal_timeout);
+                                    subgoal_timer
+                                        .as_mut()
+                                        .reset(tokio::time::Instant::now() + subgoal_timeout);
+                                    awaiting_command = true;
                                 }
                                 RobotStep::EpisodeOver => {
-                                    deadline = None;
+                                    awaiting_command = false;
                                     log_episode(&node, agent, episode, &mut counters);
                                     episode = None;
                                 }
@@ -250,7 +253,7 @@ async fn run(setup: NodeSetup, mut shutdown: Shutdown) -> anyhow::Result<()> {
                         Err(r) => reject(&node, &mut counters, &cmd_topic, r),
                         Ok(_reason) => {
                             counters.commands += 1;
-                            deadline = None;
+                            awaiting_command = false;
                             act(&mut core, &mut counters, &mut decisions, policy.as_mut());
                         }
                     }

@@ -405,7 +405,7 @@ pub fn node_main<F, Fut>(
 ) -> std::process::ExitCode
 where
     F: FnOnce(NodeSetup, Shutdown) -> Fut,
-    Fut: std::future::Future<Output = anyhow::Result<()>>,
+    Fut: std::future::Future<Output = anyhow::Result<()>> + Send + 'static,
 {
     // Batch-1 inference is overhead-bound: one thread beats a pool on these sizes (SPEC 4.5),
     // and five processes share two cores. Set before any thread exists; RAYON_NUM_THREADS in
@@ -442,7 +442,15 @@ where
     };
     let result = runtime.block_on(async move {
         let shutdown = Shutdown::register()?;
-        run(setup, shutdown).await
+        // A spawned task, not the future `block_on` polls: waking that future always writes
+        // the runtime's eventfd (tokio's current-thread scheduler unparks its driver even from
+        // its own thread), and the subscription readers wake it with every sample; a spawned
+        // task woken by another on the same thread is queued without a system call (issue 18).
+        match tokio::spawn(run(setup, shutdown)).await {
+            Ok(result) => result,
+            Err(e) if e.is_panic() => std::panic::resume_unwind(e.into_panic()),
+            Err(e) => Err(anyhow::anyhow!("the node's task was cancelled: {e}")),
+        }
     });
     crate::tap::finish();
     match result {
