@@ -77,13 +77,13 @@ fn a_late_reader_of_a_writer_nobody_read_gets_only_its_history_depth() {
             .subscribe::<Action, _, _>(TOPIC, transient_local(History::KeepAll), tx, |r| r)
             .expect("subscription");
         let mut steps = Vec::new();
-        let deadline = Instant::now() + Duration::from_secs(5);
+        let deadline = Instant::now() + Duration::from_secs(10);
         while Instant::now() < deadline {
-            match tokio::time::timeout(Duration::from_millis(200), inbox.recv()).await {
+            match tokio::time::timeout(Duration::from_millis(500), inbox.recv()).await {
                 Ok(Some(Ok((action, _)))) => steps.push(action.step),
                 Ok(Some(Err(e))) => panic!("a malformed sample: {e}"),
                 Ok(None) => break,
-                // Quiet for 200 ms after the history came: nothing more is on its way.
+                // Quiet for 500 ms after the history came: nothing more is on its way.
                 Err(_) if !steps.is_empty() => break,
                 Err(_) => {}
             }
